@@ -1,0 +1,2 @@
+//! The `lode` command-line tool.
+fn main() {}

@@ -1,0 +1,1 @@
+//! SemanticKITTI / SemanticPOSS formats (in progress).
