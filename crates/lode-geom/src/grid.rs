@@ -55,8 +55,8 @@ impl VoxelGrid {
         let mut v = [0usize; 3];
         for a in 0..3 {
             let f = ((p[a] - self.origin[a]) / self.voxel_size).floor();
-            // `!(f >= 0.0)` also rejects NaN.
-            if !(f >= 0.0) || f >= self.dims[a] as f32 {
+            // `(0.0..dims).contains` is false for NaN too.
+            if !(0.0..self.dims[a] as f32).contains(&f) {
                 return None;
             }
             v[a] = f as usize;

@@ -2,8 +2,10 @@
 //!
 //! This crate holds the geometry every other crate shares and nothing that knows about
 //! tensors: rigid transforms (the SemanticKITTI pose chain), the reference voxel grid of the
-//! semantic scene completion benchmark, and, as later work lands, k-NN normals, ray traversal,
-//! marching cubes and meshes.
+//! semantic scene completion benchmark, analytic primitives (planes, height fields, boxes,
+//! cylinders, ellipsoids, triangles) with exact ray intersection, a bounding volume hierarchy
+//! over them, and the exact voxel traversal of a segment (Amanatides-Woo); as later work lands,
+//! k-NN normals, marching cubes and meshes.
 //!
 //! ```
 //! use lode_geom::{Transform, VoxelGrid};
@@ -17,10 +19,25 @@
 //!
 //! let t = Transform::from_translation([1.0, 2.0, 3.0]);
 //! assert_eq!(t.inverse().apply([1.0, 2.0, 3.0]), [0.0, 0.0, 0.0]);
+//!
+//! // A pole 8 m ahead, seen by a ray from the sensor; then the voxels that ray crosses.
+//! use lode_geom::{Bvh, Primitive, Ray, Shape};
+//! let pole = Shape::Cylinder { base: [8.0, 0.0, -1.73], radius: 0.1, height: 5.0 };
+//! let bvh = Bvh::new(vec![Primitive { shape: pole, id: 80 }]);
+//! let hit = bvh.intersect(&Ray::new([0.0; 3], [1.0, 0.0, 0.0]), 120.0).unwrap();
+//! assert!((hit.t - 7.9).abs() < 1e-5 && hit.id == 80);
+//! let crossed: Vec<[usize; 3]> = grid.traverse([0.0, 0.0, 0.0], [hit.t, 0.0, 0.0]).collect();
+//! assert_eq!(crossed.len(), 40); // 7.9 m in 0.2 m voxels
 //! ```
 
+mod bvh;
+mod dda;
 mod grid;
+mod shape;
 mod transform;
 
+pub use bvh::Bvh;
+pub use dda::VoxelTraversal;
 pub use grid::VoxelGrid;
+pub use shape::{Aabb, Hit, Primitive, Ray, Shape, T_MIN, height_field_triangles};
 pub use transform::Transform;

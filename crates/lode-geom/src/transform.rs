@@ -22,11 +22,7 @@ impl Default for Transform {
 impl Transform {
     /// The identity transform.
     pub const IDENTITY: Self = Self {
-        m: [
-            [1.0, 0.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-        ],
+        m: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
     };
 
     /// Builds a transform from the 12 values of a KITTI line (row-major 3x4).
