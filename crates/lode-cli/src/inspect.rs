@@ -1,0 +1,107 @@
+//! `lode inspect`: what a file or directory holds.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use lode_data::{ClassCount, DatasetKind, Inspection, SequenceStats, inspect};
+
+use crate::score::KindArg;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A velodyne scan, point-label file, voxel file, sequence or dataset directory.
+    path: PathBuf,
+    /// Label map for class names (default semantic-kitti).
+    #[arg(long, value_enum)]
+    kind: Option<KindArg>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+fn print_histogram(title: &str, h: &[ClassCount]) {
+    let total: u64 = h.iter().map(|c| c.count).sum();
+    println!("  {title}:");
+    for c in h {
+        println!(
+            "    {:>5}  {:<22} {:>9}  {:5.1} %",
+            c.id,
+            c.name,
+            c.count,
+            100.0 * c.count as f64 / total.max(1) as f64
+        );
+    }
+}
+
+fn print_sequence(s: &SequenceStats) {
+    let range = |v: &[u32]| match (v.first(), v.last()) {
+        (Some(a), Some(b)) => format!("{} ({a:06}..{b:06})", v.len()),
+        _ => "0".to_string(),
+    };
+    println!("sequence {} ({})", s.info.name, s.info.dir.display());
+    println!("  scans (velodyne)      {}", range(&s.info.scans));
+    println!("  point-label files     {}", s.label_files);
+    println!("  voxel input frames    {}", range(&s.info.voxel_frames));
+    println!("  ground-truth frames   {}", range(&s.info.label_frames));
+    println!("  poses                 {}", s.poses);
+    println!("  calib Tr              {}", if s.has_tr { "yes" } else { "no" });
+    if let Some(d) = s.path_length_m {
+        println!("  path length           {d:.1} m");
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let kind = a.kind.map(DatasetKind::from).unwrap_or_default();
+    let ins = inspect(&a.path, kind)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&ins)?);
+        return Ok(());
+    }
+    match &ins {
+        Inspection::Scan { path, stats: s } => {
+            println!("velodyne scan {}", path.display());
+            println!("  points                {}", s.points);
+            println!("  non-finite (dropped)  {}", s.non_finite);
+            println!("  x range               {:.3} .. {:.3} m", s.min[0], s.max[0]);
+            println!("  y range               {:.3} .. {:.3} m", s.min[1], s.max[1]);
+            println!("  z range               {:.3} .. {:.3} m", s.min[2], s.max[2]);
+            println!(
+                "  remission range       {:.3} .. {:.3}",
+                s.remission_range[0], s.remission_range[1]
+            );
+            println!("  points in grid        {}", s.points_in_grid);
+            println!("  occupied grid voxels  {}", s.occupied_voxels);
+        }
+        Inspection::PointLabels { path, stats: s } => {
+            println!("point labels {}", path.display());
+            println!("  points                {}", s.points);
+            println!("  instances             {}", s.instances);
+            print_histogram("semantic classes (raw ids)", &s.histogram);
+        }
+        Inspection::VoxelBits { path, stats: s } => {
+            println!("voxel mask {} ({})", path.display(), s.mask);
+            println!(
+                "  set voxels            {} of 2097152 ({:.2} %)",
+                s.occupied,
+                100.0 * s.fraction
+            );
+        }
+        Inspection::VoxelLabels { path, stats: s } => {
+            println!("voxel labels {}", path.display());
+            println!("  occupied voxels       {}", s.occupied);
+            print_histogram("raw classes", &s.histogram);
+            print_histogram("completion classes", &s.learning_histogram);
+        }
+        Inspection::Sequence { stats } => print_sequence(stats),
+        Inspection::Dataset { path, stats } => {
+            println!("dataset {} ({:?})", path.display(), stats.config.kind);
+            println!("  train {:?}", stats.config.splits.train);
+            println!("  valid {:?}", stats.config.splits.valid);
+            println!("  test  {:?}", stats.config.splits.test);
+            for s in &stats.sequences {
+                print_sequence(s);
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,82 @@
+//! `lode score`: the official completion metric over prediction files.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use lode_data::{DatasetConfig, DatasetIndex, DatasetKind, Split, score_predictions};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Dataset root (the directory that contains `sequences/`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Prediction root, laid out as `PRED/sequences/XX/predictions/NNNNNN.label`.
+    #[arg(long)]
+    predictions: PathBuf,
+    /// Split to score (from the dataset's lode-dataset.toml, or the official splits).
+    #[arg(long, default_value = "valid")]
+    split: Split,
+    /// Score these sequences instead of a split (comma separated, e.g. `08,09`).
+    #[arg(long, value_delimiter = ',')]
+    sequences: Option<Vec<String>>,
+    /// Dataset kind, overriding lode-dataset.toml (decides the label map).
+    #[arg(long, value_enum)]
+    kind: Option<KindArg>,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum KindArg {
+    SemanticKitti,
+    SemanticPoss,
+}
+
+impl From<KindArg> for DatasetKind {
+    fn from(k: KindArg) -> Self {
+        match k {
+            KindArg::SemanticKitti => DatasetKind::SemanticKitti,
+            KindArg::SemanticPoss => DatasetKind::SemanticPoss,
+        }
+    }
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let mut config = DatasetConfig::for_root(&a.data)?;
+    if let Some(k) = a.kind {
+        config.kind = k.into();
+    }
+    let index = DatasetIndex::open_with(&a.data, config)?;
+    let seqs = match &a.sequences {
+        Some(names) => index.named_sequences(names)?,
+        None => index.split_sequences(a.split)?,
+    };
+    let s = score_predictions(&index, &a.predictions, &seqs, || {})?;
+    let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
+    let map = index.config.kind.label_map();
+    if a.json {
+        let mut v = serde_json::to_value(&s)?;
+        v["sequences"] = serde_json::json!(names);
+        v["class_names"] = serde_json::json!(map.classes);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "Scored {} frames of sequences {} ({} voxels)",
+        s.frames,
+        names.join(", "),
+        s.voxels
+    );
+    println!();
+    println!("  Completion IoU   {:6.2} %", 100.0 * s.iou);
+    println!("  Precision        {:6.2} %", 100.0 * s.precision);
+    println!("  Recall           {:6.2} %", 100.0 * s.recall);
+    println!("  mIoU (SSC)       {:6.2} %", 100.0 * s.miou);
+    println!();
+    println!("  class               IoU %");
+    for (i, name) in map.classes.iter().enumerate().skip(1) {
+        println!("  {:<18} {:6.2}", name, 100.0 * s.class_iou[i]);
+    }
+    Ok(())
+}

@@ -1,0 +1,375 @@
+//! What `lode inspect` reports about a file or directory: counts, ranges and histograms.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use lode_geom::VoxelGrid;
+use serde::Serialize;
+
+use crate::error::{DataError, Result};
+use crate::index::{DatasetConfig, DatasetIndex, SequenceInfo};
+use crate::labelmap::{DatasetKind, LabelMap};
+use crate::poses::{lidar_poses, read_calib, read_poses};
+use crate::scan::{read_point_labels, read_scan};
+use crate::voxels::{BITS_BYTES, LABEL_BYTES, VOLUME_VOXELS, read_voxel_bits, read_voxel_labels};
+
+/// A count of one class in a histogram.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ClassCount {
+    /// Raw label id (or learning id, in learning histograms).
+    pub id: u16,
+    /// Class name (`"unknown"` for an id the label map does not define).
+    pub name: String,
+    /// Number of points or voxels.
+    pub count: u64,
+}
+
+/// Statistics of a velodyne scan.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScanStats {
+    /// Finite points.
+    pub points: usize,
+    /// Points dropped for NaN / infinite values.
+    pub non_finite: usize,
+    /// Per-axis minimum of the finite points (metres).
+    pub min: [f32; 3],
+    /// Per-axis maximum.
+    pub max: [f32; 3],
+    /// Remission range.
+    pub remission_range: [f32; 2],
+    /// Points inside the completion grid (x 0..51.2, y -25.6..25.6, z -2..4.4 m).
+    pub points_in_grid: usize,
+    /// Distinct grid voxels those points fall in (the scan voxelised on the reference grid).
+    pub occupied_voxels: usize,
+}
+
+/// Statistics of a point-label file.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PointLabelStats {
+    /// Labelled points.
+    pub points: usize,
+    /// Distinct non-zero instance ids.
+    pub instances: usize,
+    /// Points per raw class, ascending id.
+    pub histogram: Vec<ClassCount>,
+}
+
+/// Statistics of a bit-packed voxel volume.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VoxelBitsStats {
+    /// `input` (`.bin`), `invalid` or `occluded`.
+    pub mask: String,
+    /// Set voxels.
+    pub occupied: usize,
+    /// Set voxels / all voxels.
+    pub fraction: f64,
+}
+
+/// Statistics of a voxel label volume (ground truth or prediction).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct VoxelLabelStats {
+    /// Non-zero voxels.
+    pub occupied: usize,
+    /// Voxels per raw class (zero = empty excluded), ascending id.
+    pub histogram: Vec<ClassCount>,
+    /// Voxels per completion learning class (255 = ignored), empty excluded.
+    pub learning_histogram: Vec<ClassCount>,
+}
+
+/// Summary of one sequence directory.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SequenceStats {
+    /// The directory's index.
+    #[serde(flatten)]
+    pub info: SequenceInfo,
+    /// Frames with point labels.
+    pub label_files: usize,
+    /// Poses in `poses.txt` (0 if absent).
+    pub poses: usize,
+    /// Whether `calib.txt` has a `Tr`.
+    pub has_tr: bool,
+    /// Path length of the lidar pose chain over the whole sequence, metres (needs poses and
+    /// calib).
+    pub path_length_m: Option<f64>,
+}
+
+/// Summary of a dataset root.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetStats {
+    /// Kind and splits in force (from `lode-dataset.toml` or the defaults).
+    pub config: DatasetConfig,
+    /// Every sequence.
+    pub sequences: Vec<SequenceStats>,
+}
+
+/// What `inspect` found.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Inspection {
+    /// A velodyne scan.
+    Scan {
+        /// The file.
+        path: PathBuf,
+        /// Its statistics.
+        #[serde(flatten)]
+        stats: ScanStats,
+    },
+    /// A per-point label file.
+    PointLabels {
+        /// The file.
+        path: PathBuf,
+        /// Its statistics.
+        #[serde(flatten)]
+        stats: PointLabelStats,
+    },
+    /// A bit-packed voxel volume.
+    VoxelBits {
+        /// The file.
+        path: PathBuf,
+        /// Its statistics.
+        #[serde(flatten)]
+        stats: VoxelBitsStats,
+    },
+    /// A voxel label volume.
+    VoxelLabels {
+        /// The file.
+        path: PathBuf,
+        /// Its statistics.
+        #[serde(flatten)]
+        stats: VoxelLabelStats,
+    },
+    /// A sequence directory.
+    Sequence {
+        /// Its summary.
+        #[serde(flatten)]
+        stats: SequenceStats,
+    },
+    /// A dataset root (a directory with `sequences/`).
+    Dataset {
+        /// The root.
+        path: PathBuf,
+        /// Its summary.
+        #[serde(flatten)]
+        stats: DatasetStats,
+    },
+}
+
+/// Statistics of a scan.
+pub fn scan_stats(path: impl AsRef<Path>) -> Result<ScanStats> {
+    let scan = read_scan(path)?;
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let mut min = [f32::INFINITY; 3];
+    let mut max = [f32::NEG_INFINITY; 3];
+    let mut occupied = vec![false; grid.len()];
+    let mut in_grid = 0;
+    for p in &scan.points {
+        for a in 0..3 {
+            min[a] = min[a].min(p[a]);
+            max[a] = max[a].max(p[a]);
+        }
+        if let Some(v) = grid.voxel_of(*p) {
+            in_grid += 1;
+            occupied[grid.linear(v)] = true;
+        }
+    }
+    let rmin = scan.remission.iter().copied().fold(f32::INFINITY, f32::min);
+    let rmax = scan.remission.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    Ok(ScanStats {
+        points: scan.len(),
+        non_finite: scan.dropped_non_finite.len(),
+        min,
+        max,
+        remission_range: [rmin, rmax],
+        points_in_grid: in_grid,
+        occupied_voxels: occupied.iter().filter(|&&b| b).count(),
+    })
+}
+
+fn histogram(counts: &BTreeMap<u16, u64>, name: impl Fn(u16) -> String) -> Vec<ClassCount> {
+    counts
+        .iter()
+        .map(|(&id, &count)| ClassCount {
+            id,
+            name: name(id),
+            count,
+        })
+        .collect()
+}
+
+fn raw_name(map: &LabelMap, id: u16) -> String {
+    map.raw_name(id).unwrap_or("unknown").to_string()
+}
+
+/// Statistics of a point-label file, class names from `map`.
+pub fn point_label_stats(path: impl AsRef<Path>, map: &LabelMap) -> Result<PointLabelStats> {
+    let labels = read_point_labels(path)?;
+    let mut counts = BTreeMap::new();
+    for &s in &labels.semantic {
+        *counts.entry(s).or_insert(0u64) += 1;
+    }
+    let instances: BTreeSet<u16> = labels.instance.iter().copied().filter(|&i| i != 0).collect();
+    Ok(PointLabelStats {
+        points: labels.len(),
+        instances: instances.len(),
+        histogram: histogram(&counts, |id| raw_name(map, id)),
+    })
+}
+
+/// Statistics of a bit-packed voxel volume.
+pub fn voxel_bits_stats(path: impl AsRef<Path>, mask: &str) -> Result<VoxelBitsStats> {
+    let bits = read_voxel_bits(path)?;
+    let occupied = bits.iter().filter(|&&b| b).count();
+    Ok(VoxelBitsStats {
+        mask: mask.to_string(),
+        occupied,
+        fraction: occupied as f64 / VOLUME_VOXELS as f64,
+    })
+}
+
+/// Statistics of a voxel label volume, class names from `map`.
+pub fn voxel_label_stats(path: impl AsRef<Path>, map: &LabelMap) -> Result<VoxelLabelStats> {
+    let labels = read_voxel_labels(path)?;
+    let lut = map.completion_lut();
+    let mut raw = BTreeMap::new();
+    let mut learning = BTreeMap::new();
+    for &l in labels.iter().filter(|&&l| l != 0) {
+        *raw.entry(l).or_insert(0u64) += 1;
+        *learning.entry(lut.map(l) as u16).or_insert(0u64) += 1;
+    }
+    Ok(VoxelLabelStats {
+        occupied: raw.values().sum::<u64>() as usize,
+        histogram: histogram(&raw, |id| raw_name(map, id)),
+        learning_histogram: histogram(&learning, |id| {
+            map.classes
+                .get(id as usize)
+                .cloned()
+                .unwrap_or_else(|| "ignored".to_string())
+        }),
+    })
+}
+
+/// Summary of a sequence directory.
+pub fn sequence_stats(dir: impl AsRef<Path>) -> Result<SequenceStats> {
+    let dir = dir.as_ref();
+    let info = SequenceInfo::scan(dir)?;
+    let label_files = std::fs::read_dir(dir.join("labels"))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter(|e| e.path().extension().is_some_and(|x| x == "label"))
+                .count()
+        })
+        .unwrap_or(0);
+    let poses_path = dir.join("poses.txt");
+    let poses = if poses_path.exists() {
+        read_poses(&poses_path)?
+    } else {
+        Vec::new()
+    };
+    let calib_path = dir.join("calib.txt");
+    let calib = if calib_path.exists() {
+        Some(read_calib(&calib_path)?)
+    } else {
+        None
+    };
+    let tr = calib.as_ref().and_then(|c| c.get("Tr").copied());
+    let path_length_m = match (&tr, poses.len()) {
+        (Some(tr), n) if n > 1 => {
+            let lp = lidar_poses(&poses, tr);
+            Some(
+                lp.windows(2)
+                    .map(|w| {
+                        let (a, b) = (w[0].translation(), w[1].translation());
+                        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+                    })
+                    .sum(),
+            )
+        }
+        _ => None,
+    };
+    Ok(SequenceStats {
+        info,
+        label_files,
+        poses: poses.len(),
+        has_tr: tr.is_some(),
+        path_length_m,
+    })
+}
+
+fn parent_name(path: &Path) -> Option<&str> {
+    path.parent()?.file_name()?.to_str()
+}
+
+/// Inspects `path`: a scan, a point-label file, a voxel file, a sequence directory or a
+/// dataset root. The file kind comes from the extension and the parent directory
+/// (`velodyne/`, `labels/`, `voxels/`, `predictions/`), then from the size. Class names
+/// come from the label map of `kind`.
+pub fn inspect(path: impl AsRef<Path>, kind: DatasetKind) -> Result<Inspection> {
+    let path = path.as_ref();
+    let map = kind.label_map();
+    if path.is_dir() {
+        if path.join("sequences").is_dir() {
+            let index = DatasetIndex::open(path)?;
+            let sequences = index
+                .sequences
+                .iter()
+                .map(|s| sequence_stats(&s.dir))
+                .collect::<Result<Vec<_>>>()?;
+            return Ok(Inspection::Dataset {
+                path: path.to_path_buf(),
+                stats: DatasetStats {
+                    config: index.config,
+                    sequences,
+                },
+            });
+        }
+        return Ok(Inspection::Sequence {
+            stats: sequence_stats(path)?,
+        });
+    }
+    if !path.exists() {
+        return Err(DataError::Missing {
+            path: path.to_path_buf(),
+            what: "file to inspect",
+        });
+    }
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let parent = parent_name(path);
+    let size = std::fs::metadata(path)
+        .map_err(|e| DataError::io(path, "file", e))?
+        .len();
+    let p = path.to_path_buf();
+    match ext {
+        "invalid" | "occluded" => Ok(Inspection::VoxelBits {
+            stats: voxel_bits_stats(path, ext)?,
+            path: p,
+        }),
+        "bin" if parent == Some("voxels") || (parent != Some("velodyne") && size == BITS_BYTES as u64) => {
+            Ok(Inspection::VoxelBits {
+                stats: voxel_bits_stats(path, "input")?,
+                path: p,
+            })
+        }
+        "bin" => Ok(Inspection::Scan {
+            stats: scan_stats(path)?,
+            path: p,
+        }),
+        "label"
+            if matches!(parent, Some("voxels") | Some("predictions"))
+                || (parent != Some("labels") && size == LABEL_BYTES as u64) =>
+        {
+            Ok(Inspection::VoxelLabels {
+                stats: voxel_label_stats(path, map)?,
+                path: p,
+            })
+        }
+        "label" => Ok(Inspection::PointLabels {
+            stats: point_label_stats(path, map)?,
+            path: p,
+        }),
+        _ => Err(DataError::invalid(
+            path,
+            "unknown file kind: expected a .bin scan or voxel volume, a .label, .invalid or \
+             .occluded file, or a sequence or dataset directory",
+        )),
+    }
+}
