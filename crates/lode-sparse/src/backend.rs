@@ -1,0 +1,320 @@
+//! The kernel entry points behind a backend seam, and the CPU backend.
+//!
+//! Callers (the candle layers in `lode-nn`, or any other framework) talk to [`Backend`]; a
+//! CUDA implementation can implement the same trait later (with device-resident copies of the
+//! kernel map's tables) without touching them. Maps are built on the CPU either way.
+
+use std::fmt;
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+use crate::error::{Result, check_len};
+use crate::gemm::{self, Isa};
+use crate::map::{KernelMap, NONE, PairLists, Table};
+
+/// Output rows per rayon task in the forward and input-gradient kernels: 128 rows of 64
+/// channels are 32 KiB, which stays in L1/L2 while the 27 offsets accumulate into it.
+const OUT_CHUNK_ROWS: usize = 128;
+/// Pairs per weight-gradient task. Fixed (not derived from the thread count) so that the
+/// reduction order, and hence the result, is the same on any number of threads.
+const WGRAD_SEGMENT_PAIRS: usize = 16 * 1024;
+/// Pairs per register pass of the weight-gradient kernel (their rows stay in L1/L2 while every
+/// 4 x 64 block of the weight gradient streams over them).
+const WGRAD_SUB_PAIRS: usize = 64;
+
+/// Gradients of a convolution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConvGrads {
+    /// `(N_in, C_in)` gradient with respect to the input features.
+    pub input: Vec<f32>,
+    /// `(K, C_in, C_out)` gradient with respect to the weights.
+    pub weights: Vec<f32>,
+}
+
+/// Sparse convolution kernels over a [`KernelMap`].
+///
+/// Layouts, all row-major `f32`: input features `(N_in, C_in)`, weights `(K, C_in, C_out)`
+/// (offset-major, `K = map.kernel_volume()`), output features `(N_out, C_out)`. The forward is
+/// `out[o] = sum over pairs (i, o, k) of in[i] · W[k]`.
+pub trait Backend: Send + Sync + fmt::Debug {
+    /// A short name for logs ("cpu-avx512", "cpu-portable", ...).
+    fn name(&self) -> &'static str;
+
+    /// Writes the convolution of `input` into `output` (overwritten).
+    fn conv_forward(
+        &self,
+        map: &KernelMap,
+        input: &[f32],
+        weights: &[f32],
+        cin: usize,
+        cout: usize,
+        output: &mut [f32],
+    ) -> Result<()>;
+
+    /// Writes the gradients with respect to the input features and/or the weights
+    /// (overwritten); pass `None` for a gradient that is not needed.
+    fn conv_backward(
+        &self,
+        map: &KernelMap,
+        input: &[f32],
+        weights: &[f32],
+        grad_output: &[f32],
+        cin: usize,
+        cout: usize,
+        grad_input: Option<&mut [f32]>,
+        grad_weights: Option<&mut [f32]>,
+    ) -> Result<()>;
+}
+
+/// The multithreaded CPU backend: gather-GEMM-scatter with indirect-row micro-kernels on the
+/// rayon thread pool that is current when it is called.
+///
+/// Determinism: every output element is accumulated in a fixed order (offsets in kernel order,
+/// channels in order, weight-gradient segments of a fixed size reduced in order), so results are
+/// bitwise identical run to run and for any number of threads. They differ (by rounding) between
+/// [`Isa::Avx512`] and [`Isa::Portable`], which order the FMAs differently.
+#[derive(Debug, Clone, Copy)]
+pub struct CpuBackend {
+    isa: Isa,
+}
+
+impl Default for CpuBackend {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CpuBackend {
+    /// The backend with the fastest kernels this CPU supports.
+    pub fn new() -> Self {
+        static ISA: OnceLock<Isa> = OnceLock::new();
+        Self {
+            isa: *ISA.get_or_init(Isa::detect),
+        }
+    }
+
+    /// The backend with a given kernel set (falls back to portable when the CPU lacks it).
+    pub fn with_isa(isa: Isa) -> Self {
+        let best = Self::new().isa;
+        Self {
+            isa: if isa == Isa::Avx512 && best != Isa::Avx512 {
+                Isa::Portable
+            } else {
+                isa
+            },
+        }
+    }
+
+    /// The kernel set in use.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+}
+
+impl Backend for CpuBackend {
+    fn name(&self) -> &'static str {
+        match self.isa {
+            Isa::Avx512 => "cpu-avx512",
+            Isa::Portable => "cpu-portable",
+        }
+    }
+
+    fn conv_forward(
+        &self,
+        map: &KernelMap,
+        input: &[f32],
+        weights: &[f32],
+        cin: usize,
+        cout: usize,
+        output: &mut [f32],
+    ) -> Result<()> {
+        map.check_features(input, weights, cin, cout)?;
+        check_len(
+            "convolution output (N_out x C_out)",
+            map.out_len() * cout,
+            output.len(),
+        )?;
+        indexed_gemm(self.isa, map.out_table(), input, cin, weights, cout, output);
+        Ok(())
+    }
+
+    fn conv_backward(
+        &self,
+        map: &KernelMap,
+        input: &[f32],
+        weights: &[f32],
+        grad_output: &[f32],
+        cin: usize,
+        cout: usize,
+        grad_input: Option<&mut [f32]>,
+        grad_weights: Option<&mut [f32]>,
+    ) -> Result<()> {
+        map.check_features(input, weights, cin, cout)?;
+        check_len(
+            "convolution output gradient (N_out x C_out)",
+            map.out_len() * cout,
+            grad_output.len(),
+        )?;
+        if let Some(gi) = &grad_input {
+            check_len(
+                "convolution input gradient (N_in x C_in)",
+                map.in_len() * cin,
+                gi.len(),
+            )?;
+        }
+        if let Some(gw) = &grad_weights {
+            check_len(
+                "convolution weight gradient (K x C_in x C_out)",
+                weights.len(),
+                gw.len(),
+            )?;
+        }
+        if let Some(gi) = grad_input {
+            // grad_in[i] = sum over pairs (i, o, k) of grad_out[o] · W[k]^T.
+            let k = map.kernel_volume();
+            let mut wt = vec![0.0f32; weights.len()];
+            for kk in 0..k {
+                let src = &weights[kk * cin * cout..][..cin * cout];
+                let dst = &mut wt[kk * cin * cout..][..cin * cout];
+                for ci in 0..cin {
+                    for co in 0..cout {
+                        dst[co * cin + ci] = src[ci * cout + co];
+                    }
+                }
+            }
+            indexed_gemm(self.isa, map.in_table(), grad_output, cout, &wt, cin, gi);
+        }
+        if let Some(gw) = grad_weights {
+            // grad_W[k] = sum over pairs (i, o, k) of in[i]^T · grad_out[o].
+            weight_grad(self.isa, map.pair_lists(), input, cin, grad_output, cout, gw);
+        }
+        Ok(())
+    }
+}
+
+/// `dst[r] = sum_k src[table(r, k)] · w[k]` with `src` `(_, kdim)`, `w` `(K, kdim, n)`, `dst`
+/// `(rows, n)`.
+fn indexed_gemm(isa: Isa, table: Table<'_>, src: &[f32], kdim: usize, w: &[f32], n: usize, dst: &mut [f32]) {
+    if n == 0 {
+        return;
+    }
+    let k = table.k;
+    debug_assert_eq!(table.rows() * n, dst.len());
+    dst.par_chunks_mut(OUT_CHUNK_ROWS * n).enumerate().for_each_init(
+        || Vec::<[u32; 2]>::with_capacity(OUT_CHUNK_ROWS),
+        |pairs, (ci, chunk)| {
+            chunk.fill(0.0);
+            if kdim == 0 {
+                return;
+            }
+            let r0 = ci * OUT_CHUNK_ROWS;
+            let rows = chunk.len() / n;
+            let base = chunk.as_mut_ptr();
+            for kk in 0..k {
+                pairs.clear();
+                for r in 0..rows {
+                    let s = table.get(r0 + r, kk);
+                    if s != NONE {
+                        pairs.push([s, r as u32]);
+                    }
+                }
+                let wk = w[kk * kdim * n..][..kdim * n].as_ptr();
+                for group in pairs.chunks(4) {
+                    let mut a = [std::ptr::null::<f32>(); 4];
+                    let mut c = [std::ptr::null_mut::<f32>(); 4];
+                    for (j, p) in group.iter().enumerate() {
+                        a[j] = src[p[0] as usize * kdim..][..kdim].as_ptr();
+                        // SAFETY: `p[1] < rows`, so the row lies inside `chunk`.
+                        c[j] = unsafe { base.add(p[1] as usize * n) };
+                    }
+                    let g = group.len();
+                    // SAFETY: `a` rows are in `src` (bounds-checked above), `c` rows are
+                    // distinct rows of `chunk` (an output row has at most one input per
+                    // offset), `wk` holds `kdim * n` weights.
+                    unsafe { gemm::rows_fma(isa, &a[..g], &c[..g], wk, kdim, n) };
+                }
+            }
+        },
+    );
+}
+
+fn weight_grad(isa: Isa, pl: &PairLists, x: &[f32], cin: usize, g: &[f32], cout: usize, gw: &mut [f32]) {
+    let block = cin * cout;
+    if block == 0 {
+        return;
+    }
+    let k = pl.starts.len() - 1;
+    // Tasks of at most WGRAD_SEGMENT_PAIRS pairs of one offset; every offset has at least one.
+    let mut tasks: Vec<(usize, usize, usize)> = Vec::new();
+    for kk in 0..k {
+        let (mut a, e) = (pl.starts[kk], pl.starts[kk + 1]);
+        loop {
+            let b = (a + WGRAD_SEGMENT_PAIRS).min(e);
+            tasks.push((kk, a, b));
+            a = b;
+            if a >= e {
+                break;
+            }
+        }
+    }
+    let mut partial = vec![0.0f32; tasks.len() * block];
+    partial
+        .par_chunks_mut(block)
+        .zip(tasks.par_iter())
+        .for_each(|(buf, &(_, a, b))| {
+            for sub in pl.pairs[a..b].chunks(WGRAD_SUB_PAIRS) {
+                // SAFETY: pair rows come from the map, whose lengths `check_features` and the
+                // gradient check matched against `x` and `g`; `buf` holds `cin * cout` values.
+                unsafe { gemm::pairs_fma(isa, sub, x.as_ptr(), cin, g.as_ptr(), cout, buf.as_mut_ptr()) };
+            }
+        });
+    gw.par_chunks_mut(block).enumerate().for_each(|(kk, out)| {
+        out.fill(0.0);
+        for (t, _) in tasks.iter().enumerate().filter(|(_, t)| t.0 == kk) {
+            out.iter_mut()
+                .zip(&partial[t * block..][..block])
+                .for_each(|(o, p)| *o += p);
+        }
+    });
+}
+
+/// Convolution forward on the default [`CpuBackend`]: `(N_out, C_out)` output features.
+pub fn conv_forward(
+    map: &KernelMap,
+    input: &[f32],
+    weights: &[f32],
+    cin: usize,
+    cout: usize,
+) -> Result<Vec<f32>> {
+    let mut out = vec![0.0f32; map.out_len() * cout];
+    CpuBackend::new().conv_forward(map, input, weights, cin, cout, &mut out)?;
+    Ok(out)
+}
+
+/// Convolution backward on the default [`CpuBackend`]: both gradients.
+pub fn conv_backward(
+    map: &KernelMap,
+    input: &[f32],
+    weights: &[f32],
+    grad_output: &[f32],
+    cin: usize,
+    cout: usize,
+) -> Result<ConvGrads> {
+    let mut gi = vec![0.0f32; map.in_len() * cin];
+    let mut gw = vec![0.0f32; weights.len()];
+    CpuBackend::new().conv_backward(
+        map,
+        input,
+        weights,
+        grad_output,
+        cin,
+        cout,
+        Some(&mut gi),
+        Some(&mut gw),
+    )?;
+    Ok(ConvGrads {
+        input: gi,
+        weights: gw,
+    })
+}

@@ -1,0 +1,501 @@
+//! Coordinates, their 64-bit packed keys, and sorted unique coordinate sets.
+
+use std::fmt;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use rayon::prelude::*;
+
+use crate::error::{Result, SparseError};
+use crate::hash::CoordHash;
+
+/// A voxel coordinate `(batch, x, y, z)`, in voxels of the finest resolution (a tensor at
+/// stride `s` has every `x`, `y`, `z` a multiple of `s`, as in MinkowskiEngine).
+pub type Coord = [i32; 4];
+
+/// Smallest representable `x`, `y` or `z`.
+pub const COORD_MIN: i32 = -(1 << 16);
+/// Largest representable `x`, `y` or `z`.
+pub const COORD_MAX: i32 = (1 << 16) - 1;
+/// Largest batch index (batch indices start at 0).
+pub const BATCH_MAX: i32 = (1 << 10) - 1;
+/// Largest tensor stride.
+pub const STRIDE_MAX: i32 = 1 << 14;
+
+// Key layout: batch in bits 54..64, then x, y, z in 18-bit fields biased by 2^17. Coordinates
+// are limited to 17 bits (|c| <= 2^16) so that a neighbour query `c + d * s` with |d| <= 1 and
+// s <= 2^14 stays inside its field: adding a signed delta to the packed key then never borrows
+// from or carries into the next field, and key order equals (batch, x, y, z) order.
+const AXIS_BITS: u32 = 18;
+const AXIS_BIAS: i64 = 1 << 17;
+const AXIS_MASK: u64 = (1 << AXIS_BITS) - 1;
+
+#[inline]
+pub(crate) fn pack(c: Coord) -> u64 {
+    ((c[0] as u64) << (3 * AXIS_BITS))
+        | (((c[1] as i64 + AXIS_BIAS) as u64) << (2 * AXIS_BITS))
+        | (((c[2] as i64 + AXIS_BIAS) as u64) << AXIS_BITS)
+        | ((c[3] as i64 + AXIS_BIAS) as u64)
+}
+
+#[inline]
+pub(crate) fn unpack(k: u64) -> Coord {
+    [
+        (k >> (3 * AXIS_BITS)) as i32,
+        (((k >> (2 * AXIS_BITS)) & AXIS_MASK) as i64 - AXIS_BIAS) as i32,
+        (((k >> AXIS_BITS) & AXIS_MASK) as i64 - AXIS_BIAS) as i32,
+        ((k & AXIS_MASK) as i64 - AXIS_BIAS) as i32,
+    ]
+}
+
+/// The key-space delta of a spatial offset `(dx, dy, dz)` (in voxels): `pack(c + d) ==
+/// pack(c).wrapping_add(key_delta(d))` whenever both coordinates are in range.
+#[inline]
+pub(crate) fn key_delta(d: [i32; 3]) -> u64 {
+    (((d[0] as i64) << (2 * AXIS_BITS)) + ((d[1] as i64) << AXIS_BITS) + d[2] as i64) as u64
+}
+
+pub(crate) fn check_coord(index: usize, c: Coord) -> Result<()> {
+    if !(0..=BATCH_MAX).contains(&c[0]) {
+        return Err(SparseError::OutOfRange {
+            index,
+            coord: c,
+            reason: "batch index must be in 0..=1023",
+        });
+    }
+    if c[1..].iter().any(|v| !(COORD_MIN..=COORD_MAX).contains(v)) {
+        return Err(SparseError::OutOfRange {
+            index,
+            coord: c,
+            reason: "x, y, z must be in -65536..=65535",
+        });
+    }
+    Ok(())
+}
+
+pub(crate) fn check_stride(stride: i32) -> Result<()> {
+    if (1..=STRIDE_MAX).contains(&stride) {
+        Ok(())
+    } else {
+        Err(SparseError::InvalidStride {
+            stride,
+            max: STRIDE_MAX,
+        })
+    }
+}
+
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+
+fn fresh_id() -> u64 {
+    NEXT_ID.fetch_add(1, Ordering::Relaxed)
+}
+
+/// A sorted, duplicate-free set of voxel coordinates with a tensor stride.
+///
+/// Coordinates are kept in `(batch, x, y, z)` lexicographic order (z fastest), which is also
+/// the row order of every feature matrix that belongs to the set: row `i` of an `(N, C)`
+/// feature matrix is the feature of coordinate `i`.
+///
+/// Each set has an identity ([`CoordSet::id`]) that kernel-map caches key on. A set is
+/// immutable, so a clone keeps the identity of its original; every operation that makes a new
+/// set gives it a new identity.
+#[derive(Clone)]
+pub struct CoordSet {
+    keys: Vec<u64>,
+    stride: i32,
+    id: u64,
+    hash: OnceLock<CoordHash>,
+}
+
+impl fmt::Debug for CoordSet {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("CoordSet")
+            .field("len", &self.keys.len())
+            .field("stride", &self.stride)
+            .field("id", &self.id)
+            .finish()
+    }
+}
+
+impl PartialEq for CoordSet {
+    /// Two sets are equal when they hold the same coordinates at the same stride, whatever
+    /// their identities.
+    fn eq(&self, other: &Self) -> bool {
+        self.stride == other.stride && self.keys == other.keys
+    }
+}
+
+impl CoordSet {
+    /// A set from coordinates that are already sorted and unique.
+    ///
+    /// Errors: [`SparseError::Unsorted`], [`SparseError::Duplicate`],
+    /// [`SparseError::OutOfRange`], [`SparseError::NotOnStride`], [`SparseError::InvalidStride`].
+    pub fn new(coords: &[Coord], stride: i32) -> Result<Self> {
+        check_stride(stride)?;
+        let mut keys = Vec::with_capacity(coords.len());
+        for (index, &c) in coords.iter().enumerate() {
+            check_coord(index, c)?;
+            check_on_stride(index, c, stride)?;
+            let k = pack(c);
+            if let Some(&prev) = keys.last() {
+                if k == prev {
+                    return Err(SparseError::Duplicate { index, coord: c });
+                }
+                if k < prev {
+                    return Err(SparseError::Unsorted {
+                        index,
+                        coord: c,
+                        previous: unpack(prev),
+                    });
+                }
+            }
+            keys.push(k);
+        }
+        Ok(Self::from_sorted_keys(keys, stride))
+    }
+
+    /// A set from coordinates in any order, duplicates allowed (they are merged).
+    pub fn from_unsorted(coords: &[Coord], stride: i32) -> Result<Self> {
+        check_stride(stride)?;
+        let mut keys = Vec::with_capacity(coords.len());
+        for (index, &c) in coords.iter().enumerate() {
+            check_coord(index, c)?;
+            check_on_stride(index, c, stride)?;
+            keys.push(pack(c));
+        }
+        keys.par_sort_unstable();
+        keys.dedup();
+        Ok(Self::from_sorted_keys(keys, stride))
+    }
+
+    /// The empty set at a stride.
+    pub fn empty(stride: i32) -> Result<Self> {
+        check_stride(stride)?;
+        Ok(Self::from_sorted_keys(Vec::new(), stride))
+    }
+
+    pub(crate) fn from_sorted_keys(keys: Vec<u64>, stride: i32) -> Self {
+        debug_assert!(keys.windows(2).all(|w| w[0] < w[1]));
+        Self {
+            keys,
+            stride,
+            id: fresh_id(),
+            hash: OnceLock::new(),
+        }
+    }
+
+    /// Builds a set from keys in any order (sorted and deduplicated here).
+    pub(crate) fn from_keys_unsorted(mut keys: Vec<u64>, stride: i32) -> Self {
+        keys.par_sort_unstable();
+        keys.dedup();
+        Self::from_sorted_keys(keys, stride)
+    }
+
+    /// Number of coordinates.
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    /// Whether the set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    /// The tensor stride: every spatial coordinate is a multiple of it.
+    pub fn stride(&self) -> i32 {
+        self.stride
+    }
+
+    /// The identity that kernel-map caches key on (unique per constructed set, shared by clones).
+    pub fn id(&self) -> u64 {
+        self.id
+    }
+
+    /// Coordinate `i`. Panics if `i >= len()`.
+    pub fn coord(&self, i: usize) -> Coord {
+        unpack(self.keys[i])
+    }
+
+    /// All coordinates, in set order.
+    pub fn coords(&self) -> Vec<Coord> {
+        self.keys.iter().map(|&k| unpack(k)).collect()
+    }
+
+    /// Iterates over the coordinates in set order.
+    pub fn iter(&self) -> impl ExactSizeIterator<Item = Coord> + '_ {
+        self.keys.iter().map(|&k| unpack(k))
+    }
+
+    /// The row of coordinate `c`, if present (hash lookup; the hash table is built on first use).
+    pub fn find(&self, c: Coord) -> Option<usize> {
+        check_coord(0, c).ok()?;
+        self.hash().get(pack(c)).map(|v| v as usize)
+    }
+
+    pub(crate) fn keys(&self) -> &[u64] {
+        &self.keys
+    }
+
+    /// The coordinate hash table of this set, built once on first use.
+    pub(crate) fn hash(&self) -> &CoordHash {
+        self.hash.get_or_init(|| CoordHash::build(&self.keys))
+    }
+
+    /// Number of distinct batch indices present.
+    pub fn batch_count(&self) -> usize {
+        let mut n = 0;
+        let mut last = None;
+        for &k in &self.keys {
+            let b = k >> (3 * AXIS_BITS);
+            if last != Some(b) {
+                n += 1;
+                last = Some(b);
+            }
+        }
+        n
+    }
+
+    /// The set with coordinates floored to a coarser stride `stride * factor` (each coordinate
+    /// `c` goes to `floor(c / (stride * factor)) * stride * factor`), and for every input row
+    /// the row of its cell in the coarse set.
+    pub fn downsample(&self, factor: i32) -> Result<(CoordSet, Vec<u32>)> {
+        if factor < 1 {
+            return Err(SparseError::InvalidParameter {
+                name: "factor",
+                reason: "must be at least 1",
+            });
+        }
+        let new_stride = self
+            .stride
+            .checked_mul(factor)
+            .ok_or(SparseError::InvalidStride {
+                stride: i32::MAX,
+                max: STRIDE_MAX,
+            })?;
+        check_stride(new_stride)?;
+        let floored: Vec<u64> = self
+            .keys
+            .par_iter()
+            .map(|&k| pack(floor_coord(unpack(k), new_stride)))
+            .collect();
+        let coarse = CoordSet::from_keys_unsorted(floored.clone(), new_stride);
+        let parent: Vec<u32> = floored
+            .par_iter()
+            .map(|&k| {
+                coarse
+                    .keys
+                    .binary_search(&k)
+                    .expect("floored key is in the coarse set") as u32
+            })
+            .collect();
+        Ok((coarse, parent))
+    }
+
+    /// The union of two sets at the same stride, with the row of every coordinate of `self`
+    /// and of `other` in the union (for skip additions with zero fill, see [`UnionMap`]).
+    pub fn union(&self, other: &CoordSet) -> Result<UnionMap> {
+        if self.stride != other.stride {
+            return Err(SparseError::StrideMismatch {
+                expected: self.stride,
+                actual: other.stride,
+            });
+        }
+        let (a, b) = (&self.keys, &other.keys);
+        let mut keys = Vec::with_capacity(a.len().max(b.len()));
+        let mut a_rows = Vec::with_capacity(a.len());
+        let mut b_rows = Vec::with_capacity(b.len());
+        let (mut i, mut j) = (0, 0);
+        // A sorted merge: O(|a| + |b|) and naturally ordered.
+        while i < a.len() || j < b.len() {
+            let row = keys.len() as u32;
+            if j == b.len() || (i < a.len() && a[i] < b[j]) {
+                keys.push(a[i]);
+                a_rows.push(row);
+                i += 1;
+            } else if i == a.len() || b[j] < a[i] {
+                keys.push(b[j]);
+                b_rows.push(row);
+                j += 1;
+            } else {
+                keys.push(a[i]);
+                a_rows.push(row);
+                b_rows.push(row);
+                i += 1;
+                j += 1;
+            }
+        }
+        Ok(UnionMap {
+            set: CoordSet::from_sorted_keys(keys, self.stride),
+            a_rows,
+            b_rows,
+        })
+    }
+
+    /// The subset of rows where `keep[i]` is true, with the kept rows (ascending) so that
+    /// features can follow with [`gather_rows`](crate::gather_rows).
+    pub fn prune(&self, keep: &[bool]) -> Result<(CoordSet, Vec<u32>)> {
+        crate::error::check_len("prune keep mask", self.len(), keep.len())?;
+        let rows: Vec<u32> = (0..self.len() as u32).filter(|&i| keep[i as usize]).collect();
+        let keys = rows.iter().map(|&i| self.keys[i as usize]).collect();
+        Ok((CoordSet::from_sorted_keys(keys, self.stride), rows))
+    }
+}
+
+fn check_on_stride(index: usize, c: Coord, stride: i32) -> Result<()> {
+    if stride > 1 && c[1..].iter().any(|v| v.rem_euclid(stride) != 0) {
+        Err(SparseError::NotOnStride {
+            index,
+            coord: c,
+            stride,
+        })
+    } else {
+        Ok(())
+    }
+}
+
+#[inline]
+pub(crate) fn floor_coord(c: Coord, stride: i32) -> Coord {
+    [
+        c[0],
+        c[1].div_euclid(stride) * stride,
+        c[2].div_euclid(stride) * stride,
+        c[3].div_euclid(stride) * stride,
+    ]
+}
+
+/// The union of two coordinate sets, with the union row of every row of each operand.
+///
+/// `a_rows[i]` is the row of `a`'s coordinate `i` in [`UnionMap::set`]; likewise `b_rows`.
+/// A skip addition `a + b` with zero fill is [`UnionMap::add`].
+#[derive(Debug, Clone)]
+pub struct UnionMap {
+    /// The union, sorted and unique, at the operands' stride.
+    pub set: CoordSet,
+    /// For every row of the first operand, its row in `set`.
+    pub a_rows: Vec<u32>,
+    /// For every row of the second operand, its row in `set`.
+    pub b_rows: Vec<u32>,
+}
+
+impl UnionMap {
+    /// `(len(set), C)` features: `a` and `b` (each `(N, C)` row-major) scattered onto the union
+    /// and added, zero where an operand has no voxel.
+    pub fn add(&self, a: &[f32], b: &[f32], channels: usize) -> Result<Vec<f32>> {
+        crate::error::check_len("union add: a features", self.a_rows.len() * channels, a.len())?;
+        crate::error::check_len("union add: b features", self.b_rows.len() * channels, b.len())?;
+        let mut out = vec![0.0f32; self.set.len() * channels];
+        crate::ops::scatter_add_rows(a, &self.a_rows, channels, &mut out);
+        crate::ops::scatter_add_rows(b, &self.b_rows, channels, &mut out);
+        Ok(out)
+    }
+
+    /// The backward of [`UnionMap::add`]: the gradients of `a` and `b` are the rows of the
+    /// union gradient at `a_rows` and `b_rows`.
+    pub fn add_backward(&self, grad: &[f32], channels: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+        crate::error::check_len(
+            "union add backward: gradient",
+            self.set.len() * channels,
+            grad.len(),
+        )?;
+        Ok((
+            crate::ops::gather_rows(grad, &self.a_rows, channels)?,
+            crate::ops::gather_rows(grad, &self.b_rows, channels)?,
+        ))
+    }
+}
+
+/// An axis-aligned voxel grid in metres, for [`voxelize`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoxelGrid {
+    /// Corner of voxel (0, 0, 0), metres.
+    pub origin: [f32; 3],
+    /// Edge length of a voxel, metres.
+    pub voxel_size: f32,
+    /// Number of voxels along x, y, z.
+    pub dims: [i32; 3],
+}
+
+impl VoxelGrid {
+    /// The SemanticKITTI completion grid at a voxel size: x 0..51.2 m, y -25.6..25.6 m,
+    /// z -2.0..4.4 m (256 x 256 x 32 voxels at 0.2 m, 1024 x 1024 x 128 at 0.05 m).
+    pub fn semantic_kitti(voxel_size: f32) -> Self {
+        let n = |len: f32| (len / voxel_size).round() as i32;
+        Self {
+            origin: [0.0, -25.6, -2.0],
+            voxel_size,
+            dims: [n(51.2), n(51.2), n(6.4)],
+        }
+    }
+}
+
+/// Points voxelised onto a grid: the occupied voxels and, for every point, its row.
+#[derive(Debug, Clone)]
+pub struct Voxelized {
+    /// The occupied voxels (stride 1), coordinates in voxels from the grid origin.
+    pub set: CoordSet,
+    /// For every input point, its row in `set`, or `u32::MAX` if it fell outside the grid.
+    pub point_rows: Vec<u32>,
+}
+
+/// Voxelises `(N, 3)` row-major points (metres) into batch `batch` of a grid: voxel
+/// `floor((p - origin) / voxel_size)` on each axis; points outside `0..dims` are dropped.
+pub fn voxelize(points_xyz: &[f32], grid: &VoxelGrid, batch: i32) -> Result<Voxelized> {
+    if !points_xyz.len().is_multiple_of(3) {
+        return Err(SparseError::LengthMismatch {
+            what: "voxelize points (N x 3)",
+            expected: points_xyz.len() / 3 * 3,
+            actual: points_xyz.len(),
+        });
+    }
+    if !(grid.voxel_size.is_finite() && grid.voxel_size > 0.0) {
+        return Err(SparseError::InvalidParameter {
+            name: "voxel_size",
+            reason: "must be finite and positive",
+        });
+    }
+    check_coord(0, [batch, 0, 0, 0])?;
+    for (axis, &d) in grid.dims.iter().enumerate() {
+        check_coord(0, [batch, d - 1, 0, 0]).map_err(|_| SparseError::OutOfRange {
+            index: axis,
+            coord: [batch, grid.dims[0], grid.dims[1], grid.dims[2]],
+            reason: "grid dims must be in 1..=65536",
+        })?;
+        if d < 1 {
+            return Err(SparseError::InvalidParameter {
+                name: "dims",
+                reason: "every axis needs at least one voxel",
+            });
+        }
+    }
+    let inv = 1.0 / grid.voxel_size;
+    let point_keys: Vec<u64> = points_xyz
+        .par_chunks_exact(3)
+        .map(|p| {
+            let mut c = [batch, 0, 0, 0];
+            for a in 0..3 {
+                let v = ((p[a] - grid.origin[a]) * inv).floor();
+                // NaN and points outside the grid are dropped.
+                if !(v >= 0.0 && v < grid.dims[a] as f32) {
+                    return u64::MAX;
+                }
+                c[a + 1] = v as i32;
+            }
+            pack(c)
+        })
+        .collect();
+    let mut keys: Vec<u64> = point_keys.iter().copied().filter(|&k| k != u64::MAX).collect();
+    keys.par_sort_unstable();
+    keys.dedup();
+    let set = CoordSet::from_sorted_keys(keys, 1);
+    let point_rows = point_keys
+        .par_iter()
+        .map(|&k| {
+            if k == u64::MAX {
+                u32::MAX
+            } else {
+                set.keys.binary_search(&k).expect("voxel of a kept point") as u32
+            }
+        })
+        .collect();
+    Ok(Voxelized { set, point_rows })
+}

@@ -1,0 +1,328 @@
+//! GEMM micro-kernels with indirect rows: the "gather" and "scatter" of gather-GEMM-scatter
+//! happen inside the kernels through row pointers, so no gathered copy is ever materialised.
+//!
+//! Two shapes:
+//! - [`rows_fma`]: `C[r] += A[r] · W` for up to 4 rows `r`, where each `A[r]` (length `kdim`)
+//!   and `C[r]` (length `n`) is a row anywhere in memory and `W` is `(kdim, n)` row-major.
+//!   Convolution forward and input gradient.
+//! - [`pairs_fma`]: `D += sum_p X[i_p]^T · G[o_p]` over a list of row pairs, `D` `(cin, cout)`.
+//!   Weight gradient.
+//!
+//! The AVX-512 path keeps a 4 x 64 block of `C` (16 zmm accumulators) in registers and streams
+//! the 64-wide rows of `W`: 4 loads and 4 broadcasts per 16 FMAs, so the FMA units, not the
+//! load ports, are the limit. Channel counts that are not multiples of 16 use masked loads and
+//! stores on the last vector. Other CPUs get a portable loop that the compiler vectorises.
+
+/// Which micro-kernels to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    /// AVX-512F kernels (x86-64 CPUs that report `avx512f` at run time).
+    Avx512,
+    /// Plain Rust loops, for every CPU.
+    Portable,
+}
+
+impl Isa {
+    /// The fastest kernels this CPU supports.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+        }
+        Isa::Portable
+    }
+}
+
+/// `c[r][0..n] += sum_t a[r][t] * w[t * n + j]` for each row `r` of the group.
+///
+/// # Safety
+/// `a.len() == c.len()` in `1..=4`; every `a[r]` is valid for `kdim` reads, every `c[r]` for
+/// `n` reads and writes, `w` for `kdim * n` reads; the `c` rows are pairwise disjoint and do
+/// not overlap `a` or `w`.
+#[inline]
+pub(crate) unsafe fn rows_fma(
+    isa: Isa,
+    a: &[*const f32],
+    c: &[*mut f32],
+    w: *const f32,
+    kdim: usize,
+    n: usize,
+) {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the caller upholds the contract; `Avx512` is only chosen when detected.
+        Isa::Avx512 => unsafe { avx512::rows_fma(a, c, w, kdim, n) },
+        // SAFETY: as above.
+        _ => unsafe { portable_rows_fma(a, c, w, kdim, n) },
+    }
+}
+
+/// `d[ci * cout + j] += sum_p x[i_p * cin + ci] * g[o_p * cout + j]` over `pairs = [i_p, o_p]`.
+///
+/// # Safety
+/// Every `i_p` indexes a row of `x` (`cin` wide), every `o_p` a row of `g` (`cout` wide);
+/// `d` is valid for `cin * cout` writes and does not overlap `x` or `g`.
+#[inline]
+pub(crate) unsafe fn pairs_fma(
+    isa: Isa,
+    pairs: &[[u32; 2]],
+    x: *const f32,
+    cin: usize,
+    g: *const f32,
+    cout: usize,
+    d: *mut f32,
+) {
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the caller upholds the contract; `Avx512` is only chosen when detected.
+        Isa::Avx512 => unsafe { avx512::pairs_fma(pairs, x, cin, g, cout, d) },
+        // SAFETY: as above.
+        _ => unsafe { portable_pairs_fma(pairs, x, cin, g, cout, d) },
+    }
+}
+
+unsafe fn portable_rows_fma(a: &[*const f32], c: &[*mut f32], w: *const f32, kdim: usize, n: usize) {
+    // SAFETY: the caller guarantees the extents (see `rows_fma`).
+    let w = unsafe { std::slice::from_raw_parts(w, kdim * n) };
+    for (&ar, &cr) in a.iter().zip(c) {
+        // SAFETY: as above; rows do not overlap.
+        let (ar, cr) = unsafe {
+            (
+                std::slice::from_raw_parts(ar, kdim),
+                std::slice::from_raw_parts_mut(cr, n),
+            )
+        };
+        for (t, &av) in ar.iter().enumerate() {
+            let wr = &w[t * n..][..n];
+            cr.iter_mut().zip(wr).for_each(|(cv, &wv)| *cv += av * wv);
+        }
+    }
+}
+
+unsafe fn portable_pairs_fma(
+    pairs: &[[u32; 2]],
+    x: *const f32,
+    cin: usize,
+    g: *const f32,
+    cout: usize,
+    d: *mut f32,
+) {
+    // SAFETY: the caller guarantees the extents (see `pairs_fma`).
+    let d = unsafe { std::slice::from_raw_parts_mut(d, cin * cout) };
+    for p in pairs {
+        // SAFETY: as above.
+        let (xr, gr) = unsafe {
+            (
+                std::slice::from_raw_parts(x.add(p[0] as usize * cin), cin),
+                std::slice::from_raw_parts(g.add(p[1] as usize * cout), cout),
+            )
+        };
+        for (ci, &xv) in xr.iter().enumerate() {
+            let dr = &mut d[ci * cout..][..cout];
+            dr.iter_mut().zip(gr).for_each(|(dv, &gv)| *dv += xv * gv);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    const FULL: __mmask16 = 0xFFFF;
+
+    #[inline(always)]
+    fn lane_mask(v: usize, nv: usize, last: __mmask16) -> __mmask16 {
+        if v + 1 == nv { last } else { FULL }
+    }
+
+    /// Splits `n` columns into 64-wide blocks and a tail of 1..=4 vectors (last one masked),
+    /// calling `f(n0, vectors, last_mask)` for each.
+    #[inline(always)]
+    fn column_blocks(n: usize, mut f: impl FnMut(usize, usize, __mmask16)) {
+        let mut n0 = 0;
+        while n - n0 >= 64 {
+            f(n0, 4, FULL);
+            n0 += 64;
+        }
+        let rem = n - n0;
+        if rem > 0 {
+            let nv = rem.div_ceil(16);
+            let tail = rem - 16 * (nv - 1);
+            f(n0, nv, ((1u32 << tail) - 1) as __mmask16);
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn rows_block<const R: usize, const NV: usize>(
+        a: &[*const f32; R],
+        c: &[*mut f32; R],
+        w: *const f32,
+        kdim: usize,
+        n: usize,
+        n0: usize,
+        last: __mmask16,
+    ) {
+        // SAFETY: extents are guaranteed by `super::rows_fma`'s contract; masked lanes are
+        // neither read nor written (AVX-512 masking suppresses faults).
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); NV]; R];
+            for r in 0..R {
+                for v in 0..NV {
+                    acc[r][v] = _mm512_maskz_loadu_ps(lane_mask(v, NV, last), c[r].add(n0 + 16 * v));
+                }
+            }
+            let mut wp = w.add(n0);
+            for t in 0..kdim {
+                let mut wv = [_mm512_setzero_ps(); NV];
+                for v in 0..NV {
+                    wv[v] = _mm512_maskz_loadu_ps(lane_mask(v, NV, last), wp.add(16 * v));
+                }
+                for r in 0..R {
+                    let b = _mm512_set1_ps(*a[r].add(t));
+                    for v in 0..NV {
+                        acc[r][v] = _mm512_fmadd_ps(b, wv[v], acc[r][v]);
+                    }
+                }
+                wp = wp.add(n);
+            }
+            for r in 0..R {
+                for v in 0..NV {
+                    _mm512_mask_storeu_ps(c[r].add(n0 + 16 * v), lane_mask(v, NV, last), acc[r][v]);
+                }
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn rows_r<const R: usize>(
+        a: &[*const f32; R],
+        c: &[*mut f32; R],
+        w: *const f32,
+        kdim: usize,
+        n: usize,
+    ) {
+        column_blocks(n, |n0, nv, last| {
+            // SAFETY: forwarded contract of `super::rows_fma`.
+            unsafe {
+                match nv {
+                    1 => rows_block::<R, 1>(a, c, w, kdim, n, n0, last),
+                    2 => rows_block::<R, 2>(a, c, w, kdim, n, n0, last),
+                    3 => rows_block::<R, 3>(a, c, w, kdim, n, n0, last),
+                    _ => rows_block::<R, 4>(a, c, w, kdim, n, n0, last),
+                }
+            }
+        });
+    }
+
+    /// See [`super::rows_fma`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn rows_fma(a: &[*const f32], c: &[*mut f32], w: *const f32, kdim: usize, n: usize) {
+        // SAFETY: forwarded contract; the lengths select the matching array size.
+        unsafe {
+            match a.len() {
+                4 => rows_r::<4>(&[a[0], a[1], a[2], a[3]], &[c[0], c[1], c[2], c[3]], w, kdim, n),
+                3 => rows_r::<3>(&[a[0], a[1], a[2]], &[c[0], c[1], c[2]], w, kdim, n),
+                2 => rows_r::<2>(&[a[0], a[1]], &[c[0], c[1]], w, kdim, n),
+                1 => rows_r::<1>(&[a[0]], &[c[0]], w, kdim, n),
+                _ => unreachable!("row groups have 1 to 4 rows"),
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pairs_block<const R: usize, const NV: usize>(
+        pairs: &[[u32; 2]],
+        x: *const f32,
+        cin: usize,
+        c0: usize,
+        g: *const f32,
+        cout: usize,
+        n0: usize,
+        d: *mut f32,
+        last: __mmask16,
+    ) {
+        // SAFETY: extents are guaranteed by `super::pairs_fma`'s contract.
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); NV]; R];
+            for r in 0..R {
+                for v in 0..NV {
+                    acc[r][v] =
+                        _mm512_maskz_loadu_ps(lane_mask(v, NV, last), d.add((c0 + r) * cout + n0 + 16 * v));
+                }
+            }
+            for p in pairs {
+                let xr = x.add(p[0] as usize * cin + c0);
+                let gr = g.add(p[1] as usize * cout + n0);
+                let mut gv = [_mm512_setzero_ps(); NV];
+                for v in 0..NV {
+                    gv[v] = _mm512_maskz_loadu_ps(lane_mask(v, NV, last), gr.add(16 * v));
+                }
+                for r in 0..R {
+                    let b = _mm512_set1_ps(*xr.add(r));
+                    for v in 0..NV {
+                        acc[r][v] = _mm512_fmadd_ps(b, gv[v], acc[r][v]);
+                    }
+                }
+            }
+            for r in 0..R {
+                for v in 0..NV {
+                    _mm512_mask_storeu_ps(
+                        d.add((c0 + r) * cout + n0 + 16 * v),
+                        lane_mask(v, NV, last),
+                        acc[r][v],
+                    );
+                }
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pairs_r<const R: usize>(
+        pairs: &[[u32; 2]],
+        x: *const f32,
+        cin: usize,
+        c0: usize,
+        g: *const f32,
+        cout: usize,
+        d: *mut f32,
+    ) {
+        column_blocks(cout, |n0, nv, last| {
+            // SAFETY: forwarded contract of `super::pairs_fma`.
+            unsafe {
+                match nv {
+                    1 => pairs_block::<R, 1>(pairs, x, cin, c0, g, cout, n0, d, last),
+                    2 => pairs_block::<R, 2>(pairs, x, cin, c0, g, cout, n0, d, last),
+                    3 => pairs_block::<R, 3>(pairs, x, cin, c0, g, cout, n0, d, last),
+                    _ => pairs_block::<R, 4>(pairs, x, cin, c0, g, cout, n0, d, last),
+                }
+            }
+        });
+    }
+
+    /// See [`super::pairs_fma`].
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn pairs_fma(
+        pairs: &[[u32; 2]],
+        x: *const f32,
+        cin: usize,
+        g: *const f32,
+        cout: usize,
+        d: *mut f32,
+    ) {
+        let mut c0 = 0;
+        while c0 < cin {
+            // SAFETY: forwarded contract; `c0 + R <= cin`.
+            unsafe {
+                match cin - c0 {
+                    1 => pairs_r::<1>(pairs, x, cin, c0, g, cout, d),
+                    2 => pairs_r::<2>(pairs, x, cin, c0, g, cout, d),
+                    3 => pairs_r::<3>(pairs, x, cin, c0, g, cout, d),
+                    _ => pairs_r::<4>(pairs, x, cin, c0, g, cout, d),
+                }
+            }
+            c0 += 4;
+        }
+    }
+}

@@ -1,0 +1,696 @@
+//! Kernel maps: which input row feeds which output row through which kernel offset.
+
+use std::fmt;
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+use crate::coords::{CoordSet, STRIDE_MAX, check_stride, key_delta, pack, unpack};
+use crate::error::{Result, SparseError, check_len};
+
+/// Marks "no neighbour" in a neighbour table.
+pub(crate) const NONE: u32 = u32::MAX;
+
+/// Rows of a neighbour table filled by one rayon task.
+const TABLE_CHUNK_ROWS: usize = 1024;
+
+/// The kind and kernel shape of a [`KernelMap`] (part of the cache key).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum MapKind {
+    /// Submanifold convolution, kernel 1 or 3: outputs = inputs, offsets centred.
+    Submanifold {
+        /// Kernel size per axis (1 or 3).
+        kernel: u8,
+    },
+    /// Strided convolution with stride 2, kernel 2 (offsets 0..1) or 3 (offsets -1..1):
+    /// outputs at the input coordinates floored to twice the stride.
+    Strided {
+        /// Kernel size per axis (2 or 3).
+        kernel: u8,
+    },
+    /// Generative transposed convolution kernel 2 stride 2: every input creates its 8 children.
+    GenerativeTransposed,
+    /// Transposed convolution stride 2 onto given target coordinates (kernel 2 or 3), the
+    /// adjoint of [`MapKind::Strided`] from the targets to the inputs.
+    TransposedOnto {
+        /// Kernel size per axis (2 or 3).
+        kernel: u8,
+    },
+}
+
+/// The kernel offsets of a kernel size, in units of the finer of the two strides, in kernel
+/// order: index `k = (ix * n + iy) * n + iz` for per-axis positions `ix, iy, iz` in `0..n`
+/// (z fastest). Odd kernels are centred (`-r..=r`), even kernels start at 0 (`0..n`), as in
+/// MinkowskiEngine.
+pub fn kernel_offsets(kernel: usize) -> Vec<[i32; 3]> {
+    let n = kernel as i32;
+    let lo = if kernel % 2 == 1 { -(n / 2) } else { 0 };
+    let mut v = Vec::with_capacity(kernel.pow(3));
+    for x in 0..n {
+        for y in 0..n {
+            for z in 0..n {
+                v.push([lo + x, lo + y, lo + z]);
+            }
+        }
+    }
+    v
+}
+
+/// Input-output pairs grouped by kernel offset (for the weight gradient).
+#[derive(Debug)]
+pub(crate) struct PairLists {
+    /// `starts[k]..starts[k + 1]` are the pairs of offset `k`.
+    pub(crate) starts: Vec<usize>,
+    /// `(input row, output row)`, ascending output row within an offset.
+    pub(crate) pairs: Vec<[u32; 2]>,
+}
+
+/// A kernel map: for every output row and kernel offset, the input row that contributes
+/// (if any). A convolution with weights `W` of shape `(K, C_in, C_out)` computes
+/// `out[o] = sum over pairs (i, o, k) of in[i] · W[k]`.
+///
+/// Build one with [`KernelMap::submanifold`], [`KernelMap::strided`],
+/// [`KernelMap::generative_transposed`] or [`KernelMap::transposed_onto`], or through a
+/// [`KernelMapCache`](crate::KernelMapCache). The map remembers the identities of its input
+/// and output sets and the kernels check them.
+pub struct KernelMap {
+    kind: MapKind,
+    offsets: Vec<[i32; 3]>,
+    in_len: usize,
+    out_len: usize,
+    in_id: u64,
+    out_id: u64,
+    in_stride: i32,
+    out_stride: i32,
+    /// `(out_len, K)`: input row or `NONE`.
+    out_table: Vec<u32>,
+    /// `(in_len, K)`: output row or `NONE`; `None` when the map is its own mirror
+    /// (submanifold: `in_table[i][k] = out_table[i][K - 1 - k]`).
+    in_table: Option<Vec<u32>>,
+    pairs_per_offset: Vec<usize>,
+    pair_lists: OnceLock<PairLists>,
+}
+
+impl fmt::Debug for KernelMap {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("KernelMap")
+            .field("kind", &self.kind)
+            .field("in_len", &self.in_len)
+            .field("out_len", &self.out_len)
+            .field("in_stride", &self.in_stride)
+            .field("out_stride", &self.out_stride)
+            .field("pairs", &self.num_pairs())
+            .finish()
+    }
+}
+
+/// A borrowed neighbour table: `get(row, k)` is the partner row or `NONE`.
+#[derive(Clone, Copy)]
+pub(crate) struct Table<'a> {
+    pub(crate) data: &'a [u32],
+    pub(crate) k: usize,
+    pub(crate) mirrored: bool,
+}
+
+impl Table<'_> {
+    #[inline]
+    pub(crate) fn get(&self, row: usize, k: usize) -> u32 {
+        let kk = if self.mirrored { self.k - 1 - k } else { k };
+        self.data[row * self.k + kk]
+    }
+
+    pub(crate) fn rows(&self) -> usize {
+        self.data.len().checked_div(self.k).unwrap_or(0)
+    }
+}
+
+impl KernelMap {
+    /// Submanifold convolution map (kernel 1 or 3): the outputs are the inputs, and output `o`
+    /// takes input `i` through offset `k` when `coord(i) = coord(o) + d_k * stride`.
+    pub fn submanifold(set: &CoordSet, kernel: usize) -> Result<Self> {
+        if kernel != 1 && kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "submanifold convolution",
+                kernel,
+                reason: "kernel must be 1 or 3",
+            });
+        }
+        let offsets = kernel_offsets(kernel);
+        let s = set.stride();
+        let deltas: Vec<u64> = offsets
+            .iter()
+            .map(|d| key_delta([d[0] * s, d[1] * s, d[2] * s]))
+            .collect();
+        let out_table = build_table(set, set, &deltas, kernel);
+        Ok(Self::finish(
+            MapKind::Submanifold { kernel: kernel as u8 },
+            offsets,
+            set,
+            set,
+            out_table,
+            true,
+        ))
+    }
+
+    /// Strided convolution map, stride 2, kernel 2 or 3. Returns the output set: the input
+    /// coordinates floored to the new stride `2 s`. Output `o` takes input `i` through offset
+    /// `k` when `coord(i) = coord(o) + d_k * s`.
+    pub fn strided(input: &CoordSet, kernel: usize) -> Result<(CoordSet, Self)> {
+        if kernel != 2 && kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "strided convolution",
+                kernel,
+                reason: "kernel must be 2 or 3 (stride 2)",
+            });
+        }
+        let (output, _) = input.downsample(2)?;
+        let map = Self::strided_onto(input, &output, kernel)?;
+        Ok((output, map))
+    }
+
+    /// The strided map onto an output set that is `input.downsample(2)` (the cache passes its
+    /// cached copy).
+    pub(crate) fn strided_onto(input: &CoordSet, output: &CoordSet, kernel: usize) -> Result<Self> {
+        if kernel != 2 && kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "strided convolution",
+                kernel,
+                reason: "kernel must be 2 or 3 (stride 2)",
+            });
+        }
+        let s = input.stride();
+        let offsets = kernel_offsets(kernel);
+        let deltas: Vec<u64> = offsets
+            .iter()
+            .map(|d| key_delta([d[0] * s, d[1] * s, d[2] * s]))
+            .collect();
+        let out_table = build_table(output, input, &deltas, kernel);
+        Ok(Self::finish(
+            MapKind::Strided { kernel: kernel as u8 },
+            offsets,
+            input,
+            output,
+            out_table,
+            false,
+        ))
+    }
+
+    /// Generative transposed convolution map, kernel 2 stride 2 (MinkowskiEngine's generative
+    /// transposed convolution): every input voxel `u` at stride `2 s` creates its 8 children
+    /// `u + d * s`, `d` in `{0, 1}^3`, and child `u + d_k * s` takes input `u` through offset
+    /// `k`. Returns the output set (all children, stride `s`).
+    pub fn generative_transposed(input: &CoordSet) -> Result<(CoordSet, Self)> {
+        let s2 = input.stride();
+        if s2 % 2 != 0 {
+            return Err(SparseError::InvalidStride {
+                stride: s2,
+                max: STRIDE_MAX,
+            });
+        }
+        let s = s2 / 2;
+        let offsets = kernel_offsets(2);
+        let keys: Vec<u64> = input
+            .keys()
+            .par_iter()
+            .flat_map_iter(|&k| {
+                offsets
+                    .iter()
+                    .map(move |d| k.wrapping_add(key_delta([d[0] * s, d[1] * s, d[2] * s])))
+            })
+            .collect();
+        let output = CoordSet::from_keys_unsorted(keys, s);
+        let mut map = Self::transposed_onto(input, &output, 2)?;
+        map.kind = MapKind::GenerativeTransposed;
+        Ok((output, map))
+    }
+
+    /// Transposed convolution map, stride 2 (kernel 2 or 3), from `input` at stride `2 s` onto
+    /// given `targets` at stride `s`: target `o` takes input `i` through offset `k` when
+    /// `coord(o) = coord(i) + d_k * s`. It is the adjoint of the [`KernelMap::strided`] map
+    /// from `targets` to `input`: the same pairs with inputs and outputs swapped.
+    pub fn transposed_onto(input: &CoordSet, targets: &CoordSet, kernel: usize) -> Result<Self> {
+        if kernel != 2 && kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "transposed convolution",
+                kernel,
+                reason: "kernel must be 2 or 3 (stride 2)",
+            });
+        }
+        check_stride(targets.stride())?;
+        if input.stride() != 2 * targets.stride() {
+            return Err(SparseError::StrideMismatch {
+                expected: 2 * targets.stride(),
+                actual: input.stride(),
+            });
+        }
+        let s = targets.stride();
+        let offsets = kernel_offsets(kernel);
+        let deltas: Vec<u64> = offsets
+            .iter()
+            .map(|d| key_delta([-d[0] * s, -d[1] * s, -d[2] * s]))
+            .collect();
+        let out_table = build_table(targets, input, &deltas, kernel);
+        Ok(Self::finish(
+            MapKind::TransposedOnto { kernel: kernel as u8 },
+            offsets,
+            input,
+            targets,
+            out_table,
+            false,
+        ))
+    }
+
+    fn finish(
+        kind: MapKind,
+        offsets: Vec<[i32; 3]>,
+        input: &CoordSet,
+        output: &CoordSet,
+        out_table: Vec<u32>,
+        mirrored: bool,
+    ) -> Self {
+        let k = offsets.len();
+        let pairs_per_offset = out_table
+            .par_chunks(k * TABLE_CHUNK_ROWS)
+            .fold(
+                || vec![0usize; k],
+                |mut acc, chunk| {
+                    for row in chunk.chunks_exact(k) {
+                        for (a, &v) in acc.iter_mut().zip(row) {
+                            *a += (v != NONE) as usize;
+                        }
+                    }
+                    acc
+                },
+            )
+            .reduce(
+                || vec![0usize; k],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
+        let in_table = (!mirrored).then(|| {
+            let mut t = vec![NONE; input.len() * k];
+            for (o, row) in out_table.chunks_exact(k).enumerate() {
+                for (kk, &i) in row.iter().enumerate() {
+                    if i != NONE {
+                        t[i as usize * k + kk] = o as u32;
+                    }
+                }
+            }
+            t
+        });
+        Self {
+            kind,
+            offsets,
+            in_len: input.len(),
+            out_len: output.len(),
+            in_id: input.id(),
+            out_id: output.id(),
+            in_stride: input.stride(),
+            out_stride: output.stride(),
+            out_table,
+            in_table,
+            pairs_per_offset,
+            pair_lists: OnceLock::new(),
+        }
+    }
+
+    pub(crate) fn set_kind(&mut self, kind: MapKind) {
+        self.kind = kind;
+    }
+
+    /// The map type and kernel shape.
+    pub fn kind(&self) -> MapKind {
+        self.kind
+    }
+
+    /// Number of kernel offsets `K` (the first dimension of the weights).
+    pub fn kernel_volume(&self) -> usize {
+        self.offsets.len()
+    }
+
+    /// The kernel offsets in kernel order (see [`kernel_offsets`]), in units of the finer stride.
+    pub fn offsets(&self) -> &[[i32; 3]] {
+        &self.offsets
+    }
+
+    /// Number of input rows.
+    pub fn in_len(&self) -> usize {
+        self.in_len
+    }
+
+    /// Number of output rows.
+    pub fn out_len(&self) -> usize {
+        self.out_len
+    }
+
+    /// Identity of the input set.
+    pub fn in_id(&self) -> u64 {
+        self.in_id
+    }
+
+    /// Identity of the output set.
+    pub fn out_id(&self) -> u64 {
+        self.out_id
+    }
+
+    /// Tensor stride of the input set.
+    pub fn in_stride(&self) -> i32 {
+        self.in_stride
+    }
+
+    /// Tensor stride of the output set.
+    pub fn out_stride(&self) -> i32 {
+        self.out_stride
+    }
+
+    /// Number of (input, output) pairs for each kernel offset.
+    pub fn pairs_per_offset(&self) -> &[usize] {
+        &self.pairs_per_offset
+    }
+
+    /// Total number of pairs (a convolution costs `2 * pairs * C_in * C_out` FLOPs).
+    pub fn num_pairs(&self) -> usize {
+        self.pairs_per_offset.iter().sum()
+    }
+
+    /// The input row feeding output `o` through offset `k`, if any.
+    pub fn input_of(&self, o: usize, k: usize) -> Option<usize> {
+        let v = self.out_table[o * self.kernel_volume() + k];
+        (v != NONE).then_some(v as usize)
+    }
+
+    /// The output row that input `i` feeds through offset `k`, if any.
+    pub fn output_of(&self, i: usize, k: usize) -> Option<usize> {
+        let v = self.in_table().get(i, k);
+        (v != NONE).then_some(v as usize)
+    }
+
+    /// All pairs `(input row, output row, offset)`, ordered by offset, then output row.
+    pub fn pairs(&self) -> Vec<(usize, usize, usize)> {
+        let pl = self.pair_lists();
+        let mut v = Vec::with_capacity(pl.pairs.len());
+        for k in 0..self.kernel_volume() {
+            for p in &pl.pairs[pl.starts[k]..pl.starts[k + 1]] {
+                v.push((p[0] as usize, p[1] as usize, k));
+            }
+        }
+        v
+    }
+
+    /// Checks that this map was built for these input and output sets.
+    pub fn check_sets(&self, input: &CoordSet, output: &CoordSet) -> Result<()> {
+        if input.id() != self.in_id || output.id() != self.out_id {
+            return Err(SparseError::MapMismatch(
+                "the coordinate sets are not the ones this map was built for",
+            ));
+        }
+        Ok(())
+    }
+
+    pub(crate) fn out_table(&self) -> Table<'_> {
+        Table {
+            data: &self.out_table,
+            k: self.kernel_volume(),
+            mirrored: false,
+        }
+    }
+
+    pub(crate) fn in_table(&self) -> Table<'_> {
+        match &self.in_table {
+            Some(t) => Table {
+                data: t,
+                k: self.kernel_volume(),
+                mirrored: false,
+            },
+            None => Table {
+                data: &self.out_table,
+                k: self.kernel_volume(),
+                mirrored: true,
+            },
+        }
+    }
+
+    pub(crate) fn pair_lists(&self) -> &PairLists {
+        self.pair_lists.get_or_init(|| {
+            let k = self.kernel_volume();
+            let per: Vec<Vec<[u32; 2]>> = (0..k)
+                .into_par_iter()
+                .map(|kk| {
+                    let mut v = Vec::with_capacity(self.pairs_per_offset[kk]);
+                    for (o, row) in self.out_table.chunks_exact(k).enumerate() {
+                        if row[kk] != NONE {
+                            v.push([row[kk], o as u32]);
+                        }
+                    }
+                    v
+                })
+                .collect();
+            let mut starts = Vec::with_capacity(k + 1);
+            starts.push(0);
+            let mut pairs = Vec::with_capacity(self.num_pairs());
+            for v in per {
+                pairs.extend_from_slice(&v);
+                starts.push(pairs.len());
+            }
+            PairLists { starts, pairs }
+        })
+    }
+
+    pub(crate) fn check_features(
+        &self,
+        input: &[f32],
+        weights: &[f32],
+        cin: usize,
+        cout: usize,
+    ) -> Result<()> {
+        check_len(
+            "convolution input features (N_in x C_in)",
+            self.in_len * cin,
+            input.len(),
+        )?;
+        check_len(
+            "convolution weights (K x C_in x C_out)",
+            self.kernel_volume() * cin * cout,
+            weights.len(),
+        )
+    }
+}
+
+/// Fills a `(query.len(), K)` neighbour table: `table[q][k]` = row of `query[q] + delta_k` in
+/// `target`, or `NONE`.
+///
+/// The offsets come in `n * n` columns of `n` offsets that differ only in z, by one step that
+/// is at most the target stride. Within a column, once one neighbour is found at target row
+/// `j`, the next query can only be at row `j + 1` (the target is sorted by (b, x, y, z) and no
+/// lattice point lies between two consecutive queries), so the rest of the column costs one
+/// comparison each instead of a hash probe.
+fn build_table(query: &CoordSet, target: &CoordSet, deltas: &[u64], n: usize) -> Vec<u32> {
+    let k = deltas.len();
+    let hash = target.hash();
+    let tkeys = target.keys();
+    // Within each column, visit the offsets by ascending delta (ascending query key).
+    let columns: Vec<Vec<usize>> = (0..n * n)
+        .map(|c| {
+            let mut ks: Vec<usize> = (c * n..(c + 1) * n).collect();
+            ks.sort_by_key(|&kk| deltas[kk] as i64);
+            ks
+        })
+        .collect();
+    let mut table = vec![NONE; query.len() * k];
+    table
+        .par_chunks_mut(k * TABLE_CHUNK_ROWS)
+        .zip(query.keys().par_chunks(TABLE_CHUNK_ROWS))
+        .for_each(|(rows, qkeys)| {
+            for (row, &qk) in rows.chunks_exact_mut(k).zip(qkeys) {
+                for col in &columns {
+                    let mut next: Option<usize> = None;
+                    for &kk in col {
+                        let q = qk.wrapping_add(deltas[kk]);
+                        let found = match next {
+                            Some(p) => (p < tkeys.len() && tkeys[p] == q).then_some(p as u32),
+                            None => hash.get(q),
+                        };
+                        if let Some(f) = found {
+                            row[kk] = f;
+                            next = Some(f as usize + 1);
+                        }
+                    }
+                }
+            }
+        });
+    table
+}
+
+/// A sparse average pooling map (kernel = stride = `factor`): every output cell is the mean of
+/// the input voxels present in it (not of all `factor^3` positions).
+#[derive(Debug, Clone)]
+pub struct PoolMap {
+    in_len: usize,
+    in_id: u64,
+    out_id: u64,
+    /// For every input row, its output row.
+    parent: Vec<u32>,
+    /// `child_starts[o]..child_starts[o + 1]` index `children`.
+    child_starts: Vec<u32>,
+    /// Input rows grouped by output row, ascending within a group.
+    children: Vec<u32>,
+}
+
+impl PoolMap {
+    /// Average pooling with kernel = stride = `factor` (in units of the input stride). Returns
+    /// the output set (input coordinates floored to stride `factor * s`) and the map.
+    pub fn new(input: &CoordSet, factor: i32) -> Result<(CoordSet, Self)> {
+        let (output, parent) = input.downsample(factor)?;
+        let map = Self::with_parents(input, &output, parent);
+        Ok((output, map))
+    }
+
+    /// The pooling map onto an output set that is `input.downsample(factor)` (the cache passes
+    /// its cached copy).
+    pub(crate) fn onto(input: &CoordSet, output: &CoordSet, factor: i32) -> Result<Self> {
+        let s = input.stride() * factor;
+        if output.stride() != s {
+            return Err(SparseError::StrideMismatch {
+                expected: s,
+                actual: output.stride(),
+            });
+        }
+        let okeys = output.keys();
+        let parent = input
+            .keys()
+            .par_iter()
+            .map(|&k| {
+                let p = pack(crate::coords::floor_coord(unpack(k), s));
+                okeys.binary_search(&p).map(|r| r as u32).map_err(|_| {
+                    SparseError::MapMismatch("pooling output set is not the input's downsampled set")
+                })
+            })
+            .collect::<Result<Vec<u32>>>()?;
+        Ok(Self::with_parents(input, output, parent))
+    }
+
+    fn with_parents(input: &CoordSet, output: &CoordSet, parent: Vec<u32>) -> Self {
+        let mut child_starts = vec![0u32; output.len() + 1];
+        for &p in &parent {
+            child_starts[p as usize + 1] += 1;
+        }
+        for o in 0..output.len() {
+            child_starts[o + 1] += child_starts[o];
+        }
+        let mut fill = child_starts.clone();
+        let mut children = vec![0u32; parent.len()];
+        for (i, &p) in parent.iter().enumerate() {
+            children[fill[p as usize] as usize] = i as u32;
+            fill[p as usize] += 1;
+        }
+        Self {
+            in_len: input.len(),
+            in_id: input.id(),
+            out_id: output.id(),
+            parent,
+            child_starts,
+            children,
+        }
+    }
+
+    /// Number of input rows.
+    pub fn in_len(&self) -> usize {
+        self.in_len
+    }
+
+    /// Number of output rows.
+    pub fn out_len(&self) -> usize {
+        self.child_starts.len() - 1
+    }
+
+    /// Identity of the input set.
+    pub fn in_id(&self) -> u64 {
+        self.in_id
+    }
+
+    /// Identity of the output set.
+    pub fn out_id(&self) -> u64 {
+        self.out_id
+    }
+
+    /// For every input row, its output row.
+    pub fn parents(&self) -> &[u32] {
+        &self.parent
+    }
+
+    /// The input rows pooled into output `o`, ascending.
+    pub fn children(&self, o: usize) -> &[u32] {
+        &self.children[self.child_starts[o] as usize..self.child_starts[o + 1] as usize]
+    }
+
+    /// `(out_len, C)` means of the `(in_len, C)` input features over each cell's voxels.
+    pub fn forward(&self, input: &[f32], channels: usize) -> Result<Vec<f32>> {
+        check_len(
+            "pooling input features (N_in x C)",
+            self.in_len * channels,
+            input.len(),
+        )?;
+        let mut out = vec![0.0f32; self.out_len() * channels];
+        if channels == 0 {
+            return Ok(out);
+        }
+        out.par_chunks_mut(channels).enumerate().for_each(|(o, row)| {
+            let ch = self.children(o);
+            for &i in ch {
+                let src = &input[i as usize * channels..][..channels];
+                row.iter_mut().zip(src).for_each(|(a, b)| *a += b);
+            }
+            let inv = 1.0 / ch.len() as f32;
+            row.iter_mut().for_each(|a| *a *= inv);
+        });
+        Ok(out)
+    }
+
+    /// `(in_len, C)` input gradient of [`PoolMap::forward`]: `grad_in[i] = grad_out[parent(i)] /
+    /// count(parent(i))`.
+    pub fn backward(&self, grad_out: &[f32], channels: usize) -> Result<Vec<f32>> {
+        check_len(
+            "pooling output gradient (N_out x C)",
+            self.out_len() * channels,
+            grad_out.len(),
+        )?;
+        let mut g = vec![0.0f32; self.in_len * channels];
+        if channels == 0 {
+            return Ok(g);
+        }
+        g.par_chunks_mut(channels)
+            .zip(self.parent.par_iter())
+            .for_each(|(row, &p)| {
+                let p = p as usize;
+                let n = self.child_starts[p + 1] - self.child_starts[p];
+                let inv = 1.0 / n as f32;
+                let src = &grad_out[p * channels..][..channels];
+                row.iter_mut().zip(src).for_each(|(a, b)| *a = b * inv);
+            });
+        Ok(g)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn key_deltas_move_coordinates() {
+        let c = [1, -5, 7, 100];
+        let k = pack(c);
+        assert_eq!(unpack(k.wrapping_add(key_delta([-3, 2, -200]))), [1, -8, 9, -100]);
+    }
+
+    #[test]
+    fn kernel_offsets_order() {
+        let o = kernel_offsets(3);
+        assert_eq!(o[0], [-1, -1, -1]);
+        assert_eq!(o[1], [-1, -1, 0]);
+        assert_eq!(o[13], [0, 0, 0]);
+        assert_eq!(kernel_offsets(2)[1], [0, 0, 1]);
+        assert_eq!(kernel_offsets(1), vec![[0, 0, 0]]);
+    }
+}

@@ -1,0 +1,163 @@
+//! Row gathers and scatters, and conversions between sparse and dense layouts.
+
+use rayon::prelude::*;
+
+use crate::coords::{Coord, CoordSet, check_coord, pack};
+use crate::error::{Result, SparseError, check_len};
+
+/// `(rows.len(), C)` features: row `r` is row `rows[r]` of the `(N, C)` `features` (pruning:
+/// keep the features of the rows that [`CoordSet::prune`] kept).
+pub fn gather_rows(features: &[f32], rows: &[u32], channels: usize) -> Result<Vec<f32>> {
+    if channels == 0 {
+        return Ok(Vec::new());
+    }
+    check_len(
+        "gather_rows features (N x C)",
+        features.len() / channels * channels,
+        features.len(),
+    )?;
+    let n = features.len() / channels;
+    if let Some(pos) = rows.iter().position(|&r| r as usize >= n) {
+        return Err(SparseError::LengthMismatch {
+            what: "gather_rows: row index beyond the feature rows",
+            expected: n,
+            actual: rows[pos] as usize + 1,
+        });
+    }
+    let mut out = vec![0.0f32; rows.len() * channels];
+    out.par_chunks_mut(channels)
+        .zip(rows.par_iter())
+        .for_each(|(dst, &r)| dst.copy_from_slice(&features[r as usize * channels..][..channels]));
+    Ok(out)
+}
+
+/// `out[rows[r]] += features[r]` for every row `r` (the backward of [`gather_rows`] when
+/// `rows` has no repeats). `out` is `(M, C)`.
+pub fn scatter_add_rows(features: &[f32], rows: &[u32], channels: usize, out: &mut [f32]) {
+    for (r, &dst) in rows.iter().enumerate() {
+        let d = &mut out[dst as usize * channels..][..channels];
+        let s = &features[r * channels..][..channels];
+        d.iter_mut().zip(s).for_each(|(a, b)| *a += b);
+    }
+}
+
+/// A dense box of voxels in one batch: `dims` cells of the set's stride starting at `origin`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DenseGrid {
+    /// Number of batches `B`: batch indices `0..B`.
+    pub batches: usize,
+    /// Coordinate (in voxels) of cell (0, 0, 0).
+    pub origin: [i32; 3],
+    /// Number of cells along x, y, z (each cell is `stride` voxels wide).
+    pub dims: [usize; 3],
+}
+
+impl DenseGrid {
+    /// Number of cells per batch and channel.
+    pub fn cells(&self) -> usize {
+        self.dims[0] * self.dims[1] * self.dims[2]
+    }
+
+    fn cell_of(&self, c: Coord, stride: i32) -> Option<usize> {
+        if c[0] < 0 || c[0] as usize >= self.batches {
+            return None;
+        }
+        let mut idx = 0usize;
+        for a in 0..3 {
+            let v = c[a + 1] - self.origin[a];
+            if v < 0 || v % stride != 0 || (v / stride) as usize >= self.dims[a] {
+                return None;
+            }
+            idx = idx * self.dims[a] + (v / stride) as usize;
+        }
+        Some(idx)
+    }
+}
+
+/// Scatters `(N, C)` features into a dense `(B, C, X, Y, Z)` row-major array (z fastest; cells
+/// of the set's stride), zero where the set has no voxel. Every coordinate must lie in `grid`.
+pub fn densify(set: &CoordSet, features: &[f32], channels: usize, grid: &DenseGrid) -> Result<Vec<f32>> {
+    check_len("densify features (N x C)", set.len() * channels, features.len())?;
+    let cells = grid.cells();
+    let cell_rows = dense_cells(set, grid)?;
+    let mut dense = vec![0.0f32; grid.batches * channels * cells];
+    for (i, &(b, cell)) in cell_rows.iter().enumerate() {
+        for c in 0..channels {
+            dense[(b * channels + c) * cells + cell] = features[i * channels + c];
+        }
+    }
+    Ok(dense)
+}
+
+/// The features of `set` read from a dense `(B, C, X, Y, Z)` array (the backward of
+/// [`densify`], and its inverse on the set's voxels).
+pub fn gather_dense(set: &CoordSet, dense: &[f32], channels: usize, grid: &DenseGrid) -> Result<Vec<f32>> {
+    let cells = grid.cells();
+    check_len(
+        "dense array (B x C x X x Y x Z)",
+        grid.batches * channels * cells,
+        dense.len(),
+    )?;
+    let cell_rows = dense_cells(set, grid)?;
+    let mut out = vec![0.0f32; set.len() * channels];
+    for (i, &(b, cell)) in cell_rows.iter().enumerate() {
+        for c in 0..channels {
+            out[i * channels + c] = dense[(b * channels + c) * cells + cell];
+        }
+    }
+    Ok(out)
+}
+
+/// A sparse tensor from a dense `(B, C, X, Y, Z)` array: every cell where some channel is
+/// non-zero becomes a voxel (coordinate `origin + cell * stride`), with its `C` features.
+pub fn sparsify(
+    dense: &[f32],
+    channels: usize,
+    grid: &DenseGrid,
+    stride: i32,
+) -> Result<(CoordSet, Vec<f32>)> {
+    let cells = grid.cells();
+    check_len(
+        "dense array (B x C x X x Y x Z)",
+        grid.batches * channels * cells,
+        dense.len(),
+    )?;
+    let mut keys = Vec::new();
+    let mut feats = Vec::new();
+    // Cells are visited in (b, x, y, z) order, which is the set order, so no sort is needed.
+    for b in 0..grid.batches {
+        for cell in 0..cells {
+            if (0..channels).any(|c| dense[(b * channels + c) * cells + cell] != 0.0) {
+                let z = cell % grid.dims[2];
+                let y = (cell / grid.dims[2]) % grid.dims[1];
+                let x = cell / (grid.dims[2] * grid.dims[1]);
+                let c = [
+                    b as i32,
+                    grid.origin[0] + x as i32 * stride,
+                    grid.origin[1] + y as i32 * stride,
+                    grid.origin[2] + z as i32 * stride,
+                ];
+                check_coord(keys.len(), c)?;
+                keys.push(pack(c));
+                feats.extend((0..channels).map(|ch| dense[(b * channels + ch) * cells + cell]));
+            }
+        }
+    }
+    crate::coords::check_stride(stride)?;
+    Ok((CoordSet::from_sorted_keys(keys, stride), feats))
+}
+
+fn dense_cells(set: &CoordSet, grid: &DenseGrid) -> Result<Vec<(usize, usize)>> {
+    set.iter()
+        .enumerate()
+        .map(|(i, c)| {
+            grid.cell_of(c, set.stride())
+                .map(|cell| (c[0] as usize, cell))
+                .ok_or(SparseError::OutOfRange {
+                    index: i,
+                    coord: c,
+                    reason: "outside the dense grid (or off its cell lattice)",
+                })
+        })
+        .collect()
+}
