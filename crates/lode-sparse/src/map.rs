@@ -375,13 +375,15 @@ impl KernelMap {
         self.pairs_per_offset.iter().sum()
     }
 
-    /// The input row feeding output `o` through offset `k`, if any.
+    /// The input row feeding output `o` through offset `k`, if any. Panics if `o` or `k` is
+    /// out of range.
     pub fn input_of(&self, o: usize, k: usize) -> Option<usize> {
         let v = self.out_table[o * self.kernel_volume() + k];
         (v != NONE).then_some(v as usize)
     }
 
-    /// The output row that input `i` feeds through offset `k`, if any.
+    /// The output row that input `i` feeds through offset `k`, if any. Panics if `i` or `k` is
+    /// out of range.
     pub fn output_of(&self, i: usize, k: usize) -> Option<usize> {
         let v = self.in_table().get(i, k);
         (v != NONE).then_some(v as usize)
