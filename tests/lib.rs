@@ -1,1 +1,73 @@
-//! End-to-end test helpers.
+//! Helpers for the end-to-end tests: the `lode` binary and the real-data directory.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// The workspace root.
+pub fn workspace_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Path of the `lode` binary, built once per test process with the same profile as the
+/// tests (`cargo test` of this package alone does not build other packages' binaries).
+pub fn lode_bin() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        // target/<profile>/deps/<test-binary> -> target/<profile>/lode
+        let exe = std::env::current_exe().expect("test executable path");
+        let profile_dir = exe.parent().and_then(|d| d.parent()).expect("target/<profile>");
+        let bin = profile_dir.join(format!("lode{}", std::env::consts::EXE_SUFFIX));
+        let profile = profile_dir
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("debug");
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.current_dir(workspace_root())
+            .args(["build", "--quiet", "-p", "lode-cli", "--bin", "lode"]);
+        if profile != "debug" {
+            cmd.args([
+                "--profile",
+                if profile == "release" { "release" } else { profile },
+            ]);
+        }
+        let status = cmd.status().expect("run cargo build for the lode binary");
+        assert!(status.success(), "building the lode binary failed");
+        assert!(bin.exists(), "{} missing after the build", bin.display());
+        bin
+    })
+    .clone()
+}
+
+/// Runs `lode ARGS` and returns its output.
+pub fn lode(args: &[&str]) -> Output {
+    Command::new(lode_bin()).args(args).output().expect("run lode")
+}
+
+/// Runs `lode ARGS`, asserts success, and returns stdout.
+pub fn lode_ok(args: &[&str]) -> String {
+    let out = lode(args);
+    assert!(
+        out.status.success(),
+        "lode {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 stdout")
+}
+
+/// `../shared/data/semantickitti-mini`, or `None` with a message when absent, unless
+/// `LODE_REQUIRE_SHARED_DATA=1` (CI), where absence fails the test.
+pub fn kitti_mini() -> Option<PathBuf> {
+    let dir = workspace_root().join("../shared/data/semantickitti-mini");
+    if dir.join("sequences/00").is_dir() {
+        return Some(dir);
+    }
+    if std::env::var("LODE_REQUIRE_SHARED_DATA").as_deref() == Ok("1") {
+        panic!("LODE_REQUIRE_SHARED_DATA=1 but {} is missing", dir.display());
+    }
+    eprintln!(
+        "skipping: {} not found (set LODE_REQUIRE_SHARED_DATA=1 to fail instead)",
+        dir.display()
+    );
+    None
+}

@@ -1,0 +1,277 @@
+//! The generator's configuration: every parameter of a scene family, the sensor and the
+//! ground truth, with defaults that give SemanticKITTI-like urban streets. Read from TOML
+//! (`lode synth --config FILE`); missing keys take their defaults.
+
+use serde::{Deserialize, Serialize};
+
+/// A closed interval `[min, max]` from which the generator draws uniformly.
+pub type Range = [f32; 2];
+
+/// Everything `lode synth` needs. `configs/synth.toml` lists every key with its default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SynthConfig {
+    /// Master seed: the same seed and configuration give the same bytes.
+    pub seed: u64,
+    /// Number of sequences, named `00`, `01`, ...; the last one is the validation split.
+    pub sequences: usize,
+    /// Scans per sequence (one every 0.1 s); voxel ground truth for every `truth.every`-th.
+    pub frames: usize,
+    /// The procedural street scene.
+    pub world: WorldConfig,
+    /// The ego vehicle's motion.
+    pub ego: EgoConfig,
+    /// The simulated Velodyne HDL-64E.
+    pub sensor: SensorConfig,
+    /// Completion ground truth (the SemanticKITTI voxelizer's procedure).
+    pub truth: TruthConfig,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            sequences: 3,
+            frames: 100,
+            world: WorldConfig::default(),
+            ego: EgoConfig::default(),
+            sensor: SensorConfig::default(),
+            truth: TruthConfig::default(),
+        }
+    }
+}
+
+impl SynthConfig {
+    /// Parses a TOML configuration (missing keys take their defaults).
+    pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    /// The configuration as TOML, every key written out.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("SynthConfig serialises to TOML")
+    }
+}
+
+/// Road layout and what stands along it. Lengths in metres, probabilities in 0..1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorldConfig {
+    /// Width of one lane.
+    pub lane_width: f32,
+    /// Lanes per direction (drawn per sequence, inclusive).
+    pub lanes_per_direction: [u32; 2],
+    /// Length of one road segment (straight or curve).
+    pub segment_length: Range,
+    /// Probability that a segment is a curve rather than a straight.
+    pub curve_probability: f32,
+    /// Curve radius.
+    pub curve_radius: Range,
+    /// Steepest longitudinal grade (rise over run) of the gentle slopes.
+    pub max_grade: f32,
+    /// Distance between intersections along the route.
+    pub intersection_spacing: Range,
+    /// Width of a crossing road.
+    pub cross_road_width: Range,
+    /// Probability that a stretch of a side has a parking strip.
+    pub parking_probability: f32,
+    /// Width of a parking strip.
+    pub parking_width: f32,
+    /// Height of the curb between road and sidewalk (SemanticKITTI streets: 10-20 cm).
+    pub curb_height: Range,
+    /// Sidewalk width.
+    pub sidewalk_width: Range,
+    /// Lateral extent of the modelled ground from the road centre (beyond: no returns).
+    pub ground_extent: f32,
+    /// Standard deviation of the terrain's height undulation beyond the sidewalk.
+    pub terrain_roughness: f32,
+    /// Probability that a stretch of a side is built up (else a park or an open field).
+    pub building_probability: f32,
+    /// Building length along the road.
+    pub building_length: Range,
+    /// Building depth.
+    pub building_depth: Range,
+    /// Building height.
+    pub building_height: Range,
+    /// Gap between neighbouring buildings.
+    pub building_gap: Range,
+    /// Setback of a building behind the sidewalk.
+    pub building_setback: Range,
+    /// Probability that a gap between buildings is closed by a fence or wall.
+    pub fence_probability: f32,
+    /// Probability that a built-up stretch has a hedge along the sidewalk.
+    pub hedge_probability: f32,
+    /// Spacing of street trees (where a stretch has them).
+    pub tree_spacing: Range,
+    /// Probability that a stretch has street trees.
+    pub tree_probability: f32,
+    /// Spacing of lamp poles.
+    pub pole_spacing: Range,
+    /// Probability that a pole carries a traffic sign.
+    pub sign_probability: f32,
+    /// Fraction of parking strip length taken by parked vehicles.
+    pub parked_fill: f32,
+    /// Moving vehicles per 100 m of route.
+    pub moving_vehicles_per_100m: f32,
+    /// Pedestrians per 100 m of sidewalk (both sides together).
+    pub pedestrians_per_100m: f32,
+    /// Fraction of pedestrians that walk (moving-person); the rest stand.
+    pub walking_fraction: f32,
+    /// Cyclists per 100 m of route.
+    pub cyclists_per_100m: f32,
+    /// Parked bicycles and motorcycles per 100 m of sidewalk.
+    pub two_wheelers_per_100m: f32,
+    /// Small street furniture (bins, boxes: other-object) per 100 m of sidewalk.
+    pub objects_per_100m: f32,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self {
+            lane_width: 3.3,
+            lanes_per_direction: [1, 2],
+            segment_length: [40.0, 120.0],
+            curve_probability: 0.4,
+            curve_radius: [120.0, 400.0],
+            max_grade: 0.03,
+            intersection_spacing: [70.0, 180.0],
+            cross_road_width: [7.0, 11.0],
+            parking_probability: 0.6,
+            parking_width: 2.3,
+            curb_height: [0.10, 0.20],
+            sidewalk_width: [2.0, 4.5],
+            ground_extent: 60.0,
+            terrain_roughness: 0.12,
+            building_probability: 0.75,
+            building_length: [8.0, 30.0],
+            building_depth: [8.0, 18.0],
+            building_height: [4.0, 18.0],
+            building_gap: [0.0, 10.0],
+            building_setback: [0.0, 6.0],
+            fence_probability: 0.6,
+            hedge_probability: 0.35,
+            tree_spacing: [7.0, 14.0],
+            tree_probability: 0.55,
+            pole_spacing: [18.0, 40.0],
+            sign_probability: 0.35,
+            parked_fill: 0.65,
+            moving_vehicles_per_100m: 2.0,
+            pedestrians_per_100m: 3.0,
+            walking_fraction: 0.4,
+            cyclists_per_100m: 0.5,
+            two_wheelers_per_100m: 1.5,
+            objects_per_100m: 2.0,
+        }
+    }
+}
+
+/// The ego vehicle: drives the right-hand lane at a smoothly varying speed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EgoConfig {
+    /// Mean speed of a sequence, m/s (drawn per sequence).
+    pub mean_speed: Range,
+    /// Amplitude of the speed's slow oscillation, m/s.
+    pub speed_variation: f32,
+}
+
+impl Default for EgoConfig {
+    fn default() -> Self {
+        Self {
+            mean_speed: [4.0, 10.0],
+            speed_variation: 2.0,
+        }
+    }
+}
+
+/// The Velodyne HDL-64E as mounted on the KITTI car.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorConfig {
+    /// Beam elevations in degrees, top to bottom. Default: the HDL-64E's two blocks of 32
+    /// lasers, +2.0 to -8.33 degrees in 1/3-degree steps and -8.83 to -24.9 degrees in about
+    /// 1/2-degree steps (26.9 degrees vertical field of view).
+    pub elevations_deg: Vec<f32>,
+    /// Firings per revolution (10 Hz; about 0.17 degrees azimuth resolution).
+    pub azimuth_steps: usize,
+    /// Height of the sensor above the road, metres (KITTI: 1.73).
+    pub mount_height: f32,
+    /// Shortest range returned, metres.
+    pub min_range: f32,
+    /// Longest range returned, metres.
+    pub max_range: f32,
+    /// Standard deviation of the range noise, metres.
+    pub range_noise: f32,
+    /// Probability that a return is lost regardless of range.
+    pub dropout: f32,
+    /// Extra dropout at `max_range` for a black (remission 0) surface; scales with
+    /// `(range / max_range)^2 * (1 - remission)`.
+    pub range_dropout: f32,
+    /// Standard deviation of the remission noise.
+    pub remission_noise: f32,
+}
+
+/// The HDL-64E's nominal beam elevations, degrees, top to bottom.
+pub fn hdl64e_elevations() -> Vec<f32> {
+    let upper = (0..32).map(|i| 2.0 - i as f32 * (10.33 / 31.0));
+    let lower = (0..32).map(|i| -8.83 - i as f32 * ((24.9 - 8.83) / 31.0));
+    upper.chain(lower).collect()
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self {
+            elevations_deg: hdl64e_elevations(),
+            azimuth_steps: 2083,
+            mount_height: 1.73,
+            min_range: 0.9,
+            max_range: 120.0,
+            range_noise: 0.02,
+            dropout: 0.01,
+            range_dropout: 0.5,
+            remission_noise: 0.03,
+        }
+    }
+}
+
+/// How `.invalid` is decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum InvalidMode {
+    /// As SemanticKITTI's voxelizer: a voxel is invalid when it is empty and every line of
+    /// sight from the sensor positions of the window to it is blocked by an occupied voxel.
+    #[default]
+    LineOfSight,
+    /// Only the measured beams count: a voxel is invalid when no beam of the window's scans
+    /// ended in it or passed through it. Leaves everything above the top beam invalid.
+    SensorRays,
+}
+
+/// Completion ground truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TruthConfig {
+    /// Voxel ground truth for every `every`-th scan (SemanticKITTI: 5).
+    pub every: usize,
+    /// Scans before the frame whose points are accumulated.
+    pub window_past: usize,
+    /// Scans after the frame whose points are accumulated.
+    pub window_future: usize,
+    /// Every `visibility_stride`-th scan position of the window is a viewpoint for `.invalid`
+    /// (line-of-sight mode); the frame's own position always is.
+    pub visibility_stride: usize,
+    /// How `.invalid` is decided.
+    pub invalid: InvalidMode,
+}
+
+impl Default for TruthConfig {
+    fn default() -> Self {
+        Self {
+            every: 5,
+            window_past: 5,
+            window_future: 45,
+            visibility_stride: 5,
+            invalid: InvalidMode::LineOfSight,
+        }
+    }
+}

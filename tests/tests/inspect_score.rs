@@ -1,0 +1,201 @@
+//! `lode inspect` on the real files, and `lode score` on crafted predictions.
+
+use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
+use lode_e2e::{kitti_mini, lode, lode_ok};
+use serde_json::Value;
+
+#[test]
+fn inspect_real_files_as_json() {
+    let Some(dir) = kitti_mini() else { return };
+    let seq = dir.join("sequences/00");
+    let exp: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("expected_stats.json")).unwrap()).unwrap();
+
+    let v: Value = serde_json::from_str(&lode_ok(&[
+        "inspect",
+        "--json",
+        seq.join("velodyne/000000.bin").to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert_eq!(v["type"], "scan");
+    assert_eq!(v["points"], exp["velodyne"]["000000.bin"]["points"]);
+
+    for (ext, key) in [
+        ("bin", "bin_set"),
+        ("invalid", "invalid_set"),
+        ("occluded", "occluded_set"),
+    ] {
+        let p = seq.join(format!("voxels/000045.{ext}"));
+        let v: Value = serde_json::from_str(&lode_ok(&["inspect", "--json", p.to_str().unwrap()])).unwrap();
+        assert_eq!(v["type"], "voxel_bits");
+        assert_eq!(v["occupied"], exp["voxels"]["000045"][key], "{ext}");
+    }
+
+    let v: Value = serde_json::from_str(&lode_ok(&[
+        "inspect",
+        "--json",
+        seq.join("labels/000003.label").to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert_eq!(v["type"], "point_labels");
+    let road = v["histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "road")
+        .unwrap();
+    assert_eq!(
+        road["count"],
+        exp["labels"]["000003.label"]["semantic_histogram"]["40"]
+    );
+
+    let v: Value = serde_json::from_str(&lode_ok(&["inspect", "--json", seq.to_str().unwrap()])).unwrap();
+    assert_eq!(v["type"], "sequence");
+    assert_eq!(v["voxel_frames"].as_array().unwrap().len(), 10);
+    assert_eq!(v["poses"], 4541);
+
+    let text = lode_ok(&["inspect", seq.join("labels/000000.label").to_str().unwrap()]);
+    assert!(text.contains("sidewalk") && text.contains("26360"), "{text}");
+}
+
+#[test]
+fn inspect_errors_name_the_file() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("000000.bin");
+    std::fs::write(&p, [0u8; 17]).unwrap();
+    let out = lode(&["inspect", p.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("000000.bin") && err.contains("multiple of 16") && err.contains("found 17"),
+        "{err}"
+    );
+}
+
+/// A two-frame dataset whose scores are known by hand.
+#[test]
+fn score_crafted_predictions() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    let pred = d.path().join("pred");
+    DatasetConfig {
+        kind: DatasetKind::SemanticKitti,
+        splits: Splits {
+            train: vec!["00".into()],
+            valid: vec!["01".into()],
+            test: vec![],
+        },
+    }
+    .write(&data)
+    .unwrap();
+    // Frame 0: 10 road voxels (raw 40), 4 other-structure (raw 52, ignored), 3 cars (raw 10)
+    //   of which 1 invalid. Prediction: 8 of the road as road, 2 road as empty, all 3 cars as
+    //   road (class wrong, occupied right), 5 empty voxels predicted building (raw 50).
+    // Frame 5: 4 vegetation (raw 70); prediction: all 4 vegetation, 1 extra.
+    let mut gt0 = vec![0u16; VOLUME_VOXELS];
+    let mut inv0 = vec![false; VOLUME_VOXELS];
+    let mut p0 = vec![0u16; VOLUME_VOXELS];
+    for k in 0..10 {
+        gt0[k] = 40;
+        if k < 8 {
+            p0[k] = 40;
+        }
+    }
+    for k in 10..14 {
+        gt0[k] = 52;
+        p0[k] = 50; // predicted on ignored voxels: not counted
+    }
+    for k in 14..17 {
+        gt0[k] = 10;
+        p0[k] = 40;
+    }
+    inv0[16] = true;
+    for k in 100..105 {
+        p0[k] = 50;
+    }
+    let mut gt5 = vec![0u16; VOLUME_VOXELS];
+    let mut p5 = vec![0u16; VOLUME_VOXELS];
+    for k in 0..4 {
+        gt5[k] = 70;
+        p5[k] = 70;
+    }
+    p5[4] = 70;
+    let seq = data.join("sequences/01/voxels");
+    write_voxel_labels(seq.join("000000.label"), &gt0).unwrap();
+    write_voxel_bits(seq.join("000000.invalid"), &inv0).unwrap();
+    write_voxel_labels(seq.join("000005.label"), &gt5).unwrap();
+    write_voxel_bits(seq.join("000005.invalid"), &vec![false; VOLUME_VOXELS]).unwrap();
+    let pp = pred.join("sequences/01/predictions");
+    write_voxel_labels(pp.join("000000.label"), &p0).unwrap();
+
+    // A missing prediction file is an error naming it.
+    let args = [
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pred.to_str().unwrap(),
+        "--json",
+    ];
+    let out = lode(&args);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("000005.label"));
+
+    write_voxel_labels(pp.join("000005.label"), &p5).unwrap();
+    let v: Value = serde_json::from_str(&lode_ok(&args)).unwrap();
+    // Occupied in both: 8 road + 2 valid cars + 4 vegetation = 14.
+    // Predicted occupied on empty: 5 building + 1 vegetation = 6. Missed: 2 road.
+    assert_eq!(v["frames"], 2);
+    assert_eq!(v["true_positive"], 14);
+    assert_eq!(v["false_positive"], 6);
+    assert_eq!(v["false_negative"], 2);
+    let iou = v["iou"].as_f64().unwrap();
+    assert!((iou - 14.0 / 22.0).abs() < 1e-12, "{iou}");
+    let class_iou = v["class_iou"].as_array().unwrap();
+    assert_eq!(class_iou.len(), 20);
+    // road (9): TP 8, FP 2 (the cars), FN 2.
+    assert!((class_iou[9].as_f64().unwrap() - 8.0 / 12.0).abs() < 1e-12);
+    // vegetation (15): TP 4, FP 1.
+    assert!((class_iou[15].as_f64().unwrap() - 0.8).abs() < 1e-12);
+    // car (1): TP 0.
+    assert_eq!(class_iou[1].as_f64().unwrap(), 0.0);
+    let miou = v["miou"].as_f64().unwrap();
+    assert!((miou - (8.0 / 12.0 + 0.8) / 19.0).abs() < 1e-12);
+
+    // Ground truth scored against itself is perfect.
+    write_voxel_labels(
+        pp.join("000000.label"),
+        &gt0.iter()
+            .map(|&l| if l == 52 { 0 } else { l })
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    write_voxel_labels(pp.join("000005.label"), &gt5).unwrap();
+    let v: Value = serde_json::from_str(&lode_ok(&args)).unwrap();
+    assert_eq!(v["iou"].as_f64().unwrap(), 1.0);
+
+    // Explicit sequences, and the human-readable table.
+    let text = lode_ok(&[
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pred.to_str().unwrap(),
+        "--sequences",
+        "01",
+    ]);
+    assert!(
+        text.contains("Completion IoU") && text.contains("100.00"),
+        "{text}"
+    );
+    let out = lode(&[
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pred.to_str().unwrap(),
+        "--sequences",
+        "07",
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sequences/07"));
+}
