@@ -105,6 +105,30 @@ pub struct CoordSet {
     stride: i32,
     id: u64,
     hash: OnceLock<CoordHash>,
+    columns: OnceLock<Columns>,
+}
+
+/// The set's rows grouped by `(batch, x, y)` column. Rows of a column are contiguous because
+/// z varies fastest in set order; kernel maps look up a whole column once instead of every
+/// voxel of it.
+#[derive(Clone)]
+pub(crate) struct Columns {
+    /// Column key (the packed key with z = 0 in its field) of every column, ascending.
+    pub(crate) keys: Vec<u64>,
+    /// Column `c` holds rows `starts[c]..starts[c + 1]`.
+    pub(crate) starts: Vec<u32>,
+}
+
+/// The column key of a packed key: z field cleared (never `u64::MAX`, the hash's empty mark).
+#[inline]
+pub(crate) fn column_key(k: u64) -> u64 {
+    k & !AXIS_MASK
+}
+
+/// The biased z field of a packed key (order-preserving).
+#[inline]
+pub(crate) fn z_field(k: u64) -> i64 {
+    (k & AXIS_MASK) as i64
 }
 
 impl fmt::Debug for CoordSet {
@@ -181,6 +205,7 @@ impl CoordSet {
             stride,
             id: fresh_id(),
             hash: OnceLock::new(),
+            columns: OnceLock::new(),
         }
     }
 
@@ -239,6 +264,23 @@ impl CoordSet {
     /// The coordinate hash table of this set, built once on first use.
     pub(crate) fn hash(&self) -> &CoordHash {
         self.hash.get_or_init(|| CoordHash::build(&self.keys))
+    }
+
+    /// The column index of this set, built once on first use.
+    pub(crate) fn columns(&self) -> &Columns {
+        self.columns.get_or_init(|| {
+            let mut keys = Vec::new();
+            let mut starts = Vec::new();
+            for (row, &k) in self.keys.iter().enumerate() {
+                let c = column_key(k);
+                if keys.last() != Some(&c) {
+                    keys.push(c);
+                    starts.push(row as u32);
+                }
+            }
+            starts.push(self.keys.len() as u32);
+            Columns { keys, starts }
+        })
     }
 
     /// Number of distinct batch indices present.
@@ -467,15 +509,16 @@ pub fn voxelize(points_xyz: &[f32], grid: &VoxelGrid, batch: i32) -> Result<Voxe
             });
         }
     }
-    let inv = 1.0 / grid.voxel_size;
     let point_keys: Vec<u64> = points_xyz
         .par_chunks_exact(3)
         .map(|p| {
             let mut c = [batch, 0, 0, 0];
             for a in 0..3 {
-                let v = ((p[a] - grid.origin[a]) * inv).floor();
+                // In f64 so that points on voxel boundaries land where the decimal arithmetic
+                // puts them (f32 division moved one of 62,724 KITTI points at 0.05 m).
+                let v = ((p[a] as f64 - grid.origin[a] as f64) / grid.voxel_size as f64).floor();
                 // NaN and points outside the grid are dropped.
-                if !(v >= 0.0 && v < grid.dims[a] as f32) {
+                if !(v >= 0.0 && v < grid.dims[a] as f64) {
                     return u64::MAX;
                 }
                 c[a + 1] = v as i32;
