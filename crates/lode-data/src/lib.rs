@@ -29,6 +29,7 @@ mod metric;
 mod poses;
 mod scan;
 mod score;
+pub mod synth;
 mod voxels;
 
 pub use error::{DataError, Result};
@@ -50,6 +51,7 @@ pub use scan::{
     write_point_labels, write_scan,
 };
 pub use score::score_predictions;
+pub use synth::{SequenceSim, SynthConfig, SynthSummary};
 pub use voxels::{
     BITS_BYTES, LABEL_BYTES, VOLUME_VOXELS, VoxelFrame, pack_bits, prediction_path, read_voxel_bits,
     read_voxel_labels, unpack_bits, voxel_path, write_voxel_bits, write_voxel_labels,

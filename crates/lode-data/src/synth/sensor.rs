@@ -6,7 +6,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::classes::base_remission;
 use super::config::SensorConfig;
 use super::world::{Material, World};
 
@@ -76,10 +75,7 @@ pub fn simulate_scan(
                     rot[1][0] * d[0] + rot[1][1] * d[1] + rot[1][2] * d[2],
                     rot[2][0] * d[0] + rot[2][1] * d[1] + rot[2][2] * d[2],
                 ];
-                let ray = Ray {
-                    origin,
-                    dir: dw,
-                };
+                let ray = Ray { origin, dir: dw };
                 let mut hit = world.bvh.intersect(&ray, cfg.max_range);
                 if let Some(h) = dynamic.intersect(&ray, hit.map_or(cfg.max_range, |h| h.t)) {
                     hit = Some(h);
@@ -94,8 +90,8 @@ pub fn simulate_scan(
                 if r < cfg.min_range || r > cfg.max_range {
                     continue;
                 }
-                let p_drop = cfg.dropout
-                    + cfg.range_dropout * (r / cfg.max_range).powi(2) * (1.0 - mat.remission);
+                let p_drop =
+                    cfg.dropout + cfg.range_dropout * (r / cfg.max_range).powi(2) * (1.0 - mat.remission);
                 if u_drop < p_drop {
                     continue;
                 }
@@ -126,9 +122,4 @@ pub fn simulate_scan(
         scan.instance.extend(b.instance);
     }
     scan
-}
-
-/// Remission a material would show at normal incidence without noise (for docs and tests).
-pub fn nominal_remission(class: u16) -> f32 {
-    base_remission(class)
 }

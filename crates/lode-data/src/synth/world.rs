@@ -67,9 +67,7 @@ impl Route {
                 // Turn back towards the initial direction when the route has turned far.
                 let sign = if heading_budget > 0.5 {
                     -1.0
-                } else if heading_budget < -0.5 {
-                    1.0
-                } else if rng.random::<bool>() {
+                } else if heading_budget < -0.5 || rng.random::<bool>() {
                     1.0
                 } else {
                     -1.0
@@ -106,8 +104,8 @@ impl Route {
             .map(|_| {
                 let l = rng.random_range(150.0..450.0f64);
                 // Amplitude so the two waves together never exceed the grade limit.
-                let a = cfg.max_grade as f64 * l / (2.0 * std::f64::consts::PI)
-                    * rng.random_range(0.2..0.5f64);
+                let a =
+                    cfg.max_grade as f64 * l / (2.0 * std::f64::consts::PI) * rng.random_range(0.2..0.5f64);
                 [a, l, rng.random_range(0.0..std::f64::consts::TAU)]
             })
             .collect();
@@ -303,11 +301,7 @@ fn transform_shape(shape: &Shape, yaw: f32, origin: [f32; 3]) -> Shape {
             half,
             axes: axes.map(rot),
         },
-        Shape::Cylinder {
-            base,
-            radius,
-            height,
-        } => Shape::Cylinder {
+        Shape::Cylinder { base, radius, height } => Shape::Cylinder {
             base: mv(base),
             radius,
             height,
@@ -336,11 +330,7 @@ fn lbox(x: [f32; 2], y: [f32; 2], z: [f32; 2]) -> Shape {
 /// Vehicle parts, local frame, wheels included (so rays do not pass freely under the body).
 fn vehicle(rng: &mut ChaCha8Rng, class: u16) -> Vec<Shape> {
     let (l, w, h) = match class {
-        class::TRUCK => (
-            rng.random_range(6.0..9.0f32),
-            2.45,
-            rng.random_range(2.8..3.6f32),
-        ),
+        class::TRUCK => (rng.random_range(6.0..9.0f32), 2.45, rng.random_range(2.8..3.6f32)),
         class::OTHER_VEHICLE => (rng.random_range(9.0..12.0f32), 2.5, 3.1),
         _ => (
             rng.random_range(3.9..4.8f32),
@@ -354,7 +344,11 @@ fn vehicle(rng: &mut ChaCha8Rng, class: u16) -> Vec<Shape> {
     let mut parts = Vec::new();
     for fx in [-0.35 * l, 0.32 * l] {
         for fy in [-hw + 0.12, hw - 0.12] {
-            parts.push(lbox([fx - wheel, fx + wheel], [fy - 0.11, fy + 0.11], [0.0, 2.0 * wheel]));
+            parts.push(lbox(
+                [fx - wheel, fx + wheel],
+                [fy - 0.11, fy + 0.11],
+                [0.0, 2.0 * wheel],
+            ));
         }
     }
     match class {
@@ -392,7 +386,9 @@ impl World {
     /// Generates a world whose route is `length` metres long.
     pub fn generate(cfg: &WorldConfig, length: f64, rng: &mut ChaCha8Rng) -> World {
         let route = Route::generate(cfg, length, rng);
-        let lanes = rng.random_range(cfg.lanes_per_direction[0]..=cfg.lanes_per_direction[1].max(cfg.lanes_per_direction[0]));
+        let lanes = rng.random_range(
+            cfg.lanes_per_direction[0]..=cfg.lanes_per_direction[1].max(cfg.lanes_per_direction[0]),
+        );
         let lane_width = cfg.lane_width as f64;
         let road_half = lanes as f64 * lane_width;
         let mut b = Builder {
@@ -550,12 +546,24 @@ fn build_ground(b: &mut Builder<'_>, sides: &[Side], lanes: u32, dashed_centre: 
             let st = stretch_at(s);
             let mut p = Vec::with_capacity(40);
             let dash = |period: f64| (s.rem_euclid(period)) < 0.5 * period;
-            let centre = if !dashed_centre || dash(6.0) { mat_mark } else { mat_road };
+            let centre = if !dashed_centre || dash(6.0) {
+                mat_mark
+            } else {
+                mat_road
+            };
             p.push((0.0, 0.0, if crossing { mat_road } else { centre }));
             p.push((0.07, 0.0, mat_road));
             for k in 1..lanes {
                 let c = k as f64 * lw;
-                p.push((c - 0.06, 0.0, if dash(9.0) && !crossing { mat_mark } else { mat_road }));
+                p.push((
+                    c - 0.06,
+                    0.0,
+                    if dash(9.0) && !crossing {
+                        mat_mark
+                    } else {
+                        mat_road
+                    },
+                ));
                 p.push((c + 0.06, 0.0, mat_road));
             }
             p.push((road_half - 0.25, 0.0, if crossing { mat_road } else { mat_mark }));
@@ -653,7 +661,7 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                     // On a curve a straight facade bulges towards the road by the sagitta.
                     let sag = (e - a).powi(2) * kappa / 8.0;
                     let setback = uniform(rng, cfg.building_setback) as f64 + setback_extra + sag + 0.3;
-                    let depth = uniform(rng, cfg.building_depth) as f32;
+                    let depth = uniform(rng, cfg.building_depth);
                     let height = uniform(rng, cfg.building_height);
                     let l_front = ls + setback;
                     let m = b.varied_material(rng, class::BUILDING, 0.35);
@@ -662,20 +670,27 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                     if rng.random::<f32>() < 0.3 {
                         // An L-shaped footprint: a wing towards the road on one end.
                         let wl = rng.random_range(0.25..0.5f32) * hl * 2.0;
-                        let wd = rng.random_range(2.0..(setback as f32 - 0.3).max(2.1).min(5.0));
+                        let wd = rng.random_range(2.0..(setback as f32 - 0.3).clamp(2.1, 5.0));
                         if (setback as f32) > wd + 0.5 {
                             parts.push(lbox([hl - wl, hl], [-wd, 0.0], [-1.0, height.min(8.0)]));
                         }
                     }
                     // Local y points away from the road: flip for the right side.
                     let parts: Vec<Shape> = if sg < 0.0 {
-                        parts.iter().map(|p| mirror_y(p)).collect()
+                        parts.iter().map(mirror_y).collect()
                     } else {
                         parts
                     };
                     // Fence or wall in the gap before this building.
                     if a - prev_end > 2.0 && rng.random::<f32>() < cfg.fence_probability {
-                        add_fence(b, rng, prev_end + 0.3, a - 0.3, sg * (ls + 0.3), terrain(0.5 * (a + prev_end), ls + 0.3));
+                        add_fence(
+                            b,
+                            rng,
+                            prev_end + 0.3,
+                            a - 0.3,
+                            sg * (ls + 0.3),
+                            terrain(0.5 * (a + prev_end), ls + 0.3),
+                        );
                     }
                     b.place(&parts, m, mid, sg * l_front, terrain(mid, l_front) - 0.3, 0.0);
                     prev_end = e;
@@ -691,7 +706,14 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                             let m = b.varied_material(rng, class::VEGETATION, 0.2);
                             let hl = 0.5 * (e - s) as f32;
                             let l = ls + 0.7;
-                            b.place(&[lbox([-hl, hl], [-ht, ht], [-0.2, hh])], m, 0.5 * (s + e), sg * l, terrain(0.5 * (s + e), l), 0.0);
+                            b.place(
+                                &[lbox([-hl, hl], [-ht, ht], [-0.2, hh])],
+                                m,
+                                0.5 * (s + e),
+                                sg * l,
+                                terrain(0.5 * (s + e), l),
+                                0.0,
+                            );
                         }
                         s = e + rng.random_range(1.0..4.0);
                     }
@@ -725,7 +747,14 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                 }
                 if st.zone == Zone::Park && rng.random::<f32>() < 0.3 {
                     // A park fence along the sidewalk.
-                    add_fence(b, rng, st.s0 + 1.0, s_end - 1.0, sg * (ls + 0.4), terrain(st.s0, ls + 0.4));
+                    add_fence(
+                        b,
+                        rng,
+                        st.s0 + 1.0,
+                        s_end - 1.0,
+                        sg * (ls + 0.4),
+                        terrain(st.s0, ls + 0.4),
+                    );
                 }
             }
         }
@@ -763,8 +792,11 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                 }
                 if rng.random::<f32>() < b.cfg.parked_fill {
                     let m = b.varied_material(rng, cls, 0.6);
-                    let yaw = if rng.random::<f32>() < 0.3 { std::f64::consts::PI } else { 0.0 }
-                        + rng.random_range(-0.04..0.04);
+                    let yaw = if rng.random::<f32>() < 0.3 {
+                        std::f64::consts::PI
+                    } else {
+                        0.0
+                    } + rng.random_range(-0.04..0.04);
                     let l = road_half + 0.5 * cfg.parking_width as f64 + rng.random_range(-0.15..0.15);
                     b.place(&parts, m, centre, sg * l, 0.0, yaw);
                 }
@@ -826,7 +858,11 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                 continue;
             }
             let m = b.varied_material(rng, class::OTHER_OBJECT, 0.4);
-            let (hx, hy, hz) = (rng.random_range(0.3..0.8f32), rng.random_range(0.3..0.5f32), rng.random_range(0.8..1.3f32));
+            let (hx, hy, hz) = (
+                rng.random_range(0.3..0.8f32),
+                rng.random_range(0.3..0.5f32),
+                rng.random_range(0.8..1.3f32),
+            );
             let l = ls - rng.random_range(0.4..0.8);
             b.place(&[lbox([-hx, hx], [-hy, hy], [0.0, hz])], m, s, sg * l, h, 0.0);
         }
@@ -841,11 +877,7 @@ fn sorted2(a: f32, b: f32) -> [f32; 2] {
 fn mirror_y(s: &Shape) -> Shape {
     match *s {
         Shape::Box(b) => lbox([b.min[0], b.max[0]], [-b.max[1], -b.min[1]], [b.min[2], b.max[2]]),
-        Shape::Cylinder {
-            base,
-            radius,
-            height,
-        } => Shape::Cylinder {
+        Shape::Cylinder { base, radius, height } => Shape::Cylinder {
             base: [base[0], -base[1], base[2]],
             radius,
             height,
@@ -879,7 +911,14 @@ fn add_fence(b: &mut Builder<'_>, rng: &mut ChaCha8Rng, s0: f64, s1: f64, l: f64
         let e = (s + 6.0).min(s1);
         if !b.in_crossing(s, 0.5) && !b.in_crossing(e, 0.5) {
             let hl = 0.5 * (e - s) as f32 + 0.02;
-            b.place(&[lbox([-hl, hl], [-ht, ht], [-0.3, hh])], m, 0.5 * (s + e), l, dz, 0.0);
+            b.place(
+                &[lbox([-hl, hl], [-ht, ht], [-0.3, hh])],
+                m,
+                0.5 * (s + e),
+                l,
+                dz,
+                0.0,
+            );
         }
         s = e;
     }
@@ -935,7 +974,14 @@ fn add_sign(b: &mut Builder<'_>, rng: &mut ChaCha8Rng, s: f64, l: f64, dz: f64) 
         0.0,
     );
     // The plate faces the traffic (its normal along the road).
-    b.place(&[lbox([0.05, 0.09], [-hs, hs], [z, z + 2.0 * hs])], ms, s, l, dz, 0.0);
+    b.place(
+        &[lbox([0.05, 0.09], [-hs, hs], [z, z + 2.0 * hs])],
+        ms,
+        s,
+        l,
+        dz,
+        0.0,
+    );
 }
 
 /// Moving vehicles, cyclists and pedestrians, and standing pedestrians.

@@ -1,0 +1,286 @@
+//! Tests of the generator: determinism, every written file read back, the ground truth's
+//! invariants, and realism ranges that bracket the real SemanticKITTI figures.
+
+use std::path::{Path, PathBuf};
+
+use super::*;
+use crate::{
+    DatasetConfig, VoxelFrame, lidar_poses, read_calib, read_point_labels, read_poses, read_scan, read_times,
+};
+
+/// A small but complete configuration: full sensor, short window, two sequences.
+fn small_config(seed: u64) -> SynthConfig {
+    SynthConfig {
+        seed,
+        sequences: 2,
+        frames: 6,
+        truth: TruthConfig {
+            window_past: 2,
+            window_future: 5,
+            ..TruthConfig::default()
+        },
+        ..SynthConfig::default()
+    }
+}
+
+fn files_under(root: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p.strip_prefix(root).unwrap().to_path_buf());
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_and_files_read_back() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let cfg = small_config(7);
+    let mut calls = 0;
+    let summary = generate(&cfg, a.path(), &mut |_| calls += 1).unwrap();
+    assert_eq!(calls, 12);
+    assert_eq!(summary.scans, 12);
+    assert_eq!(summary.voxel_frames.len(), 4); // frames 0 and 5 of each sequence
+    generate(&cfg, b.path(), &mut |_| {}).unwrap();
+    let fa = files_under(a.path());
+    assert_eq!(fa, files_under(b.path()));
+    // 6 scans + 6 labels + 2 x 4 voxel files + poses, calib, times per sequence; split file.
+    assert_eq!(fa.len(), 2 * (6 + 6 + 8 + 3) + 1);
+    for f in &fa {
+        let (x, y) = (
+            std::fs::read(a.path().join(f)).unwrap(),
+            std::fs::read(b.path().join(f)).unwrap(),
+        );
+        assert!(
+            x == y,
+            "{} differs between two runs with the same seed",
+            f.display()
+        );
+    }
+    // Another seed gives another dataset.
+    let c = tempfile::tempdir().unwrap();
+    let mut other = small_config(8);
+    other.sequences = 1;
+    other.frames = 1;
+    generate(&other, c.path(), &mut |_| {}).unwrap();
+    let scan = "sequences/00/velodyne/000000.bin";
+    assert_ne!(
+        std::fs::read(a.path().join(scan)).unwrap(),
+        std::fs::read(c.path().join(scan)).unwrap()
+    );
+
+    // Everything reads back with our readers, and agrees with the simulation.
+    let root = a.path();
+    let split = DatasetConfig::for_root(root).unwrap();
+    assert_eq!(split.splits.valid, vec!["01".to_string()]);
+    assert_eq!(split.splits.train, vec!["00".to_string()]);
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    for seq in 0..2 {
+        let dir = root.join("sequences").join(sequence_name(seq));
+        let sim = SequenceSim::new(&cfg, seq);
+        let calib = read_calib(dir.join("calib.txt")).unwrap();
+        let tr = *calib.get("Tr").unwrap();
+        let poses = lidar_poses(&read_poses(dir.join("poses.txt")).unwrap(), &tr);
+        assert_eq!(poses.len(), 6);
+        assert_eq!(read_times(dir.join("times.txt")).unwrap().len(), 6);
+        let first_inv = sim.lidar_pose(0).inverse();
+        for (f, pose) in poses.iter().enumerate() {
+            let want = first_inv * sim.lidar_pose(f);
+            for r in 0..3 {
+                for c in 0..4 {
+                    assert!((pose.m[r][c] - want.m[r][c]).abs() < 1e-6, "pose {f} via Tr");
+                }
+            }
+        }
+        for f in 0..6 {
+            let scan = read_scan(dir.join("velodyne").join(format!("{f:06}.bin"))).unwrap();
+            let labels = read_point_labels(dir.join("labels").join(format!("{f:06}.label"))).unwrap();
+            assert_eq!(scan.len(), labels.len());
+            assert!(scan.dropped_non_finite.is_empty());
+            assert!(scan.remission.iter().all(|r| (0.0..=1.0).contains(r)));
+            if f % 5 != 0 {
+                continue;
+            }
+            let frame = VoxelFrame::read(&dir, f as u32).unwrap();
+            let gt = frame.labels.clone().unwrap();
+            let occluded = crate::read_voxel_bits(crate::voxel_path(&dir, f as u32, "occluded")).unwrap();
+            // The input is the frame's own scan voxelised.
+            let mut input = vec![false; grid.len()];
+            for (p, &l) in scan.points.iter().zip(&labels.semantic) {
+                if let Some(v) = grid.voxel_of(*p) {
+                    let k = grid.linear(v);
+                    input[k] = true;
+                    // The ground truth holds every labelled input voxel.
+                    assert!(
+                        l == 0 || gt[k] != 0,
+                        "input voxel {v:?} (label {l}) empty in the ground truth"
+                    );
+                }
+            }
+            assert!(input == frame.input, "frame {f}: .bin is not the voxelised scan");
+            for k in 0..grid.len() {
+                assert!(
+                    !(frame.invalid[k] && gt[k] != 0),
+                    "voxel {k} both invalid and occupied"
+                );
+                // As in SemanticKITTI's files, an occupied voxel occludes itself.
+                assert!(
+                    gt[k] == 0 || occluded[k],
+                    "occupied voxel {k} not marked occluded"
+                );
+            }
+        }
+    }
+}
+
+/// Majority vote with ties to the smaller id; moving points only from the frame's own scan.
+#[test]
+fn votes_and_moving_objects() {
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let p = |x: f32| [x, 0.05, 0.05];
+    let own = SimScan {
+        points: vec![p(10.05), p(10.1), p(10.15), p(20.05), p(20.1), p(30.05)],
+        semantic: vec![48, 40, 40, 48, 40, class::MOVING_CAR],
+        ..SimScan::default()
+    };
+    let other = SimScan {
+        points: vec![p(40.05), p(30.1)],
+        semantic: vec![class::MOVING_PERSON, 50],
+        ..SimScan::default()
+    };
+    let id = Transform::IDENTITY;
+    let window = [
+        WindowScan {
+            offset: 0,
+            pose: &id,
+            scan: &own,
+        },
+        WindowScan {
+            offset: 1,
+            pose: &id,
+            scan: &other,
+        },
+    ];
+    let t = frame_truth(&window, &TruthConfig::default());
+    let at = |x: f32| t.labels[grid.linear(grid.voxel_of(p(x)).unwrap())];
+    assert_eq!(at(10.1), 40, "2 road votes beat 1 sidewalk vote");
+    assert_eq!(at(20.1), 40, "a tie goes to the smaller id");
+    assert_eq!(at(30.1), 50, "tie of 252 and 50: the smaller id");
+    assert_eq!(at(40.1), 0, "a moving point of another scan leaves no trace");
+    assert_eq!(t.input.iter().filter(|&&b| b).count(), 3);
+}
+
+/// A wall hides what is behind it from the viewpoint, not what is in front.
+#[test]
+fn line_of_sight_stops_at_occupied_voxels() {
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let mut occ = VoxelBits::new(grid.len());
+    for y in 0..256 {
+        for z in 0..32 {
+            occ.set(grid.linear([100, y, z]));
+        }
+    }
+    let vis = line_of_sight(&grid, [0.0, 0.0, 0.0], &occ);
+    assert!(vis.get(grid.linear([50, 128, 10])));
+    assert!(vis.get(grid.linear([99, 30, 31])));
+    assert!(!vis.get(grid.linear([100, 128, 10])), "the wall occludes itself");
+    assert!(!vis.get(grid.linear([150, 128, 10])));
+    // Everything in front of the wall is seen (no gaps between the lines of sight).
+    for x in 0..100 {
+        for y in 0..256 {
+            for z in 0..32 {
+                assert!(vis.get(grid.linear([x, y, z])), "voxel {:?} missed", [x, y, z]);
+            }
+        }
+    }
+}
+
+/// The realism ranges: each contains the real SemanticKITTI figures of sequence 00
+/// (points per scan 121k-125k, occupied input voxels 9.5k-13.8k, invalid fraction 25-40%)
+/// and the synthetic frames must fall in it too. Default configuration, full window.
+#[test]
+fn statistics_bracket_real_semantickitti() {
+    let cfg = SynthConfig {
+        frames: 51,
+        ..SynthConfig::default()
+    };
+    let mut stats = Vec::new();
+    for seq in 0..2 {
+        let sim = SequenceSim::new(&cfg, seq);
+        let scans: Vec<SimScan> = sim
+            .window(0)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|f| sim.scan(f))
+            .collect();
+        let truth = sim.truth(0, |i| &scans[i]);
+        stats.push(FrameStats::of(seq, 0, &scans[0], &truth));
+    }
+    for s in &stats {
+        assert!((105_000..=145_000).contains(&s.points), "points per scan {s:?}");
+        assert!(
+            (45_000..=80_000).contains(&s.points_in_grid),
+            "points in grid {s:?}"
+        );
+        assert!(
+            (7_000..=17_000).contains(&s.input_voxels),
+            "occupied input voxels {s:?}"
+        );
+        assert!(
+            (0.12..=0.45).contains(&s.invalid_fraction),
+            "invalid fraction {s:?}"
+        );
+        assert!(
+            s.label_voxels > 3 * s.input_voxels,
+            "accumulation should densify {s:?}"
+        );
+    }
+}
+
+#[test]
+fn config_round_trips_through_toml() {
+    let cfg = SynthConfig::default();
+    assert_eq!(SynthConfig::from_toml(&cfg.to_toml()).unwrap(), cfg);
+    let partial = SynthConfig::from_toml("frames = 7\n[sensor]\nazimuth_steps = 100\n").unwrap();
+    assert_eq!(partial.frames, 7);
+    assert_eq!(partial.sensor.azimuth_steps, 100);
+    assert_eq!(partial.sensor.elevations_deg.len(), 64);
+    assert!(SynthConfig::from_toml("no_such_key = 1\n").is_err());
+    let el = hdl64e_elevations();
+    assert!((el[0] - 2.0).abs() < 1e-6 && (el[63] + 24.9).abs() < 1e-4);
+}
+
+#[test]
+#[ignore = "probe: prints figures"]
+fn probe() {
+    let cfg = SynthConfig {
+        frames: 51,
+        ..SynthConfig::default()
+    };
+    for seq in 0..4 {
+        let t0 = std::time::Instant::now();
+        let sim = SequenceSim::new(&cfg, seq);
+        eprintln!(
+            "world: {} prims, {} movers, {:?}",
+            sim.world().bvh.len(),
+            sim.world().movers.len(),
+            t0.elapsed()
+        );
+        let t0 = std::time::Instant::now();
+        let scans: Vec<SimScan> = (0..=50).into_par_iter().map(|f| sim.scan(f)).collect();
+        eprintln!("51 scans {:?}", t0.elapsed());
+        let t0 = std::time::Instant::now();
+        let truth = sim.truth(0, |i| &scans[i]);
+        let st = FrameStats::of(seq, 0, &scans[0], &truth);
+        eprintln!("truth {:?}: {st:?}", t0.elapsed());
+    }
+}
