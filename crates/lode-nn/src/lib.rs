@@ -1,6 +1,21 @@
 //! The LODE network on candle.
 //!
-//! The only crate of the workspace that depends on candle. The model lands with issue 5
-//! (sparse layers as custom ops over `lode-sparse`, trilinear sampling, positional encoding,
-//! SIREN with explicit input gradients, Eikonal losses); until then it has no dependencies, so
-//! the foundation builds in seconds.
+//! The only crate of the workspace that depends on candle: sparse layers as candle custom ops
+//! over `lode-sparse`, the discriminative sparse U-Net with pruning and the shape-embedding
+//! head, trilinear sampling of the embedding grid, and (with the MLP modules) the SIREN
+//! generative model with explicitly built input gradients and the Eikonal losses.
+
+mod layers;
+mod sampling;
+mod sparse;
+mod unet;
+
+pub use layers::{
+    Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
+};
+pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
+pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
+pub use unet::{
+    PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_probability, prune_targets,
+};
+
