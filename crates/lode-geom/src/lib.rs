@@ -33,11 +33,13 @@
 mod bvh;
 mod dda;
 mod grid;
+mod normals;
 mod shape;
 mod transform;
 
 pub use bvh::Bvh;
 pub use dda::VoxelTraversal;
 pub use grid::VoxelGrid;
+pub use normals::{NormalOrientation, pca_normals, symmetric_eigen3};
 pub use shape::{Aabb, Hit, Primitive, Ray, Shape, T_MIN, height_field_triangles};
 pub use transform::Transform;

@@ -5,11 +5,13 @@
 //! head, trilinear sampling of the embedding grid, and (with the MLP modules) the SIREN
 //! generative model with explicitly built input gradients and the Eikonal losses.
 
+mod checkpoint;
 mod layers;
 mod sampling;
 mod sparse;
 mod unet;
 
+pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint};
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
 };
