@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod inspect;
 mod score;
+mod synth;
 
 /// LODE-rs: locally conditioned Eikonal implicit scene completion from sparse LiDAR.
 #[derive(Debug, Parser)]
@@ -22,6 +23,9 @@ enum Command {
     Inspect(inspect::Args),
     /// Score prediction files with the official SemanticKITTI completion metric.
     Score(score::Args),
+    /// Write a synthetic SemanticKITTI dataset: procedural streets, a simulated HDL-64E,
+    /// completion ground truth made like SemanticKITTI's.
+    Synth(synth::Args),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +33,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),
         Command::Score(a) => score::run(a),
+        Command::Synth(a) => synth::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -77,6 +77,8 @@ pub struct WorldConfig {
     pub parking_probability: f32,
     /// Width of a parking strip.
     pub parking_width: f32,
+    /// Cross-slope (camber) of the road from its centreline to the gutter.
+    pub road_crown: f32,
     /// Height of the curb between road and sidewalk (SemanticKITTI streets: 10-20 cm).
     pub curb_height: Range,
     /// Sidewalk width.
@@ -101,6 +103,8 @@ pub struct WorldConfig {
     pub fence_probability: f32,
     /// Probability that a built-up stretch has a hedge along the sidewalk.
     pub hedge_probability: f32,
+    /// Probability that a building's front yard has shrubs (when its setback leaves room).
+    pub yard_shrub_probability: f32,
     /// Spacing of street trees (where a stretch has them).
     pub tree_spacing: Range,
     /// Probability that a stretch has street trees.
@@ -128,16 +132,17 @@ pub struct WorldConfig {
 impl Default for WorldConfig {
     fn default() -> Self {
         Self {
-            lane_width: 3.3,
-            lanes_per_direction: [1, 2],
+            lane_width: 3.0,
+            lanes_per_direction: [1, 1],
             segment_length: [40.0, 120.0],
             curve_probability: 0.4,
             curve_radius: [120.0, 400.0],
             max_grade: 0.03,
             intersection_spacing: [70.0, 180.0],
             cross_road_width: [7.0, 11.0],
-            parking_probability: 0.7,
+            parking_probability: 0.5,
             parking_width: 2.3,
+            road_crown: 0.02,
             curb_height: [0.10, 0.20],
             sidewalk_width: [2.0, 4.5],
             ground_extent: 60.0,
@@ -149,12 +154,13 @@ impl Default for WorldConfig {
             building_gap: [0.0, 6.0],
             building_setback: [0.0, 4.0],
             fence_probability: 0.75,
-            hedge_probability: 0.4,
-            tree_spacing: [7.0, 14.0],
-            tree_probability: 0.55,
+            hedge_probability: 0.6,
+            yard_shrub_probability: 0.7,
+            tree_spacing: [6.0, 12.0],
+            tree_probability: 0.7,
             pole_spacing: [18.0, 40.0],
             sign_probability: 0.35,
-            parked_fill: 0.75,
+            parked_fill: 0.55,
             moving_vehicles_per_100m: 2.0,
             pedestrians_per_100m: 3.0,
             walking_fraction: 0.4,
@@ -196,6 +202,11 @@ pub struct SensorConfig {
     pub azimuth_steps: usize,
     /// Height of the sensor above the road, metres (KITTI: 1.73).
     pub mount_height: f32,
+    /// Largest tilt (pitch and roll, drawn per sequence) of the sensor against the car,
+    /// degrees: real mounts are not perfectly level.
+    pub mount_tilt_deg: f32,
+    /// Standard deviation of the car body's pitch and roll per scan, degrees (suspension).
+    pub body_jitter_deg: f32,
     /// Shortest range returned, metres.
     pub min_range: f32,
     /// Longest range returned, metres.
@@ -224,6 +235,8 @@ impl Default for SensorConfig {
             elevations_deg: hdl64e_elevations(),
             azimuth_steps: 2083,
             mount_height: 1.73,
+            mount_tilt_deg: 0.5,
+            body_jitter_deg: 0.1,
             min_range: 0.9,
             max_range: 120.0,
             range_noise: 0.02,

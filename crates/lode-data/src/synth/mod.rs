@@ -39,7 +39,7 @@ pub use config::{
 };
 pub use sensor::{SimScan, simulate_scan};
 pub use truth::{FrameTruth, VoxelBits, WindowScan, frame_truth, line_of_sight};
-pub use world::{Material, Mover, Route, RoutePoint, World};
+pub use world::{Crown, Material, Mover, Route, RoutePoint, World};
 
 use crate::error::{DataError, Result};
 use crate::index::{DatasetConfig, Splits};
@@ -97,6 +97,8 @@ pub struct SequenceSim {
     seed: u64,
     world: World,
     ego: Ego,
+    /// Sensor tilt against the car: (pitch, roll), radians.
+    tilt: (f64, f64),
 }
 
 impl SequenceSim {
@@ -119,11 +121,21 @@ impl SequenceSim {
             // The inner lane of the right-hand carriageway.
             lateral: -0.5 * world.lane_width,
         };
+        let max_tilt = (cfg.sensor.mount_tilt_deg as f64).to_radians();
+        let tilt = if max_tilt > 0.0 {
+            (
+                rng.random_range(-max_tilt..max_tilt),
+                rng.random_range(-max_tilt..max_tilt),
+            )
+        } else {
+            (0.0, 0.0)
+        };
         SequenceSim {
             cfg: cfg.clone(),
             seed,
             world,
             ego,
+            tilt,
         }
     }
 
@@ -142,21 +154,28 @@ impl SequenceSim {
     pub fn lidar_pose(&self, frame: usize) -> Transform {
         let s = self.ego.s_at(frame as f64 * SCAN_PERIOD);
         let p = self.world.route.at(s);
-        let pos = self
-            .world
-            .route
-            .point(s, self.ego.lateral, self.cfg.sensor.mount_height as f64);
+        let pos = self.world.route.point(
+            s,
+            self.ego.lateral,
+            self.cfg.sensor.mount_height as f64 + self.world.crown.dz(self.ego.lateral),
+        );
         let (sy, cy) = p.heading.sin_cos();
         // R = Rz(heading) * Ry(-atan(grade)): the x axis climbs with the road.
         let a = p.grade.atan();
         let (sb, cb) = (-a).sin_cos();
-        Transform {
+        let car = Transform {
             m: [
                 [cy * cb, -sy, cy * sb, pos[0] as f64],
                 [sy * cb, cy, sy * sb, pos[1] as f64],
                 [-sb, 0.0, cb, pos[2] as f64],
             ],
-        }
+        };
+        // Mount tilt plus the body's per-scan pitch and roll, about the sensor's origin.
+        let mut rng = ChaCha8Rng::seed_from_u64(sensor::mix(self.seed ^ 0xB0D1 ^ sensor::mix(frame as u64)));
+        let jitter = (self.cfg.sensor.body_jitter_deg as f64).to_radians();
+        let pitch = self.tilt.0 + jitter * sensor::gauss(&mut rng) as f64;
+        let roll = self.tilt.1 + jitter * sensor::gauss(&mut rng) as f64;
+        car * tilt(pitch, roll)
     }
 
     /// Simulates scan `frame` (at time `frame * 0.1` s).
@@ -190,6 +209,20 @@ impl SequenceSim {
             })
             .collect();
         frame_truth(&window, &self.cfg.truth)
+    }
+}
+
+/// Rotation by `pitch` about y, then `roll` about x (small angles of the sensor mount).
+fn tilt(pitch: f64, roll: f64) -> Transform {
+    let (sp, cp) = pitch.sin_cos();
+    let (sr, cr) = roll.sin_cos();
+    // Ry(pitch) * Rx(roll)
+    Transform {
+        m: [
+            [cp, sp * sr, sp * cr, 0.0],
+            [0.0, cr, -sr, 0.0],
+            [-sp, cp * sr, cp * cr, 0.0],
+        ],
     }
 }
 

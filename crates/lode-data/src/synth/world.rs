@@ -215,6 +215,25 @@ pub struct World {
     pub lane_width: f64,
     /// Lanes per direction.
     pub lanes: u32,
+    /// The road's cross-slope (camber).
+    pub crown: Crown,
+}
+
+/// The road's camber: the surface drops `slope` metres per metre from the centreline out to
+/// `limit` (the gutter); everything beyond sits at the gutter's offset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Crown {
+    /// Cross-slope (rise over run).
+    pub slope: f64,
+    /// Lateral distance where the camber ends.
+    pub limit: f64,
+}
+
+impl Crown {
+    /// Height offset of the ground at lateral offset `l`.
+    pub fn dz(&self, l: f64) -> f64 {
+        -self.slope * l.abs().min(self.limit)
+    }
 }
 
 /// Uniform draw from a range (a degenerate range returns its bound).
@@ -235,6 +254,7 @@ struct Builder<'a> {
     next_instance: u16,
     /// (start, end) of every intersection along the route.
     crossings: Vec<(f64, f64)>,
+    crown: Crown,
 }
 
 impl Builder<'_> {
@@ -269,7 +289,7 @@ impl Builder<'_> {
     /// direction.
     fn place(&mut self, parts: &[Shape], material: u32, s: f64, l: f64, dz: f64, yaw: f64) {
         let p = self.route.at(s);
-        let origin = self.route.point(s, l, dz);
+        let origin = self.route.point(s, l, dz + self.crown.dz(l));
         let yaw = (p.heading + yaw) as f32;
         for part in parts {
             self.prims.push(Primitive {
@@ -399,6 +419,10 @@ impl World {
             movers: Vec::new(),
             next_instance: 0,
             crossings: Vec::new(),
+            crown: Crown {
+                slope: cfg.road_crown as f64,
+                limit: road_half + cfg.parking_width as f64,
+            },
         };
         // Intersections.
         let mut s = uniform(rng, cfg.intersection_spacing) as f64;
@@ -428,7 +452,7 @@ impl World {
                         zone,
                         parking: rng.random::<f32>() < cfg.parking_probability,
                         trees: rng.random::<f32>() < cfg.tree_probability,
-                        hedge: zone == Zone::Built && rng.random::<f32>() < cfg.hedge_probability,
+                        hedge: zone != Zone::Open && rng.random::<f32>() < cfg.hedge_probability,
                     });
                     s0 = s1;
                 }
@@ -451,6 +475,7 @@ impl World {
             prims,
             materials,
             movers,
+            crown,
             ..
         } = b;
         World {
@@ -461,6 +486,7 @@ impl World {
             road_half_width: road_half,
             lane_width,
             lanes,
+            crown,
         }
     }
 
@@ -474,7 +500,7 @@ impl World {
             }
             let p = self.route.at(s);
             let yaw = (p.heading + if m.speed < 0.0 { std::f64::consts::PI } else { 0.0 }) as f32;
-            let origin = self.route.point(s, m.lateral, m.dz);
+            let origin = self.route.point(s, m.lateral, m.dz + self.crown.dz(m.lateral));
             out.extend(m.parts.iter().map(|part| Primitive {
                 shape: transform_shape(part, yaw, origin),
                 id: m.material,
@@ -568,14 +594,20 @@ fn build_ground(b: &mut Builder<'_>, sides: &[Side], lanes: u32, dashed_centre: 
             }
             p.push((road_half - 0.25, 0.0, if crossing { mat_road } else { mat_mark }));
             p.push((road_half - 0.12, 0.0, mat_road));
-            let lc = road_half + cfg.parking_width as f64;
+            // Without a parking strip the curb moves to the carriageway's edge and the
+            // sidewalk widens (the strip's two vertices coincide).
+            let ls = road_half + cfg.parking_width as f64 + side.sidewalk_width;
             let parking = st.parking && !crossing;
+            let lc = if st.parking || crossing {
+                road_half + cfg.parking_width as f64
+            } else {
+                road_half
+            };
             p.push((road_half, 0.0, if parking { mat_park } else { mat_road }));
             let h = if crossing { 0.0 } else { side.curb_height };
             let walk = if crossing { mat_road } else { mat_walk };
             p.push((lc, 0.0, walk)); // curb riser
             p.push((lc, h, walk));
-            let ls = lc + side.sidewalk_width;
             let mut l = ls;
             let outer = if crossing { mat_road } else { mat_terrain };
             while l < cfg.ground_extent as f64 {
@@ -596,7 +628,7 @@ fn build_ground(b: &mut Builder<'_>, sides: &[Side], lanes: u32, dashed_centre: 
             let prof = profile(s, crossing);
             let pts: Vec<[f32; 3]> = prof
                 .iter()
-                .map(|&(l, dz, _)| b.route.point(s, side.sign * l, dz))
+                .map(|&(l, dz, _)| b.route.point(s, side.sign * l, dz + b.crown.dz(l)))
                 .collect();
             if let Some(q) = &prev {
                 for j in 0..pts.len() - 1 {
@@ -693,30 +725,22 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                         );
                     }
                     b.place(&parts, m, mid, sg * l_front, terrain(mid, l_front) - 0.3, 0.0);
+                    // Front-yard shrubs between the sidewalk and the facade.
+                    if setback > 2.5 && rng.random::<f32>() < cfg.yard_shrub_probability {
+                        for _ in 0..rng.random_range(1..5) {
+                            let bs = rng.random_range(a..e);
+                            let r = rng.random_range(0.5..1.3f32);
+                            let bl = ls + rng.random_range(0.6..(setback - 0.6).max(0.7));
+                            let mv = b.varied_material(rng, class::VEGETATION, 0.2);
+                            let bush = Shape::Ellipsoid {
+                                centre: [0.0, 0.0, 0.6 * r],
+                                radii: [r * rng.random_range(0.8..1.8), r, r],
+                            };
+                            b.place(&[bush], mv, bs, sg * bl, terrain(bs, bl), 0.0);
+                        }
+                    }
                     prev_end = e;
                     s = e + uniform(rng, cfg.building_gap) as f64;
-                }
-                if st.hedge {
-                    let mut s = st.s0 + 1.0;
-                    while s < s_end - 2.0 {
-                        let e = (s + rng.random_range(8.0..25.0)).min(s_end - 1.0);
-                        if !b.in_crossing(s, 2.0) && !b.in_crossing(e, 2.0) {
-                            let hh = rng.random_range(0.8..1.8f32);
-                            let ht = rng.random_range(0.35..0.6f32);
-                            let m = b.varied_material(rng, class::VEGETATION, 0.2);
-                            let hl = 0.5 * (e - s) as f32;
-                            let l = ls + 0.7;
-                            b.place(
-                                &[lbox([-hl, hl], [-ht, ht], [-0.2, hh])],
-                                m,
-                                0.5 * (s + e),
-                                sg * l,
-                                terrain(0.5 * (s + e), l),
-                                0.0,
-                            );
-                        }
-                        s = e + rng.random_range(1.0..4.0);
-                    }
                 }
             }
             Zone::Park | Zone::Open => {
@@ -756,6 +780,29 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                         terrain(st.s0, ls + 0.4),
                     );
                 }
+            }
+        }
+        // Hedges along the back of the sidewalk.
+        if st.hedge {
+            let mut s = st.s0 + 1.0;
+            while s < s_end - 2.0 {
+                let e = (s + rng.random_range(8.0..25.0)).min(s_end - 1.0);
+                if !b.in_crossing(s, 2.0) && !b.in_crossing(e, 2.0) {
+                    let hh = rng.random_range(1.0..2.2f32);
+                    let ht = rng.random_range(0.35..0.6f32);
+                    let m = b.varied_material(rng, class::VEGETATION, 0.2);
+                    let hl = 0.5 * (e - s) as f32;
+                    let l = ls + 0.7;
+                    b.place(
+                        &[lbox([-hl, hl], [-ht, ht], [-0.2, hh])],
+                        m,
+                        0.5 * (s + e),
+                        sg * l,
+                        terrain(0.5 * (s + e), l),
+                        0.0,
+                    );
+                }
+                s = e + rng.random_range(1.0..4.0);
             }
         }
         // Street trees on the sidewalk, near the curb.

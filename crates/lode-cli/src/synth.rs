@@ -1,0 +1,91 @@
+//! `lode synth`: write a synthetic SemanticKITTI-format dataset.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use lode_data::synth::{self, SynthConfig};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Output root: `OUT/sequences/XX/...` and `OUT/lode-dataset.toml` are written.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of sequences (the last one is the validation split).
+    #[arg(long)]
+    sequences: Option<usize>,
+    /// Scans per sequence (voxel ground truth for every 5th).
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Seed: the same seed and configuration give the same bytes.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// TOML configuration (see configs/synth.toml); flags override its values.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let mut cfg = match &a.config {
+        Some(p) => SynthConfig::load(p)?,
+        None => SynthConfig::default(),
+    };
+    cfg.sequences = a.sequences.unwrap_or(cfg.sequences);
+    cfg.frames = a.frames.unwrap_or(cfg.frames);
+    cfg.seed = a.seed.unwrap_or(cfg.seed);
+    anyhow::ensure!(cfg.sequences > 0 && cfg.frames > 0, "--sequences and --frames must be positive");
+    let total = (cfg.sequences * cfg.frames) as u64;
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} scans  {msg}  ETA {eta}")
+            .expect("valid progress template"),
+    );
+    let t0 = Instant::now();
+    let summary = synth::generate(&cfg, &a.out, &mut |p| {
+        bar.set_position(p.done as u64);
+        bar.set_message(format!("sequence {:02} frame {:06}", p.sequence, p.frame));
+    })
+    .with_context(|| format!("writing the synthetic dataset to {}", a.out.display()))?;
+    bar.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    let vf = &summary.voxel_frames;
+    let mean = |f: &dyn Fn(&synth::FrameStats) -> f64| vf.iter().map(f).sum::<f64>() / vf.len().max(1) as f64;
+    if a.json {
+        let v = serde_json::json!({
+            "out": a.out,
+            "seed": cfg.seed,
+            "summary": summary,
+            "seconds": secs,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!("wrote {} (seed {})", a.out.display(), cfg.seed);
+    println!(
+        "  sequences        {} ({}; validation: {})",
+        summary.sequences.len(),
+        summary.sequences.join(", "),
+        summary.sequences.last().map_or("-", |s| s.as_str())
+    );
+    println!("  scans            {}", summary.scans);
+    println!(
+        "  points per scan  {:.0} (mean)",
+        summary.points as f64 / summary.scans.max(1) as f64
+    );
+    println!("  voxel frames     {}", vf.len());
+    if !vf.is_empty() {
+        println!("  points in grid   {:.0} (mean per voxel frame)", mean(&|s| s.points_in_grid as f64));
+        println!("  input voxels     {:.0} (mean)", mean(&|s| s.input_voxels as f64));
+        println!("  label voxels     {:.0} (mean)", mean(&|s| s.label_voxels as f64));
+        println!("  invalid          {:.1}% of the grid (mean)", 100.0 * mean(&|s| s.invalid_fraction));
+        println!("  occluded         {:.1}% of the grid (mean)", 100.0 * mean(&|s| s.occluded_fraction));
+    }
+    println!(
+        "  time             {secs:.1} s ({:.2} s per scan)",
+        secs / summary.scans.max(1) as f64
+    );
+    Ok(())
+}
