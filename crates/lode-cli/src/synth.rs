@@ -37,11 +37,16 @@ pub fn run(a: Args) -> Result<()> {
     cfg.sequences = a.sequences.unwrap_or(cfg.sequences);
     cfg.frames = a.frames.unwrap_or(cfg.frames);
     cfg.seed = a.seed.unwrap_or(cfg.seed);
-    anyhow::ensure!(cfg.sequences > 0 && cfg.frames > 0, "--sequences and --frames must be positive");
+    anyhow::ensure!(
+        cfg.sequences > 0 && cfg.frames > 0,
+        "--sequences and --frames must be positive"
+    );
     let total = (cfg.sequences * cfg.frames) as u64;
     let bar = ProgressBar::new(total).with_style(
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} scans  {msg}  ETA {eta}")
-            .expect("valid progress template"),
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} scans  {msg}  ETA {eta}",
+        )
+        .expect("valid progress template"),
     );
     let t0 = Instant::now();
     let summary = synth::generate(&cfg, &a.out, &mut |p| {
@@ -77,11 +82,26 @@ pub fn run(a: Args) -> Result<()> {
     );
     println!("  voxel frames     {}", vf.len());
     if !vf.is_empty() {
-        println!("  points in grid   {:.0} (mean per voxel frame)", mean(&|s| s.points_in_grid as f64));
-        println!("  input voxels     {:.0} (mean)", mean(&|s| s.input_voxels as f64));
-        println!("  label voxels     {:.0} (mean)", mean(&|s| s.label_voxels as f64));
-        println!("  invalid          {:.1}% of the grid (mean)", 100.0 * mean(&|s| s.invalid_fraction));
-        println!("  occluded         {:.1}% of the grid (mean)", 100.0 * mean(&|s| s.occluded_fraction));
+        println!(
+            "  points in grid   {:.0} (mean per voxel frame)",
+            mean(&|s| s.points_in_grid as f64)
+        );
+        println!(
+            "  input voxels     {:.0} (mean)",
+            mean(&|s| s.input_voxels as f64)
+        );
+        println!(
+            "  label voxels     {:.0} (mean)",
+            mean(&|s| s.label_voxels as f64)
+        );
+        println!(
+            "  invalid          {:.1}% of the grid (mean)",
+            100.0 * mean(&|s| s.invalid_fraction)
+        );
+        println!(
+            "  occluded         {:.1}% of the grid (mean)",
+            100.0 * mean(&|s| s.occluded_fraction)
+        );
     }
     println!(
         "  time             {secs:.1} s ({:.2} s per scan)",
