@@ -335,6 +335,17 @@ impl CoordSet {
 
     /// The union of two sets at the same stride, with the row of every coordinate of `self`
     /// and of `other` in the union (for skip additions with zero fill, see [`UnionMap`]).
+    ///
+    /// ```
+    /// # use lode_sparse::CoordSet;
+    /// let a = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 2]], 1)?;
+    /// let b = CoordSet::new(&[[0, 0, 0, 2], [0, 0, 0, 3]], 1)?;
+    /// let u = a.union(&b)?;
+    /// assert_eq!(u.set.len(), 3);
+    /// assert_eq!((u.a_rows.as_slice(), u.b_rows.as_slice()), ([0, 1].as_slice(), [1, 2].as_slice()));
+    /// assert_eq!(u.add(&[1.0, 2.0], &[10.0, 20.0], 1)?, [1.0, 12.0, 20.0]);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn union(&self, other: &CoordSet) -> Result<UnionMap> {
         if self.stride != other.stride {
             return Err(SparseError::StrideMismatch {
@@ -375,6 +386,16 @@ impl CoordSet {
 
     /// The subset of rows where `keep[i]` is true, with the kept rows (ascending) so that
     /// features can follow with [`gather_rows`](crate::gather_rows).
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, gather_rows};
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 2]], 1)?;
+    /// let (kept, rows) = set.prune(&[true, false, true])?;
+    /// assert_eq!(rows, [0, 2]);
+    /// assert_eq!(kept.coords(), [[0, 0, 0, 0], [0, 0, 0, 2]]);
+    /// assert_eq!(gather_rows(&[5.0, 6.0, 7.0], &rows, 1)?, [5.0, 7.0]);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn prune(&self, keep: &[bool]) -> Result<(CoordSet, Vec<u32>)> {
         crate::error::check_len("prune keep mask", self.len(), keep.len())?;
         let rows: Vec<u32> = (0..self.len() as u32).filter(|&i| keep[i as usize]).collect();

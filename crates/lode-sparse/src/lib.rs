@@ -100,3 +100,8 @@ pub use error::{Result, SparseError};
 pub use gemm::Isa;
 pub use map::{KernelMap, MapKind, PoolMap, kernel_offsets};
 pub use ops::{DenseGrid, densify, gather_dense, gather_rows, scatter_add_rows, sparsify};
+
+/// The README's example, compiled and run as a doctest.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

@@ -127,6 +127,18 @@ impl Table<'_> {
 impl KernelMap {
     /// Submanifold convolution map (kernel 1 or 3): the outputs are the inputs, and output `o`
     /// takes input `i` through offset `k` when `coord(i) = coord(o) + d_k * stride`.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// // Voxels z = 0, 1, 2 in a row: the middle one sees all three (offsets 12, 13, 14 are
+    /// // d = (0, 0, -1), (0, 0, 0), (0, 0, 1)).
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 2]], 1)?;
+    /// let map = KernelMap::submanifold(&set, 3)?;
+    /// assert_eq!([12, 13, 14].map(|k| map.input_of(1, k)), [Some(0), Some(1), Some(2)]);
+    /// assert_eq!(map.input_of(0, 12), None);
+    /// assert_eq!(map.num_pairs(), 7);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn submanifold(set: &CoordSet, kernel: usize) -> Result<Self> {
         if kernel != 1 && kernel != 3 {
             return Err(SparseError::UnsupportedKernel {
@@ -151,6 +163,19 @@ impl KernelMap {
     /// Strided convolution map, stride 2, kernel 2 or 3. Returns the output set: the input
     /// coordinates floored to the new stride `2 s`. Output `o` takes input `i` through offset
     /// `k` when `coord(i) = coord(o) + d_k * s`.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// // Inputs z = 0, 1, 3 (stride 1) give outputs z = 0, 2 (stride 2).
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 3]], 1)?;
+    /// let (out, map) = KernelMap::strided(&set, 2)?;
+    /// assert_eq!(out.coords(), [[0, 0, 0, 0], [0, 0, 0, 2]]);
+    /// assert_eq!(out.stride(), 2);
+    /// // Kernel 2: offset 0 is d = (0, 0, 0), offset 1 is d = (0, 0, 1).
+    /// assert_eq!((map.input_of(0, 0), map.input_of(0, 1)), (Some(0), Some(1)));
+    /// assert_eq!((map.input_of(1, 0), map.input_of(1, 1)), (None, Some(2)));
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn strided(input: &CoordSet, kernel: usize) -> Result<(CoordSet, Self)> {
         if kernel != 2 && kernel != 3 {
             return Err(SparseError::UnsupportedKernel {
@@ -191,6 +216,18 @@ impl KernelMap {
     /// transposed convolution): every input voxel `u` at stride `2 s` creates its 8 children
     /// `u + d * s`, `d` in `{0, 1}^3`, and child `u + d_k * s` takes input `u` through offset
     /// `k`. Returns the output set (all children, stride `s`).
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// let set = CoordSet::new(&[[0, 0, 0, 0]], 2)?;
+    /// let (out, map) = KernelMap::generative_transposed(&set)?;
+    /// assert_eq!(out.len(), 8);
+    /// assert_eq!(out.coord(5), [0, 1, 0, 1]);
+    /// // Child (1, 0, 1) = parent + d_5 with d_5 = (1, 0, 1).
+    /// assert_eq!(map.input_of(5, 5), Some(0));
+    /// assert_eq!(map.num_pairs(), 8);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn generative_transposed(input: &CoordSet) -> Result<(CoordSet, Self)> {
         let s2 = input.stride();
         if s2 % 2 != 0 {
@@ -220,6 +257,18 @@ impl KernelMap {
     /// given `targets` at stride `s`: target `o` takes input `i` through offset `k` when
     /// `coord(o) = coord(i) + d_k * s`. It is the adjoint of the [`KernelMap::strided`] map
     /// from `targets` to `input`: the same pairs with inputs and outputs swapped.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// let input = CoordSet::new(&[[0, 0, 0, 2]], 2)?;
+    /// let targets = CoordSet::new(&[[0, 0, 0, 1], [0, 0, 0, 2], [0, 0, 0, 5]], 1)?;
+    /// let map = KernelMap::transposed_onto(&input, &targets, 3)?;
+    /// // Kernel 3: offset 12 is d = (0, 0, -1), 13 is d = 0; z = 5 is out of reach.
+    /// assert_eq!(map.input_of(0, 12), Some(0));
+    /// assert_eq!(map.input_of(1, 13), Some(0));
+    /// assert_eq!(map.num_pairs(), 2);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn transposed_onto(input: &CoordSet, targets: &CoordSet, kernel: usize) -> Result<Self> {
         if kernel != 2 && kernel != 3 {
             return Err(SparseError::UnsupportedKernel {
@@ -587,6 +636,15 @@ pub struct PoolMap {
 impl PoolMap {
     /// Average pooling with kernel = stride = `factor` (in units of the input stride). Returns
     /// the output set (input coordinates floored to stride `factor * s`) and the map.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, PoolMap};
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 5]], 1)?;
+    /// let (out, pool) = PoolMap::new(&set, 4)?;
+    /// assert_eq!(out.coords(), [[0, 0, 0, 0], [0, 0, 0, 4]]);
+    /// assert_eq!(pool.forward(&[1.0, 3.0, 7.0], 1)?, [2.0, 7.0]);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
     pub fn new(input: &CoordSet, factor: i32) -> Result<(CoordSet, Self)> {
         let (output, parent) = input.downsample(factor)?;
         let map = Self::with_parents(input, &output, parent);
