@@ -27,6 +27,7 @@ mod inspect;
 mod labelmap;
 mod metric;
 mod poses;
+mod samples;
 mod scan;
 mod score;
 pub mod synth;
@@ -49,6 +50,9 @@ pub use poses::{
 pub use scan::{
     PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan,
     write_point_labels, write_scan,
+};
+pub use samples::{
+    FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,
 };
 pub use score::score_predictions;
 pub use synth::{SequenceSim, SynthConfig, SynthSummary};

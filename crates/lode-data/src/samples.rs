@@ -1,0 +1,328 @@
+//! Training samples of the reference recipe (`../shared/LODE.md` §5): on-surface points with
+//! PCA normals, off-surface points, and the rotation augmentation, from a frame's voxel files.
+
+use lode_geom::{NormalOrientation, VoxelGrid, pca_normals};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::voxels::{VOLUME_VOXELS, VoxelFrame};
+
+/// How training normals are oriented.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum NormalOrient {
+    /// `n_z >= 0` (the reference).
+    #[default]
+    PositiveZ,
+    /// Towards the sensor, which sits at the origin of the frame's lidar coordinates.
+    Sensor,
+}
+
+/// Counts and options of the sample recipe; the defaults are the reference's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SampleConfig {
+    /// On-surface points: centres of ground-truth voxels with label != 0, drawn with
+    /// replacement.
+    pub on_surface: usize,
+    /// Off-surface points drawn uniformly in the grid's normalised box.
+    pub off_uniform: usize,
+    /// Off-surface points at centres of label-0 voxels.
+    pub off_empty: usize,
+    /// Neighbours of the PCA normal estimate.
+    pub normal_neighbours: usize,
+    /// Normal orientation.
+    pub normal_orient: NormalOrient,
+    /// Maximal rotation of the augmentation, whole degrees (0 disables it).
+    pub max_rotation_deg: i32,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        Self {
+            on_surface: 16_000,
+            off_uniform: 8_000,
+            off_empty: 8_000,
+            normal_neighbours: 30,
+            normal_orient: NormalOrient::PositiveZ,
+            max_rotation_deg: 45,
+        }
+    }
+}
+
+/// Normalised coordinate of a fine voxel index: `(i + 0.5) / half_extent - 1`, the reference's
+/// convention (half_extent = 128 for SemanticKITTI, so x, y in [-1, 1], z in [-1, -0.75)).
+#[inline]
+pub fn normalise_index(i: f32, half_extent: f32) -> f32 {
+    (i + 0.5) / half_extent - 1.0
+}
+
+/// The per-frame part that does not depend on the random draw: occupied ground-truth voxels,
+/// their normals, the empty voxels. Compute once per frame and reuse across epochs.
+#[derive(Debug, Clone)]
+pub struct FrameGeometry {
+    /// Linear indices of voxels with a non-zero label (255-class ones included), ascending.
+    pub occupied: Vec<u32>,
+    /// Unit normal of each occupied voxel, in voxel units of the grid.
+    pub normals: Vec<[f32; 3]>,
+    /// Linear indices of label-0 voxels, ascending.
+    pub empty: Vec<u32>,
+}
+
+impl FrameGeometry {
+    /// Computes occupied / empty voxels and the PCA normals of a labelled volume.
+    pub fn new(labels: &[u16], config: &SampleConfig) -> Self {
+        let grid = VoxelGrid::SEMANTIC_KITTI;
+        assert_eq!(labels.len(), VOLUME_VOXELS, "a 256x256x32 label volume");
+        let mut occupied = Vec::new();
+        let mut empty = Vec::new();
+        for (k, &l) in labels.iter().enumerate() {
+            if l != 0 {
+                occupied.push(k as u32);
+            } else {
+                empty.push(k as u32);
+            }
+        }
+        let pts: Vec<[f32; 3]> = occupied
+            .iter()
+            .map(|&k| grid.unlinear(k as usize).map(|v| v as f32))
+            .collect();
+        // The sensor is at the lidar origin: voxel position (0, 128, 10) in grid units.
+        let sensor = [
+            -grid.origin[0] / grid.voxel_size,
+            -grid.origin[1] / grid.voxel_size,
+            -grid.origin[2] / grid.voxel_size,
+        ];
+        let orient = match config.normal_orient {
+            NormalOrient::PositiveZ => NormalOrientation::PositiveZ,
+            NormalOrient::Sensor => NormalOrientation::Towards(sensor.map(|v| v - 0.5)),
+        };
+        let normals = pca_normals(&pts, config.normal_neighbours, orient);
+        Self {
+            occupied,
+            normals,
+            empty,
+        }
+    }
+}
+
+/// One frame's training sample, in the reference's normalised coordinates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainingSample {
+    /// Occupied input voxels (`.bin`), integer `[x, y, z]`.
+    pub input: Vec<[i32; 3]>,
+    /// Occupied ground-truth voxels (label != 0), integer `[x, y, z]`: the pruning targets.
+    pub ground_truth: Vec<[i32; 3]>,
+    /// `(N, 3)` query points, normalised: on-surface first, then off-surface.
+    pub points: Vec<[f32; 3]>,
+    /// `(N, 3)` unit normals (zero for off-surface points).
+    pub normals: Vec<[f32; 3]>,
+    /// `(N,)` whether each point is on the surface.
+    pub on_surface: Vec<bool>,
+}
+
+/// The rotation of the augmentation: voxel `(x, y)` of the rotated frame takes the value of
+/// the source voxel at the inverse rotation about the grid centre (127.5, 127.5), nearest
+/// neighbour; `None` where the source lies outside the grid.
+fn rotation_source(deg: i32) -> impl Fn(usize, usize) -> Option<(usize, usize)> {
+    let (s, c) = (-(deg as f64).to_radians()).sin_cos();
+    let dims = VoxelGrid::SEMANTIC_KITTI.dims;
+    move |x, y| {
+        let (dx, dy) = (x as f64 - 127.5, y as f64 - 127.5);
+        let sx = (c * dx - s * dy + 127.5).round();
+        let sy = (s * dx + c * dy + 127.5).round();
+        if sx < 0.0 || sy < 0.0 || sx >= dims[0] as f64 || sy >= dims[1] as f64 {
+            None
+        } else {
+            Some((sx as usize, sy as usize))
+        }
+    }
+}
+
+/// Rotates a frame about the vertical axis by `deg` degrees (nearest neighbour, fill 0 for
+/// input and labels, 1 for invalid), with the normals of `geometry` carried along. Returns the
+/// rotated frame and its geometry.
+pub fn rotate_frame(frame: &VoxelFrame, geometry: &FrameGeometry, deg: i32) -> (VoxelFrame, FrameGeometry) {
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let [nx, ny, nz] = grid.dims;
+    let src = rotation_source(deg);
+    let mut input = vec![false; VOLUME_VOXELS];
+    let mut invalid = vec![true; VOLUME_VOXELS];
+    let mut labels = frame.labels.as_ref().map(|_| vec![0u16; VOLUME_VOXELS]);
+    // Source voxel of each rotated voxel (u32::MAX outside), to carry the normals.
+    let mut source = vec![u32::MAX; VOLUME_VOXELS];
+    for x in 0..nx {
+        for y in 0..ny {
+            let Some((sx, sy)) = src(x, y) else { continue };
+            for z in 0..nz {
+                let k = grid.linear([x, y, z]);
+                let sk = grid.linear([sx, sy, z]);
+                input[k] = frame.input[sk];
+                invalid[k] = frame.invalid[sk];
+                if let (Some(l), Some(sl)) = (labels.as_mut(), frame.labels.as_ref()) {
+                    l[k] = sl[sk];
+                }
+                source[k] = sk as u32;
+            }
+        }
+    }
+    let (s, c) = (deg as f32).to_radians().sin_cos();
+    let mut occupied = Vec::new();
+    let mut normals = Vec::new();
+    let mut empty = Vec::new();
+    if let Some(l) = &labels {
+        for (k, &v) in l.iter().enumerate() {
+            if v != 0 {
+                let sk = source[k];
+                let row = geometry.occupied.binary_search(&sk).expect("occupied source voxel has a normal");
+                let n = geometry.normals[row];
+                occupied.push(k as u32);
+                normals.push([c * n[0] - s * n[1], s * n[0] + c * n[1], n[2]]);
+            } else {
+                empty.push(k as u32);
+            }
+        }
+    }
+    (
+        VoxelFrame {
+            input,
+            labels,
+            invalid,
+        },
+        FrameGeometry {
+            occupied,
+            normals,
+            empty,
+        },
+    )
+}
+
+/// Draws one training sample from a frame with ground truth (after the optional rotation
+/// augmentation). `geometry` must come from the same frame's labels.
+pub fn draw_sample(
+    frame: &VoxelFrame,
+    geometry: &FrameGeometry,
+    config: &SampleConfig,
+    rng: &mut ChaCha8Rng,
+) -> TrainingSample {
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let (frame, geometry) = if config.max_rotation_deg > 0 {
+        let deg = rng.random_range(-config.max_rotation_deg..=config.max_rotation_deg);
+        let (f, g) = rotate_frame(frame, geometry, deg);
+        (std::borrow::Cow::Owned(f), std::borrow::Cow::Owned(g))
+    } else {
+        (std::borrow::Cow::Borrowed(frame), std::borrow::Cow::Borrowed(geometry))
+    };
+    let h = grid.dims[0] as f32 / 2.0;
+    let voxel = |k: u32| grid.unlinear(k as usize);
+    let norm_centre = |v: [usize; 3]| v.map(|i| normalise_index(i as f32, h));
+    let n_total = config.on_surface + config.off_uniform + config.off_empty;
+    let mut points = Vec::with_capacity(n_total);
+    let mut normals = Vec::with_capacity(n_total);
+    let mut on_surface = Vec::with_capacity(n_total);
+    if !geometry.occupied.is_empty() {
+        for _ in 0..config.on_surface {
+            let r = rng.random_range(0..geometry.occupied.len());
+            points.push(norm_centre(voxel(geometry.occupied[r])));
+            normals.push(geometry.normals[r]);
+            on_surface.push(true);
+        }
+    }
+    let zmax = normalise_index(grid.dims[2] as f32 - 0.5, h);
+    for _ in 0..config.off_uniform {
+        points.push([rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..zmax)]);
+        normals.push([0.0; 3]);
+        on_surface.push(false);
+    }
+    if !geometry.empty.is_empty() {
+        for _ in 0..config.off_empty {
+            let r = rng.random_range(0..geometry.empty.len());
+            points.push(norm_centre(voxel(geometry.empty[r])));
+            normals.push([0.0; 3]);
+            on_surface.push(false);
+        }
+    }
+    let to_i32 = |v: [usize; 3]| v.map(|i| i as i32);
+    TrainingSample {
+        input: frame
+            .input
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| **b)
+            .map(|(k, _)| to_i32(grid.unlinear(k)))
+            .collect(),
+        ground_truth: geometry.occupied.iter().map(|&k| to_i32(voxel(k))).collect(),
+        points,
+        normals,
+        on_surface,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn toy_frame() -> VoxelFrame {
+        let grid = VoxelGrid::SEMANTIC_KITTI;
+        let mut labels = vec![0u16; VOLUME_VOXELS];
+        let mut input = vec![false; VOLUME_VOXELS];
+        for x in 40..120 {
+            for y in 60..200 {
+                labels[grid.linear([x, y, 8])] = 40;
+                if (x + y) % 4 == 0 {
+                    input[grid.linear([x, y, 8])] = true;
+                }
+            }
+        }
+        VoxelFrame {
+            input,
+            labels: Some(labels),
+            invalid: vec![false; VOLUME_VOXELS],
+        }
+    }
+
+    #[test]
+    fn sample_counts_ranges_and_normals() {
+        let f = toy_frame();
+        let cfg = SampleConfig {
+            max_rotation_deg: 0,
+            ..SampleConfig::default()
+        };
+        let g = FrameGeometry::new(f.labels.as_ref().unwrap(), &cfg);
+        assert_eq!(g.occupied.len(), 80 * 140);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let s = draw_sample(&f, &g, &cfg, &mut rng);
+        assert_eq!(s.points.len(), 32_000);
+        assert_eq!(s.on_surface.iter().filter(|&&b| b).count(), 16_000);
+        for (p, (n, &on)) in s.points.iter().zip(s.normals.iter().zip(&s.on_surface)) {
+            assert!(p[0] >= -1.0 && p[0] <= 1.0 && p[1] >= -1.0 && p[1] <= 1.0);
+            assert!(p[2] >= -1.0 && p[2] < -0.75, "{p:?}");
+            if on {
+                // The plane z = 8: centre (8 + 0.5) / 128 - 1, normal +z.
+                assert!((p[2] - (8.5 / 128.0 - 1.0)).abs() < 1e-6);
+                assert!((n[2] - 1.0).abs() < 1e-5, "{n:?}");
+            }
+        }
+        assert_eq!(s.input.len(), f.input.iter().filter(|&&b| b).count());
+    }
+
+    #[test]
+    fn rotation_keeps_the_plane_and_carries_normals() {
+        let f = toy_frame();
+        let cfg = SampleConfig::default();
+        let g = FrameGeometry::new(f.labels.as_ref().unwrap(), &cfg);
+        let (r, rg) = rotate_frame(&f, &g, 30);
+        // Same plane height, about the same area (nearest-neighbour resampling).
+        let n = rg.occupied.len() as f64;
+        assert!((n / g.occupied.len() as f64 - 1.0).abs() < 0.05, "{n}");
+        assert!(rg.normals.iter().all(|n| (n[2] - 1.0).abs() < 1e-5));
+        // Corners rotated in from outside are invalid.
+        assert!(r.invalid[0]);
+        // Zero rotation is the identity.
+        let (z, zg) = rotate_frame(&f, &g, 0);
+        assert_eq!(z.labels, f.labels);
+        assert_eq!(zg.occupied, g.occupied);
+    }
+}
