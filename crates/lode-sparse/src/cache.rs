@@ -30,6 +30,12 @@ pub struct KernelMapCache {
     pools: Mutex<FxHashMap<(u64, i32), Arc<PoolMap>>>,
 }
 
+/// The kernel size as stored in [`MapKind`]; sizes that do not fit are rejected by the map
+/// builders anyway, so map them to 0 (never a valid size) instead of truncating onto a valid one.
+fn k8(kernel: usize) -> u8 {
+    u8::try_from(kernel).unwrap_or(0)
+}
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic while holding the lock cannot leave a half-inserted entry, so poison is harmless.
     m.lock().unwrap_or_else(|e| e.into_inner())
@@ -80,14 +86,14 @@ impl KernelMapCache {
 
     /// The submanifold map of `set` (see [`KernelMap::submanifold`]).
     pub fn submanifold(&self, set: &CoordSet, kernel: usize) -> Result<Arc<KernelMap>> {
-        let kind = MapKind::Submanifold { kernel: kernel as u8 };
+        let kind = MapKind::Submanifold { kernel: k8(kernel) };
         self.map((set.id(), set.id(), kind), || KernelMap::submanifold(set, kernel))
     }
 
     /// The strided (stride 2) map of `input` and its output set (see [`KernelMap::strided`]).
     pub fn strided(&self, input: &CoordSet, kernel: usize) -> Result<(Arc<CoordSet>, Arc<KernelMap>)> {
         let out = self.set((input.id(), Derived::Down(2)), || Ok(input.downsample(2)?.0))?;
-        let kind = MapKind::Strided { kernel: kernel as u8 };
+        let kind = MapKind::Strided { kernel: k8(kernel) };
         let map = self.map((input.id(), out.id(), kind), || {
             KernelMap::strided_onto(input, &out, kernel)
         })?;
@@ -115,7 +121,7 @@ impl KernelMapCache {
         targets: &CoordSet,
         kernel: usize,
     ) -> Result<Arc<KernelMap>> {
-        let kind = MapKind::TransposedOnto { kernel: kernel as u8 };
+        let kind = MapKind::TransposedOnto { kernel: k8(kernel) };
         self.map((input.id(), targets.id(), kind), || {
             KernelMap::transposed_onto(input, targets, kernel)
         })

@@ -5,7 +5,7 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use crate::coords::{CoordSet, STRIDE_MAX, check_stride, key_delta, pack, unpack, z_field};
+use crate::coords::{CoordSet, check_stride, key_delta, pack, unpack, z_field};
 use crate::error::{Result, SparseError, check_len};
 
 /// Marks "no neighbour" in a neighbour table.
@@ -231,9 +231,9 @@ impl KernelMap {
     pub fn generative_transposed(input: &CoordSet) -> Result<(CoordSet, Self)> {
         let s2 = input.stride();
         if s2 % 2 != 0 {
-            return Err(SparseError::InvalidStride {
-                stride: s2,
-                max: STRIDE_MAX,
+            return Err(SparseError::InvalidParameter {
+                name: "input stride",
+                reason: "must be even: a transposed convolution goes from stride 2 s to s",
             });
         }
         let s = s2 / 2;

@@ -31,9 +31,36 @@ pub fn gather_rows(features: &[f32], rows: &[u32], channels: usize) -> Result<Ve
     Ok(out)
 }
 
-/// `out[rows[r]] += features[r]` for every row `r` (the backward of [`gather_rows`] when
-/// `rows` has no repeats). `out` is `(M, C)`.
-pub fn scatter_add_rows(features: &[f32], rows: &[u32], channels: usize, out: &mut [f32]) {
+/// `out[rows[r]] += features[r]` for every row `r` (the backward of [`gather_rows`]); `out`
+/// is `(M, C)`, `features` is `(rows.len(), C)`. Repeated rows accumulate in row order.
+pub fn scatter_add_rows(features: &[f32], rows: &[u32], channels: usize, out: &mut [f32]) -> Result<()> {
+    check_len(
+        "scatter_add_rows features (rows x C)",
+        rows.len() * channels,
+        features.len(),
+    )?;
+    if channels == 0 {
+        return Ok(());
+    }
+    check_len(
+        "scatter_add_rows output (M x C)",
+        out.len() / channels * channels,
+        out.len(),
+    )?;
+    let m = out.len() / channels;
+    if let Some(pos) = rows.iter().position(|&r| r as usize >= m) {
+        return Err(SparseError::LengthMismatch {
+            what: "scatter_add_rows: row index beyond the output rows",
+            expected: m,
+            actual: rows[pos] as usize + 1,
+        });
+    }
+    scatter_add_rows_unchecked(features, rows, channels, out);
+    Ok(())
+}
+
+/// [`scatter_add_rows`] for callers that built `rows` themselves (panics on a bad row).
+pub(crate) fn scatter_add_rows_unchecked(features: &[f32], rows: &[u32], channels: usize, out: &mut [f32]) {
     for (r, &dst) in rows.iter().enumerate() {
         let d = &mut out[dst as usize * channels..][..channels];
         let s = &features[r * channels..][..channels];
@@ -122,6 +149,13 @@ pub fn sparsify(
         grid.batches * channels * cells,
         dense.len(),
     )?;
+    crate::coords::check_stride(stride)?;
+    if grid.origin.iter().any(|o| o.rem_euclid(stride) != 0) {
+        return Err(SparseError::InvalidParameter {
+            name: "grid origin",
+            reason: "must be a multiple of the stride",
+        });
+    }
     let mut keys = Vec::new();
     let mut feats = Vec::new();
     // Cells are visited in (b, x, y, z) order, which is the set order, so no sort is needed.
@@ -143,7 +177,6 @@ pub fn sparsify(
             }
         }
     }
-    crate::coords::check_stride(stride)?;
     Ok((CoordSet::from_sorted_keys(keys, stride), feats))
 }
 

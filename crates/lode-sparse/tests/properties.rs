@@ -267,7 +267,26 @@ fn bad_input_is_an_error_not_a_panic() {
     ));
     assert!(matches!(
         KernelMap::generative_transposed(&set),
-        Err(SparseError::InvalidStride { .. })
+        Err(SparseError::InvalidParameter { .. })
+    ));
+    assert!(matches!(
+        KernelMapCache::new().submanifold(&set, 259),
+        Err(SparseError::UnsupportedKernel { .. })
+    ));
+    let mut out = [0.0f32; 2];
+    assert!(matches!(
+        lode_sparse::scatter_add_rows(&[1.0], &[2], 1, &mut out),
+        Err(SparseError::LengthMismatch { .. })
+    ));
+    let dense = [0.0f32; 2];
+    let grid = DenseGrid {
+        batches: 1,
+        origin: [1, 0, 0],
+        dims: [1, 1, 2],
+    };
+    assert!(matches!(
+        sparsify(&dense, 1, &grid, 2),
+        Err(SparseError::InvalidParameter { .. })
     ));
     let other = CoordSet::new(&[c(0)], 2).unwrap();
     assert!(matches!(
