@@ -149,13 +149,14 @@ impl KernelMap {
         }
         let offsets = kernel_offsets(kernel);
         let s = set.stride();
-        let out_table = build_table(set, set, &offsets, s);
+        let (out_table, counts) = build_table(set, set, &offsets, s);
         Ok(Self::finish(
             MapKind::Submanifold { kernel: kernel as u8 },
             offsets,
             set,
             set,
             out_table,
+            counts,
             true,
         ))
     }
@@ -201,13 +202,14 @@ impl KernelMap {
         }
         let s = input.stride();
         let offsets = kernel_offsets(kernel);
-        let out_table = build_table(output, input, &offsets, s);
+        let (out_table, counts) = build_table(output, input, &offsets, s);
         Ok(Self::finish(
             MapKind::Strided { kernel: kernel as u8 },
             offsets,
             input,
             output,
             out_table,
+            counts,
             false,
         ))
     }
@@ -287,13 +289,14 @@ impl KernelMap {
         let s = targets.stride();
         let offsets = kernel_offsets(kernel);
         // Target `o` reads input `coord(o) - d_k * s`.
-        let out_table = build_table(targets, input, &offsets, -s);
+        let (out_table, counts) = build_table(targets, input, &offsets, -s);
         Ok(Self::finish(
             MapKind::TransposedOnto { kernel: kernel as u8 },
             offsets,
             input,
             targets,
             out_table,
+            counts,
             false,
         ))
     }
@@ -304,29 +307,10 @@ impl KernelMap {
         input: &CoordSet,
         output: &CoordSet,
         out_table: Vec<u32>,
+        pairs_per_offset: Vec<usize>,
         mirrored: bool,
     ) -> Self {
         let k = offsets.len();
-        let pairs_per_offset = out_table
-            .par_chunks(k * TABLE_CHUNK_ROWS)
-            .fold(
-                || vec![0usize; k],
-                |mut acc, chunk| {
-                    for row in chunk.chunks_exact(k) {
-                        for (a, &v) in acc.iter_mut().zip(row) {
-                            *a += (v != NONE) as usize;
-                        }
-                    }
-                    acc
-                },
-            )
-            .reduce(
-                || vec![0usize; k],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            );
         let in_table = (!mirrored).then(|| {
             let mut t = vec![NONE; input.len() * k];
             for (o, row) in out_table.chunks_exact(k).enumerate() {
@@ -529,7 +513,12 @@ impl KernelMap {
 /// column are then resolved by a merge walk along that target column. No hashing at all: every
 /// access is a forward scan, which measured 2-3x faster than 27 hash probes per voxel on the
 /// KITTI scans (the probes miss L2 at 0.05 m).
-fn build_table(query: &CoordSet, target: &CoordSet, offsets: &[[i32; 3]], scale: i32) -> Vec<u32> {
+fn build_table(
+    query: &CoordSet,
+    target: &CoordSet,
+    offsets: &[[i32; 3]],
+    scale: i32,
+) -> (Vec<u32>, Vec<usize>) {
     let k = offsets.len();
     let qcols = query.columns();
     let tcols = target.columns();
@@ -567,55 +556,68 @@ fn build_table(query: &CoordSet, target: &CoordSet, offsets: &[[i32; 3]], scale:
         c0 = c1;
     }
     let tck = &tcols.keys;
-    chunks.into_par_iter().for_each_init(
-        || vec![0usize; groups.len()],
-        |cursor, (c0, c1, rows)| {
-            let base_row = qcols.starts[c0] as usize;
-            // One merge cursor per group into the target's sorted column keys: query columns
-            // ascend, so `query column + (dx, dy)` ascends too and each cursor only moves forward.
-            for (g, (cd, _)) in groups.iter().enumerate() {
-                let first = qcols.keys[c0].wrapping_add(*cd);
-                cursor[g] = tck.partition_point(|&t| t < first);
-            }
-            for c in c0..c1 {
-                let (r0, r1) = (qcols.starts[c] as usize, qcols.starts[c + 1] as usize);
-                let ck = qcols.keys[c];
-                for (g, (cd, ks)) in groups.iter().enumerate() {
-                    let want = ck.wrapping_add(*cd);
-                    let mut tc = cursor[g];
-                    while tc < tck.len() && tck[tc] < want {
-                        tc += 1;
-                    }
-                    cursor[g] = tc;
-                    if tc == tck.len() || tck[tc] != want {
-                        continue;
-                    }
-                    let (t0, t1) = (tcols.starts[tc] as usize, tcols.starts[tc + 1] as usize);
-                    let tz = |p: usize| z_field(tkeys[p]);
-                    let dz_min = ks[0].1;
-                    let mut p = t0;
-                    for r in r0..r1 {
-                        let qz = z_field(qkeys[r]);
-                        while p < t1 && tz(p) < qz + dz_min {
-                            p += 1;
+    // Pairs per offset are counted on the way (integers: the sum order does not matter).
+    let counts = chunks
+        .into_par_iter()
+        .map_init(
+            || vec![0usize; groups.len()],
+            |cursor, (c0, c1, rows)| {
+                let mut counts = vec![0usize; k];
+                let base_row = qcols.starts[c0] as usize;
+                // One merge cursor per group into the target's sorted column keys: query columns
+                // ascend, so `query column + (dx, dy)` ascends too and each cursor only moves forward.
+                for (g, (cd, _)) in groups.iter().enumerate() {
+                    let first = qcols.keys[c0].wrapping_add(*cd);
+                    cursor[g] = tck.partition_point(|&t| t < first);
+                }
+                for c in c0..c1 {
+                    let (r0, r1) = (qcols.starts[c] as usize, qcols.starts[c + 1] as usize);
+                    let ck = qcols.keys[c];
+                    for (g, (cd, ks)) in groups.iter().enumerate() {
+                        let want = ck.wrapping_add(*cd);
+                        let mut tc = cursor[g];
+                        while tc < tck.len() && tck[tc] < want {
+                            tc += 1;
                         }
-                        let mut pp = p;
-                        let row = &mut rows[(r - base_row) * k..][..k];
-                        for &(kk, dz) in ks {
-                            let want = qz + dz;
-                            while pp < t1 && tz(pp) < want {
-                                pp += 1;
+                        cursor[g] = tc;
+                        if tc == tck.len() || tck[tc] != want {
+                            continue;
+                        }
+                        let (t0, t1) = (tcols.starts[tc] as usize, tcols.starts[tc + 1] as usize);
+                        let tz = |p: usize| z_field(tkeys[p]);
+                        let dz_min = ks[0].1;
+                        let mut p = t0;
+                        for r in r0..r1 {
+                            let qz = z_field(qkeys[r]);
+                            while p < t1 && tz(p) < qz + dz_min {
+                                p += 1;
                             }
-                            if pp < t1 && tz(pp) == want {
-                                row[kk] = pp as u32;
+                            let mut pp = p;
+                            let row = &mut rows[(r - base_row) * k..][..k];
+                            for &(kk, dz) in ks {
+                                let want = qz + dz;
+                                while pp < t1 && tz(pp) < want {
+                                    pp += 1;
+                                }
+                                if pp < t1 && tz(pp) == want {
+                                    row[kk] = pp as u32;
+                                    counts[kk] += 1;
+                                }
                             }
                         }
                     }
                 }
-            }
-        },
-    );
-    table
+                counts
+            },
+        )
+        .reduce(
+            || vec![0usize; k],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            },
+        );
+    (table, counts)
 }
 
 /// A sparse average pooling map (kernel = stride = `factor`): every output cell is the mean of
