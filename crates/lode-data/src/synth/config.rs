@@ -198,7 +198,7 @@ pub struct SensorConfig {
     /// lasers, +2.0 to -8.33 degrees in 1/3-degree steps and -8.83 to -24.9 degrees in about
     /// 1/2-degree steps (26.9 degrees vertical field of view).
     pub elevations_deg: Vec<f32>,
-    /// Firings per revolution (10 Hz; about 0.17 degrees azimuth resolution).
+    /// Firings per revolution (10 Hz; 0.167 degrees azimuth resolution).
     pub azimuth_steps: usize,
     /// Height of the sensor above the road, metres (KITTI: 1.73).
     pub mount_height: f32,
@@ -207,6 +207,8 @@ pub struct SensorConfig {
     pub mount_tilt_deg: f32,
     /// Standard deviation of the car body's pitch and roll per scan, degrees (suspension).
     pub body_jitter_deg: f32,
+    /// Whether the ego car's body blocks the beams that would hit it (see `EGO_BODY`).
+    pub ego_body: bool,
     /// Shortest range returned, metres.
     pub min_range: f32,
     /// Longest range returned, metres.
@@ -233,10 +235,11 @@ impl Default for SensorConfig {
     fn default() -> Self {
         Self {
             elevations_deg: hdl64e_elevations(),
-            azimuth_steps: 2083,
+            azimuth_steps: 2160,
             mount_height: 1.73,
             mount_tilt_deg: 0.5,
             body_jitter_deg: 0.1,
+            ego_body: true,
             min_range: 0.9,
             max_range: 120.0,
             range_noise: 0.02,

@@ -1,7 +1,7 @@
 //! The simulated Velodyne HDL-64E: 64 beams at the sensor's elevations, one revolution per
 //! scan, exact ray casting against the world, range noise, dropouts and remission.
 
-use lode_geom::{Bvh, Ray, Transform};
+use lode_geom::{Aabb, Bvh, Ray, Transform};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -23,6 +23,16 @@ pub struct SimScan {
     /// Rays cast for this scan (beams times azimuth steps).
     pub rays: usize,
 }
+
+/// The ego car's body in the sensor frame (x forward, z up, sensor at the origin 1.73 m
+/// above the road), bumper to bumper up to the bonnet: beams that hit it give no return.
+/// That leaves the blind zone of KITTI's scans: measured on 00/000000 and 000005, the first
+/// ground ring lies 4.65 m ahead, 5.0-5.1 m behind and 3.7-3.9 m to the sides and diagonals;
+/// this box gives 4.65, 5.05 and 3.73 m.
+pub const EGO_BODY: [Aabb; 1] = [Aabb {
+    min: [-2.4, -0.9, -1.45],
+    max: [2.2, 0.9, -0.82],
+}];
 
 /// A standard normal draw (Box-Muller; one value per call keeps the stream simple).
 pub(crate) fn gauss(rng: &mut ChaCha8Rng) -> f32 {
@@ -70,6 +80,11 @@ pub fn simulate_scan(
             let mut out = SimScan::default();
             for &(sa, ca) in &az {
                 let d = [ce * ca, ce * sa, se];
+                let inv = d.map(|v| 1.0 / v);
+                let blocked = cfg.ego_body
+                    && EGO_BODY
+                        .iter()
+                        .any(|b| b.ray_interval([0.0; 3], inv, cfg.max_range).is_some());
                 let dw = [
                     rot[0][0] * d[0] + rot[0][1] * d[1] + rot[0][2] * d[2],
                     rot[1][0] * d[0] + rot[1][1] * d[1] + rot[1][2] * d[2],
@@ -84,7 +99,9 @@ pub fn simulate_scan(
                 let noise = gauss(&mut rng);
                 let u_drop: f32 = rng.random();
                 let rem_noise = gauss(&mut rng);
-                let Some(h) = hit else { continue };
+                let Some(h) = hit.filter(|_| !blocked) else {
+                    continue;
+                };
                 let mat: &Material = &world.materials[h.id as usize];
                 let r = h.t + cfg.range_noise * noise;
                 if r < cfg.min_range || r > cfg.max_range {

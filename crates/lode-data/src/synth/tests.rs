@@ -282,5 +282,9 @@ fn probe() {
         let truth = sim.truth(0, |i| &scans[i]);
         let st = FrameStats::of(seq, 0, &scans[0], &truth);
         eprintln!("truth {:?}: {st:?}", t0.elapsed());
+        let occ = VoxelBits::new(VoxelGrid::SEMANTIC_KITTI.len());
+        let t0 = std::time::Instant::now();
+        let _ = line_of_sight(&VoxelGrid::SEMANTIC_KITTI, [0.0; 3], &occ);
+        eprintln!("one line-of-sight pass, empty grid {:?}", t0.elapsed());
     }
 }
