@@ -47,12 +47,12 @@ pub use poses::{
     Calib, camera_pose_from_lidar, lidar_poses, read_calib, read_poses, read_times, write_calib, write_poses,
     write_times,
 };
+pub use samples::{
+    FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,
+};
 pub use scan::{
     PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan,
     write_point_labels, write_scan,
-};
-pub use samples::{
-    FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,
 };
 pub use score::score_predictions;
 pub use synth::{SequenceSim, SynthConfig, SynthSummary};

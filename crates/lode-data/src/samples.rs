@@ -175,7 +175,10 @@ pub fn rotate_frame(frame: &VoxelFrame, geometry: &FrameGeometry, deg: i32) -> (
         for (k, &v) in l.iter().enumerate() {
             if v != 0 {
                 let sk = source[k];
-                let row = geometry.occupied.binary_search(&sk).expect("occupied source voxel has a normal");
+                let row = geometry
+                    .occupied
+                    .binary_search(&sk)
+                    .expect("occupied source voxel has a normal");
                 let n = geometry.normals[row];
                 occupied.push(k as u32);
                 normals.push([c * n[0] - s * n[1], s * n[0] + c * n[1], n[2]]);
@@ -212,7 +215,10 @@ pub fn draw_sample(
         let (f, g) = rotate_frame(frame, geometry, deg);
         (std::borrow::Cow::Owned(f), std::borrow::Cow::Owned(g))
     } else {
-        (std::borrow::Cow::Borrowed(frame), std::borrow::Cow::Borrowed(geometry))
+        (
+            std::borrow::Cow::Borrowed(frame),
+            std::borrow::Cow::Borrowed(geometry),
+        )
     };
     let h = grid.dims[0] as f32 / 2.0;
     let voxel = |k: u32| grid.unlinear(k as usize);
@@ -231,7 +237,11 @@ pub fn draw_sample(
     }
     let zmax = normalise_index(grid.dims[2] as f32 - 0.5, h);
     for _ in 0..config.off_uniform {
-        points.push([rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..zmax)]);
+        points.push([
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..zmax),
+        ]);
         normals.push([0.0; 3]);
         on_surface.push(false);
     }

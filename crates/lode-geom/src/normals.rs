@@ -88,7 +88,11 @@ pub fn pca_normals(points: &[[f32; 3]], k: usize, orientation: NormalOrientation
             let mut cov = [[0.0f64; 3]; 3];
             for r in &nn {
                 let q = points[r.item as usize];
-                let d = [q[0] as f64 - mean[0], q[1] as f64 - mean[1], q[2] as f64 - mean[2]];
+                let d = [
+                    q[0] as f64 - mean[0],
+                    q[1] as f64 - mean[1],
+                    q[2] as f64 - mean[2],
+                ];
                 for i in 0..3 {
                     for j in 0..3 {
                         cov[i][j] += d[i] * d[j] * inv;
@@ -130,7 +134,9 @@ mod tests {
             }
         }
         let (vals, vecs) = symmetric_eigen3(m);
-        assert!((vals[0] - 1.0).abs() < 1e-12 && (vals[1] - 2.0).abs() < 1e-12 && (vals[2] - 4.0).abs() < 1e-12);
+        assert!(
+            (vals[0] - 1.0).abs() < 1e-12 && (vals[1] - 2.0).abs() < 1e-12 && (vals[2] - 4.0).abs() < 1e-12
+        );
         assert!((vecs[0][2].abs() - 1.0).abs() < 1e-12);
         assert!((vecs[1][0].abs() - c).abs() < 1e-12 && (vecs[1][1].abs() - s).abs() < 1e-12);
     }
@@ -151,10 +157,18 @@ mod tests {
             }
         }
         let n = pca_normals(&pts, 30, NormalOrientation::PositiveZ);
-        assert!((n[7 * 15 + 7][2] - 1.0).abs() < 1e-5, "floor normal {:?}", n[7 * 15 + 7]);
+        assert!(
+            (n[7 * 15 + 7][2] - 1.0).abs() < 1e-5,
+            "floor normal {:?}",
+            n[7 * 15 + 7]
+        );
         let w = floor + 7 * 12 + 5;
         assert!((n[w][0].abs() - 1.0).abs() < 1e-5, "wall normal {:?}", n[w]);
         let n = pca_normals(&pts, 30, NormalOrientation::Towards([0.0, 7.0, 5.0]));
-        assert!((n[w][0] + 1.0).abs() < 1e-5, "wall normal faces the viewpoint: {:?}", n[w]);
+        assert!(
+            (n[w][0] + 1.0).abs() < 1e-5,
+            "wall normal faces the viewpoint: {:?}",
+            n[w]
+        );
     }
 }
