@@ -16,7 +16,10 @@ fn root() -> PathBuf {
 
 fn run(cmd: &mut Command) -> Result<()> {
     eprintln!("xtask: {cmd:?}");
-    let status = cmd.current_dir(root()).status().with_context(|| format!("starting {cmd:?}"))?;
+    let status = cmd
+        .current_dir(root())
+        .status()
+        .with_context(|| format!("starting {cmd:?}"))?;
     if !status.success() {
         bail!("{cmd:?} failed with {status}");
     }
@@ -27,7 +30,9 @@ fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("ci") => run(Command::new("bash").arg(".ci/run")),
-        Some("bench") => run(Command::new(env!("CARGO")).args(["bench", "--workspace"]).args(&args[1..])),
+        Some("bench") => run(Command::new(env!("CARGO"))
+            .args(["bench", "--workspace"])
+            .args(&args[1..])),
         Some(other) => bail!("unknown xtask command {other:?}; expected one of: ci, bench"),
         None => {
             eprintln!("usage: cargo xtask <ci|bench> [ARGS...]");

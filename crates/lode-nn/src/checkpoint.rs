@@ -62,7 +62,10 @@ pub enum CheckpointError {
 }
 
 fn f32_bytes(t: &Tensor) -> candle_core::Result<Vec<u8>> {
-    let v = t.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?;
+    let v = t
+        .flatten_all()?
+        .to_dtype(candle_core::DType::F32)?
+        .to_vec1::<f32>()?;
     Ok(v.iter().flat_map(|x| x.to_le_bytes()).collect())
 }
 
@@ -81,11 +84,19 @@ pub fn save_checkpoint(
     };
     let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
     for (name, v) in params.vars() {
-        owned.push((name.clone(), v.dims().to_vec(), f32_bytes(v.as_tensor()).map_err(|e| io(e.to_string()))?));
+        owned.push((
+            name.clone(),
+            v.dims().to_vec(),
+            f32_bytes(v.as_tensor()).map_err(|e| io(e.to_string()))?,
+        ));
     }
     for (name, b) in params.buffers() {
         let t = b.lock().expect("buffer lock").clone();
-        owned.push((name.clone(), t.dims().to_vec(), f32_bytes(&t).map_err(|e| io(e.to_string()))?));
+        owned.push((
+            name.clone(),
+            t.dims().to_vec(),
+            f32_bytes(&t).map_err(|e| io(e.to_string()))?,
+        ));
     }
     let views = owned
         .iter()
@@ -155,7 +166,12 @@ impl Checkpoint {
     /// Loads every parameter and buffer of `params` from the checkpoint, after checking that
     /// the embedded configuration equals `config_json` (compared as JSON values, so key order
     /// does not matter).
-    pub fn load_into(&self, params: &Params, config_json: &str, device: &Device) -> Result<(), CheckpointError> {
+    pub fn load_into(
+        &self,
+        params: &Params,
+        config_json: &str,
+        device: &Device,
+    ) -> Result<(), CheckpointError> {
         let parse = |s: &str| serde_json::from_str::<serde_json::Value>(s).ok();
         if parse(self.config_json()).is_none() || parse(self.config_json()) != parse(config_json) {
             return Err(CheckpointError::ConfigMismatch {
@@ -178,10 +194,18 @@ impl Checkpoint {
             if v.dtype() != Dtype::F32 || v.shape() != dims {
                 return Err(terr(
                     name,
-                    format!("{:?} {:?} in the file, the model has F32 {dims:?}", v.dtype(), v.shape()),
+                    format!(
+                        "{:?} {:?} in the file, the model has F32 {dims:?}",
+                        v.dtype(),
+                        v.shape()
+                    ),
                 ));
             }
-            let data: Vec<f32> = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            let data: Vec<f32> = v
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
             Tensor::from_vec(data, dims, device).map_err(|e| terr(name, e.to_string()))
         };
         for (name, var) in params.vars() {

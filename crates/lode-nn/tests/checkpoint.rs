@@ -40,7 +40,14 @@ fn round_trip_and_mismatch() {
     ck.load_into(b.params(), &json(a.config()), &Device::Cpu).unwrap();
     for ((na, va), (nb, vb)) in a.params().vars().iter().zip(b.params().vars()) {
         assert_eq!(na, nb);
-        let d = (va.as_tensor() - vb.as_tensor()).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let d = (va.as_tensor() - vb.as_tensor())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert_eq!(d, 0.0, "{na}");
     }
     for ((_, ba), (_, bb)) in a.params().buffers().iter().zip(b.params().buffers()) {
@@ -54,15 +61,24 @@ fn round_trip_and_mismatch() {
     let c = UNet::new(other.clone(), &Device::Cpu).unwrap();
     let e = ck.load_into(c.params(), &json(&other), &Device::Cpu).unwrap_err();
     assert!(matches!(e, CheckpointError::ConfigMismatch { .. }), "{e}");
-    assert!(e.to_string().contains("model.safetensors") && e.to_string().contains("\"embedding_dim\":16"), "{e}");
+    assert!(
+        e.to_string().contains("model.safetensors") && e.to_string().contains("\"embedding_dim\":16"),
+        "{e}"
+    );
 
     // Garbage and truncated files are refused.
     let bad = dir.path().join("bad.safetensors");
     std::fs::write(&bad, b"not a checkpoint").unwrap();
-    assert!(matches!(Checkpoint::read(&bad).unwrap_err(), CheckpointError::Format { .. }));
+    assert!(matches!(
+        Checkpoint::read(&bad).unwrap_err(),
+        CheckpointError::Format { .. }
+    ));
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
     let e = Checkpoint::read(&bad).and_then(|c| c.load_into(b.params(), &json(a.config()), &Device::Cpu));
     assert!(e.is_err());
-    assert!(matches!(Checkpoint::read(dir.path().join("missing")).unwrap_err(), CheckpointError::Io { .. }));
+    assert!(matches!(
+        Checkpoint::read(dir.path().join("missing")).unwrap_err(),
+        CheckpointError::Io { .. }
+    ));
 }
