@@ -24,6 +24,10 @@ pub struct Args {
     /// TOML configuration (see configs/synth.toml); flags override its values.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Also write a bird's-eye PNG of the first voxel frame of each sequence (its input
+    /// voxels and its ground truth, invalid columns grey) to `OUT/preview/XX_000000.png`.
+    #[arg(long)]
+    preview: bool,
     /// Print the summary as one JSON object.
     #[arg(long)]
     json: bool,
@@ -56,6 +60,15 @@ pub fn run(a: Args) -> Result<()> {
     .with_context(|| format!("writing the synthetic dataset to {}", a.out.display()))?;
     bar.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
+    if a.preview {
+        for name in &summary.sequences {
+            let png = a.out.join("preview").join(format!("{name}_000000.png"));
+            write_preview(&a.out.join("sequences").join(name), &png)?;
+            if !a.json {
+                println!("preview {}", png.display());
+            }
+        }
+    }
     let vf = &summary.voxel_frames;
     let mean = |f: &dyn Fn(&synth::FrameStats) -> f64| vf.iter().map(f).sum::<f64>() / vf.len().max(1) as f64;
     if a.json {
@@ -107,5 +120,33 @@ pub fn run(a: Args) -> Result<()> {
         "  time             {secs:.1} s ({:.2} s per scan)",
         secs / summary.scans.max(1) as f64
     );
+    Ok(())
+}
+
+/// Bird's-eye PNG of frame 0 of a sequence: input voxels (coloured by their ground-truth
+/// class) beside the ground truth.
+fn write_preview(seq_dir: &std::path::Path, png: &std::path::Path) -> Result<()> {
+    let frame = lode_data::VoxelFrame::read(seq_dir, 0)?;
+    let gt = frame.labels.context("frame 0 has no ground truth")?;
+    let input: Vec<u16> = frame
+        .input
+        .iter()
+        .zip(&gt)
+        .map(|(&b, &l)| {
+            if !b {
+                0
+            } else if l == 0 {
+                1
+            } else {
+                l
+            }
+        })
+        .collect();
+    let pic = synth::birds_eye(&[(&input, None), (&gt, Some(&frame.invalid))], 2);
+    std::fs::create_dir_all(png.parent().expect("preview path has a parent"))?;
+    image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
+        .context("picture buffer size")?
+        .save(png)
+        .with_context(|| format!("writing {}", png.display()))?;
     Ok(())
 }

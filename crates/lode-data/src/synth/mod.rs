@@ -19,6 +19,7 @@
 
 mod classes;
 mod config;
+mod render;
 mod sensor;
 mod truth;
 mod world;
@@ -37,6 +38,7 @@ pub use classes::{base_remission, class, is_moving, moving_class};
 pub use config::{
     EgoConfig, InvalidMode, Range, SensorConfig, SynthConfig, TruthConfig, WorldConfig, hdl64e_elevations,
 };
+pub use render::{Picture, birds_eye, class_colour};
 pub use sensor::{EGO_BODY, SimScan, simulate_scan};
 pub use truth::{FrameTruth, VoxelBits, WindowScan, frame_truth, line_of_sight};
 pub use world::{Crown, Material, Mover, Route, RoutePoint, World};

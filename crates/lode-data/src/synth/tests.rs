@@ -288,3 +288,17 @@ fn probe() {
         eprintln!("one line-of-sight pass, empty grid {:?}", t0.elapsed());
     }
 }
+
+#[test]
+fn birds_eye_picture_shows_the_top_voxel() {
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let mut labels = vec![0u16; g.len()];
+    labels[g.linear([0, 255, 3])] = 40; // nearest, leftmost column: bottom-left pixel
+    labels[g.linear([0, 255, 31])] = 50; // above it: the picture shows this one
+    let pic = birds_eye(&[(&labels, None)], 1);
+    assert_eq!(pic.width, 256);
+    assert_eq!(pic.rgb.len(), pic.width * pic.height * 3);
+    let px = |x: usize, y: usize| &pic.rgb[(y * pic.width + x) * 3..(y * pic.width + x) * 3 + 3];
+    assert_eq!(px(0, 255), class_colour(50));
+    assert_eq!(px(1, 255), [20, 20, 20]);
+}
