@@ -302,3 +302,21 @@ fn birds_eye_picture_shows_the_top_voxel() {
     assert_eq!(px(0, 255), class_colour(50));
     assert_eq!(px(1, 255), [20, 20, 20]);
 }
+
+/// `configs/synth.toml` documents the defaults: it must parse to exactly them.
+#[test]
+fn configs_synth_toml_is_the_default() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/synth.toml");
+    let cfg = SynthConfig::load(&path).unwrap();
+    assert_eq!(
+        cfg,
+        SynthConfig::default(),
+        "update configs/synth.toml with the defaults"
+    );
+}
+
+#[test]
+#[ignore = "prints the default configuration as TOML"]
+fn print_default_config() {
+    println!("{}", SynthConfig::default().to_toml());
+}
