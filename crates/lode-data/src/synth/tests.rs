@@ -320,3 +320,27 @@ fn configs_synth_toml_is_the_default() {
 fn print_default_config() {
     println!("{}", SynthConfig::default().to_toml());
 }
+
+/// Nothing written depends on the number of threads: one thread and the default pool give
+/// the same scan and the same ground truth.
+#[test]
+fn results_do_not_depend_on_thread_count() {
+    let cfg = small_config(3);
+    let sim = SequenceSim::new(&cfg, 1);
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let scans: Vec<SimScan> = sim.window(0).map(|f| sim.scan(f)).collect();
+    let single: Vec<SimScan> = one.install(|| sim.window(0).map(|f| sim.scan(f)).collect());
+    assert!(scans == single, "scans differ between thread counts");
+    let t = sim.truth(0, |i| &scans[i]);
+    let t1 = one.install(|| sim.truth(0, |i| &scans[i]));
+    assert!(t == t1, "ground truth differs between thread counts");
+
+    // The stricter `.invalid` (measured beams only) leaves more of the grid invalid, and
+    // changes nothing else.
+    let mut strict_cfg = cfg.clone();
+    strict_cfg.truth.invalid = InvalidMode::SensorRays;
+    let strict = SequenceSim::new(&strict_cfg, 1).truth(0, |i| &scans[i]);
+    let count = |v: &[bool]| v.iter().filter(|&&b| b).count();
+    assert!(count(&strict.invalid) > count(&t.invalid));
+    assert!(strict.labels == t.labels && strict.input == t.input && strict.occluded == t.occluded);
+}
