@@ -7,6 +7,10 @@
 
 mod checkpoint;
 mod layers;
+mod loss;
+mod mlp;
+mod optim;
+mod pe;
 mod sampling;
 mod sparse;
 mod unet;
@@ -21,3 +25,9 @@ pub use unet::{
     PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_probability, prune_targets,
 };
 
+pub use loss::{
+    ChunkedSdfBackward, SdfLossValues, SdfLossWeights, SdfLosses, sdf_backward_chunked, sdf_losses,
+};
+pub use mlp::{InputGradMode, Mlp, MlpActivation, MlpConfig, MlpKernel, SdfOutput};
+pub use optim::{Adam, AdamConfig, StepLr, clip_grad_norm, global_grad_norm};
+pub use pe::{PeConvention, PositionalEncoding, PositionalEncodingConfig};

@@ -1,0 +1,943 @@
+//! The generative MLP f([e(x), PE(x)]) with its input gradient grad_x f built explicitly.
+//!
+//! # Why explicit
+//!
+//! candle's `backward()` detaches the gradients it produces (LODE.md §10), so a loss that
+//! contains grad_x f obtained from a first `backward()` gets wrong parameter gradients. Here
+//! grad_x f is itself a graph of tensor ops (a hand-written reverse pass through the MLP), so
+//! ONE `loss.backward()` differentiates through it exactly.
+//!
+//! # Reverse, not forward mode
+//!
+//! The MLP has one scalar output. The reverse pass (a vector-Jacobian product from f down to
+//! the input) costs one (N, width) x (width, width) GEMM per layer, the same as the forward
+//! pass. Forward mode would carry a (N, width, 3) Jacobian through every layer: three GEMMs per
+//! layer and three times the memory. The reverse pass also yields df/de (N, d_e) for free, which
+//! is what the exact mode needs. In the reference mode only the 63 PE columns of the first
+//! layer are back-propagated into, a (N, 256) x (256, 63) product instead of (256, 319).
+//!
+//! For a sine layer `h_i = sin(omega (W_i h_{i-1} + b_i))` the reverse pass is
+//! `u_{i-1} = (u_i * omega cos(omega (W_i h_{i-1} + b_i))) W_i`, starting from `u = W_out`
+//! (the output layer is linear), and ending with `df/dPE = v_0 W_0[:, PE columns]`,
+//! `grad_x f = PE.vjp(x, df/dPE)`.
+//!
+//! # Kernels
+//!
+//! [`MlpKernel::Plain`] builds everything from stock candle ops (any device). On the CPU the
+//! sine layers instead use two fused custom ops with hand-written first-order backward passes
+//! ([`MlpKernel::Fused`], the default there): `sin(omega (p + b))` and
+//! `u * omega cos(omega (p + b))` each in one pass, bias add included, sin and cos from one
+//! range reduction, multithreaded. They replace about eight elementwise candle ops (each a
+//! full pass over a (N, 256) tensor, plus an allocation and a gradient accumulation in
+//! backward) per layer. Both kernels are tested against each other and against finite
+//! differences.
+//!
+//! # Parameters
+//!
+//! Weights are (out, in) like PyTorch, biases (out,). [`Mlp::named_vars`] lists them in the
+//! order `{prefix}.l0.weight, {prefix}.l0.bias, ..., {prefix}.l{L}.weight, {prefix}.l{L}.bias`
+//! where `l0..l{L-1}` are the activated layers and `l{L}` is the linear output layer.
+
+use crate::pe::{PositionalEncoding, PositionalEncodingConfig};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, DType, Device, Layout, Result, Shape, Tensor, Var};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The nonlinearity of the hidden layers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MlpActivation {
+    /// SIREN: `sin(omega (W h + b))`, the reference.
+    #[default]
+    Sine,
+    /// `relu(W h + b)`, the ablation.
+    Relu,
+}
+
+/// Configuration of the generative MLP. The defaults are the reference (LODE.md §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MlpConfig {
+    /// Size d_e of the shape embedding e(x) at the front of the input (256; 0 for a plain
+    /// coordinate MLP like the SIREN baseline).
+    pub embed_dim: usize,
+    /// Positional encoding appended after e(x).
+    pub pe: PositionalEncodingConfig,
+    /// Width of the hidden layers (256).
+    pub width: usize,
+    /// Number of activated layers (4: in -> width, then 3 x width -> width).
+    pub hidden_layers: usize,
+    /// SIREN frequency factor omega (30).
+    pub omega: f64,
+    /// Hidden nonlinearity.
+    pub activation: MlpActivation,
+}
+
+impl Default for MlpConfig {
+    fn default() -> Self {
+        Self {
+            embed_dim: 256,
+            pe: PositionalEncodingConfig::default(),
+            width: 256,
+            hidden_layers: 4,
+            omega: 30.0,
+            activation: MlpActivation::Sine,
+        }
+    }
+}
+
+impl MlpConfig {
+    /// Input size: `embed_dim + pe.out_dim()` (319 for the reference).
+    pub fn in_dim(&self) -> usize {
+        self.embed_dim + PositionalEncoding::new(self.pe.clone()).out_dim()
+    }
+}
+
+/// How grad_x f treats the shape embedding e(x).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InputGradMode {
+    /// The reference: grad_x f through the PE branch only, e(x) held fixed.
+    #[default]
+    Reference,
+    /// Also return df/de so that the caller can add (df/de) de/dx (see [`SdfOutput`]).
+    Exact,
+}
+
+/// Which implementation of the sine layers to use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum MlpKernel {
+    /// Fused custom ops on CPU (f32, f64), plain ops elsewhere.
+    #[default]
+    Auto,
+    /// Stock candle ops only (any device).
+    Plain,
+    /// Fused CPU custom ops (errors on other devices).
+    Fused,
+}
+
+/// The output of [`Mlp::forward_with_input_grad`].
+///
+/// # Exact-mode contract
+///
+/// `grad_x` is always the derivative of f through the PE branch, e held fixed. In
+/// [`InputGradMode::Exact`], `df_de` is df/de (N, d_e), and the exact gradient is
+///
+/// ```text
+/// grad_x f = grad_x + sum_c df_de[:, c] * de_c/dx        (N, 3)
+/// ```
+///
+/// where de/dx (N, d_e, 3) comes from the sampler. [`SdfOutput::exact_grad_x`] does that sum
+/// for a full Jacobian; a trilinear sampler can instead contract `df_de` with each corner's
+/// embedding and add `sum_corners (df_de . V_corner) grad_x w_corner` via
+/// [`SdfOutput::add_to_grad_x`]. Both `df_de` and the caller's de/dx must stay in the graph
+/// (not detached) for one `backward()` to give exact gradients with respect to the MLP and
+/// the embedding.
+#[derive(Clone, Debug)]
+pub struct SdfOutput {
+    /// (N, 1) SDF values.
+    pub f: Tensor,
+    /// (N, 3) grad_x f through the PE branch.
+    pub grad_x: Tensor,
+    /// (N, d_e) df/de, only in the exact mode (and when d_e > 0).
+    pub df_de: Option<Tensor>,
+}
+
+impl SdfOutput {
+    /// `grad_x + sum_c df_de[:, c] de_dx[:, c, :]` for a (N, d_e, 3) Jacobian `de_dx`.
+    pub fn exact_grad_x(&self, de_dx: &Tensor) -> Result<Tensor> {
+        let Some(df_de) = &self.df_de else {
+            candle_core::bail!("exact_grad_x needs df_de: call with InputGradMode::Exact")
+        };
+        let extra = df_de.unsqueeze(2)?.broadcast_mul(de_dx)?.sum(1)?;
+        self.grad_x.add(&extra)
+    }
+
+    /// `grad_x + extra`, for a caller that computed the (N, 3) embedding term itself.
+    pub fn add_to_grad_x(&self, extra: &Tensor) -> Result<Tensor> {
+        self.grad_x.add(extra)
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Linear {
+    /// (out, in)
+    weight: Var,
+    /// (out,)
+    bias: Var,
+}
+
+/// The generative MLP (SIREN or ReLU), see the module documentation.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    config: MlpConfig,
+    pe: PositionalEncoding,
+    /// `hidden_layers` activated layers, then the linear output layer.
+    layers: Vec<Linear>,
+    prefix: String,
+    kernel: MlpKernel,
+}
+
+impl Mlp {
+    /// A freshly initialised MLP, parameters named `mlp.*`.
+    ///
+    /// Initialisation (reference SIREN): all weights `U(+-sqrt(6/fan_in)/omega)` (ReLU:
+    /// `U(+-sqrt(6/fan_in))`), biases `U(+-1/sqrt(fan_in))`, drawn layer by layer (weight
+    /// row-major, then bias) from ChaCha8(`seed`); then, for SIREN, the first layer's weight
+    /// is re-drawn from `U(+-1/fan_in)`.
+    pub fn new(config: MlpConfig, seed: u64, dtype: DType, device: &Device) -> Result<Self> {
+        Self::with_prefix(config, seed, "mlp", dtype, device)
+    }
+
+    /// Like [`Mlp::new`] with another name prefix (for a second head).
+    pub fn with_prefix(
+        config: MlpConfig,
+        seed: u64,
+        prefix: &str,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Self> {
+        if config.hidden_layers == 0 || config.width == 0 {
+            candle_core::bail!("the MLP needs at least one hidden layer of non-zero width");
+        }
+        let pe = PositionalEncoding::new(config.pe.clone());
+        let in_dim = config.embed_dim + pe.out_dim();
+        if in_dim == 0 {
+            candle_core::bail!("the MLP has no input (embed_dim 0 and an empty encoding)");
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut uniform = |n: usize, bound: f64| -> Vec<f64> {
+            (0..n)
+                .map(|_| rng.random_range(-bound..bound))
+                .collect::<Vec<_>>()
+        };
+        let sine = config.activation == MlpActivation::Sine;
+        let mut shapes = Vec::with_capacity(config.hidden_layers + 1);
+        let mut fan_in = in_dim;
+        for _ in 0..config.hidden_layers {
+            shapes.push((config.width, fan_in));
+            fan_in = config.width;
+        }
+        shapes.push((1, config.width));
+        let mut raw: Vec<(Vec<f64>, Vec<f64>)> = shapes
+            .iter()
+            .map(|&(out, fan_in)| {
+                let w_bound = if sine {
+                    (6.0 / fan_in as f64).sqrt() / config.omega
+                } else {
+                    (6.0 / fan_in as f64).sqrt()
+                };
+                let w = uniform(out * fan_in, w_bound);
+                let b = uniform(out, 1.0 / (fan_in as f64).sqrt());
+                (w, b)
+            })
+            .collect();
+        if sine {
+            let (out, fan_in) = shapes[0];
+            raw[0].0 = uniform(out * fan_in, 1.0 / fan_in as f64);
+        }
+        let layers = raw
+            .into_iter()
+            .zip(&shapes)
+            .map(|((w, b), &(out, fan_in))| {
+                let weight = Tensor::from_vec(w, (out, fan_in), device)?.to_dtype(dtype)?;
+                let bias = Tensor::from_vec(b, out, device)?.to_dtype(dtype)?;
+                Ok(Linear {
+                    weight: Var::from_tensor(&weight)?,
+                    bias: Var::from_tensor(&bias)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            config,
+            pe,
+            layers,
+            prefix: prefix.to_string(),
+            kernel: MlpKernel::Auto,
+        })
+    }
+
+    /// Selects the implementation of the sine layers (default [`MlpKernel::Auto`]).
+    pub fn with_kernel(mut self, kernel: MlpKernel) -> Self {
+        self.kernel = kernel;
+        self
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MlpConfig {
+        &self.config
+    }
+
+    /// The positional encoding.
+    pub fn positional_encoding(&self) -> &PositionalEncoding {
+        &self.pe
+    }
+
+    /// The parameters with their names, in the fixed order of the module documentation.
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let mut out = Vec::with_capacity(2 * self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            out.push((format!("{}.l{i}.weight", self.prefix), l.weight.clone()));
+            out.push((format!("{}.l{i}.bias", self.prefix), l.bias.clone()));
+        }
+        out
+    }
+
+    /// The parameters in the order of [`Mlp::named_vars`].
+    pub fn vars(&self) -> Vec<Var> {
+        self.named_vars().into_iter().map(|(_, v)| v).collect()
+    }
+
+    /// Number of scalar parameters (about 0.28 M for the reference).
+    pub fn num_parameters(&self) -> usize {
+        self.layers
+            .iter()
+            .map(|l| l.weight.elem_count() + l.bias.elem_count())
+            .sum()
+    }
+
+    /// The MLP input `[e, PE(x)]` (N, in_dim) from `e` (N, d_e) (None when d_e = 0) and
+    /// `x` (N, 3).
+    pub fn input(&self, e: Option<&Tensor>, x: &Tensor) -> Result<Tensor> {
+        let pe = self.pe.encode(x)?;
+        match (e, self.config.embed_dim) {
+            (None, 0) => Ok(pe),
+            (Some(e), d) if e.dims() == [x.dim(0)?, d] => {
+                if pe.dim(1)? == 0 {
+                    Ok(e.clone())
+                } else {
+                    Tensor::cat(&[e, &pe], 1)
+                }
+            }
+            (e, d) => candle_core::bail!(
+                "MLP input: expected an embedding of shape ({}, {d}), got {:?}",
+                x.dim(0)?,
+                e.map(|e| e.dims().to_vec())
+            ),
+        }
+    }
+
+    fn use_fused(&self, t: &Tensor) -> Result<bool> {
+        let cpu_float = t.device().is_cpu() && matches!(t.dtype(), DType::F32 | DType::F64);
+        Ok(match (self.config.activation, self.kernel) {
+            (MlpActivation::Relu, _) | (_, MlpKernel::Plain) => false,
+            (MlpActivation::Sine, MlpKernel::Auto) => cpu_float,
+            (MlpActivation::Sine, MlpKernel::Fused) => {
+                if !cpu_float {
+                    candle_core::bail!("the fused MLP kernel runs on CPU f32/f64 only")
+                }
+                true
+            }
+        })
+    }
+
+    /// f (N, 1) of an input (N, in_dim), for inference.
+    pub fn forward(&self, input: &Tensor) -> Result<Tensor> {
+        let fused = self.use_fused(input)?;
+        let mut h = input.clone();
+        let omega = self.config.omega;
+        let (out, hidden) = self.layers.split_last().expect("at least one layer");
+        for l in hidden {
+            let p = h.matmul(&l.weight.t()?)?;
+            h = match self.config.activation {
+                MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
+                MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
+                MlpActivation::Relu => p.broadcast_add(l.bias.as_tensor())?.relu()?,
+            };
+        }
+        h.matmul(&out.weight.t()?)?.broadcast_add(out.bias.as_tensor())
+    }
+
+    /// f and grad_x f as one differentiable graph, see [`SdfOutput`] for the contract.
+    ///
+    /// `e`: (N, d_e) shape embedding (None when d_e = 0), `x`: (N, 3) query points.
+    pub fn forward_with_input_grad(
+        &self,
+        e: Option<&Tensor>,
+        x: &Tensor,
+        mode: InputGradMode,
+    ) -> Result<SdfOutput> {
+        let input = self.input(e, x)?;
+        let fused = self.use_fused(&input)?;
+        let omega = self.config.omega;
+        let (out, hidden) = self.layers.split_last().expect("at least one layer");
+
+        // Forward, keeping the pre-activations p_i = h_{i-1} W_i^T (bias not yet added).
+        let mut pre = Vec::with_capacity(hidden.len());
+        let mut h = input;
+        for l in hidden {
+            let p = h.matmul(&l.weight.t()?)?;
+            h = match self.config.activation {
+                MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
+                MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
+                MlpActivation::Relu => p.broadcast_add(l.bias.as_tensor())?.relu()?,
+            };
+            pre.push(p);
+        }
+        let f = h.matmul(&out.weight.t()?)?.broadcast_add(out.bias.as_tensor())?;
+
+        // Reverse pass: u = df/dh_i, v = df/dp_i, from u = W_out (1, width) down.
+        let mut u = out.weight.as_tensor().clone();
+        let mut v = u.clone();
+        for (i, (l, p)) in hidden.iter().zip(&pre).enumerate().rev() {
+            let b = l.bias.as_tensor();
+            v = match self.config.activation {
+                MlpActivation::Sine if fused => p.apply_op3(b, &u, SineVjp { omega })?,
+                MlpActivation::Sine => {
+                    let a = (p.broadcast_add(b)? * omega)?;
+                    (a.cos()? * omega)?.broadcast_mul(&u)?
+                }
+                MlpActivation::Relu => {
+                    let z = p.broadcast_add(b)?;
+                    z.ge(0.0)?.to_dtype(z.dtype())?.broadcast_mul(&u)?
+                }
+            };
+            if i > 0 {
+                u = v.matmul(l.weight.as_tensor())?;
+            }
+        }
+        // v = df/dp_0 (N, width); split the first layer's columns into e and PE.
+        let w0 = hidden[0].weight.as_tensor();
+        let d_e = self.config.embed_dim;
+        let d_pe = self.pe.out_dim();
+        let grad_x = if d_pe > 0 {
+            let df_dpe = v.matmul(&w0.narrow(1, d_e, d_pe)?)?;
+            self.pe.vjp(x, &df_dpe)?
+        } else {
+            x.zeros_like()?
+        };
+        let df_de = match mode {
+            InputGradMode::Exact if d_e > 0 => Some(v.matmul(&w0.narrow(1, 0, d_e)?)?),
+            _ => None,
+        };
+        Ok(SdfOutput { f, grad_x, df_de })
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fused CPU kernels for the sine layers.
+// ---------------------------------------------------------------------------------------------
+
+/// Rows per parallel task; fixed (not derived from the thread count) so that the bias-gradient
+/// sums are added in the same order on every machine.
+const ROWS_PER_TASK: usize = 64;
+
+trait Real: candle_core::WithDType {
+    fn sin_cos_fast(self) -> (Self, Self);
+    fn lit(v: f64) -> Self;
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn sin_cos_fast(self) -> (f64, f64) {
+        self.sin_cos()
+    }
+    #[inline(always)]
+    fn lit(v: f64) -> f64 {
+        v
+    }
+}
+
+impl Real for f32 {
+    #[inline(always)]
+    fn sin_cos_fast(self) -> (f32, f32) {
+        sin_cos_f32(self)
+    }
+    #[inline(always)]
+    fn lit(v: f64) -> f32 {
+        v as f32
+    }
+}
+
+/// sin and cos of one f32 from one range reduction, branch-free so that loops over it
+/// vectorise. Cody-Waite reduction by pi/2 in three parts, then the cephes minimax
+/// polynomials on [-pi/4, pi/4]; the quadrant comes from the low bits of the rounding sum, so
+/// there is no float-to-int conversion in the loop. Absolute error below 5e-7 for
+/// |x| < 3000 (tested against f64); the MLP's pre-activations are far below that.
+#[inline(always)]
+pub(crate) fn sin_cos_f32(x: f32) -> (f32, f32) {
+    const FRAC_2_PI: f32 = std::f32::consts::FRAC_2_PI;
+    const P1: f32 = 1.570_312_5;
+    const P2: f32 = 4.837_513e-4;
+    const P3: f32 = 7.549_79e-8;
+    // Round to nearest with the 1.5 * 2^23 trick: the low mantissa bits of `k` are then q in
+    // two's complement (for |q| < 2^22), and `k - MAGIC` is q as a float.
+    const MAGIC: f32 = 12_582_912.0;
+    let k = x * FRAC_2_PI + MAGIC;
+    let q = k - MAGIC;
+    let qb = k.to_bits();
+    let r = ((x - q * P1) - q * P2) - q * P3;
+    let r2 = r * r;
+    let s = r + r * r2 * (-1.666_665_5e-1 + r2 * (8.332_161e-3 + r2 * -1.951_529_6e-4));
+    let c = 1.0 - 0.5 * r2 + r2 * r2 * (4.166_664_6e-2 + r2 * (-1.388_731_6e-3 + r2 * 2.443_315_7e-5));
+    let swap = (qb & 1) != 0;
+    let (sb, cb) = if swap { (c, s) } else { (s, c) };
+    let sin_sign = (qb & 2) << 30;
+    let cos_sign = (qb.wrapping_add(1) & 2) << 30;
+    (
+        f32::from_bits(sb.to_bits() ^ sin_sign),
+        f32::from_bits(cb.to_bits() ^ cos_sign),
+    )
+}
+
+fn contiguous<'a, T: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [T]> {
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&s.as_slice::<T>()?[a..b]),
+        None => candle_core::bail!("fused MLP op: non-contiguous input {:?}", l.shape()),
+    }
+}
+
+fn rows_cols(l: &Layout) -> Result<(usize, usize)> {
+    match l.dims() {
+        [r, c] => Ok((*r, *c)),
+        d => candle_core::bail!("fused MLP op: expected a matrix, got {d:?}"),
+    }
+}
+
+/// Defines an elementwise kernel three times: with AVX-512, with AVX2 + FMA and with the
+/// baseline target, and picks one at run time. The body is pasted into each copy (a closure
+/// would not be inlined into a `target_feature` function reliably), so its loops vectorise
+/// 16 wide where the CPU allows.
+macro_rules! simd_kernel {
+    ($(#[$m:meta])* fn $name:ident<T>($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$m])*
+        fn $name<T: Real>($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn avx512<T: Real>($($arg: $ty),*) $body
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2<T: Real>($($arg: $ty),*) $body
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has the features `avx512` is compiled for.
+                    return unsafe { avx512::<T>($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has the features `avx2` is compiled for.
+                    return unsafe { avx2::<T>($($arg),*) };
+                }
+            }
+            fn baseline<T: Real>($($arg: $ty),*) $body
+            baseline::<T>($($arg),*)
+        }
+    };
+}
+
+simd_kernel! {
+    /// Rows of `o = sin(om (p + b))`.
+    fn act_rows<T>(o: &mut [T], p: &[T], b: &[T], om: T) {
+        for (o, p) in o.chunks_exact_mut(b.len()).zip(p.chunks_exact(b.len())) {
+            for ((o, &p), &b) in o.iter_mut().zip(p).zip(b) {
+                *o = (om * (p + b)).sin_cos_fast().0;
+            }
+        }
+    }
+}
+
+simd_kernel! {
+    /// Rows of `dp = g om cos(om (p + b))`, with `acc += dp` (column sums).
+    fn act_bwd_rows<T>(dp: &mut [T], acc: &mut [T], p: &[T], b: &[T], g: &[T], om: T) {
+        let w = b.len();
+        for ((dp, p), g) in dp.chunks_exact_mut(w).zip(p.chunks_exact(w)).zip(g.chunks_exact(w)) {
+            for ((((dp, acc), &p), &b), &g) in dp.iter_mut().zip(acc.iter_mut()).zip(p).zip(b).zip(g) {
+                let v = g * om * (om * (p + b)).sin_cos_fast().1;
+                *dp = v;
+                *acc += v;
+            }
+        }
+    }
+}
+
+simd_kernel! {
+    /// Rows of `o = u om cos(om (p + b))`; `u` has as many rows as `p` or one row.
+    fn vjp_rows<T>(o: &mut [T], p: &[T], b: &[T], u: &[T], om: T) {
+        let w = b.len();
+        let broadcast = u.len() == w;
+        for (r, (o, p)) in o.chunks_exact_mut(w).zip(p.chunks_exact(w)).enumerate() {
+            let u = if broadcast { u } else { &u[r * w..(r + 1) * w] };
+            for (((o, &p), &b), &u) in o.iter_mut().zip(p).zip(b).zip(u) {
+                *o = u * om * (om * (p + b)).sin_cos_fast().1;
+            }
+        }
+    }
+}
+
+simd_kernel! {
+    /// Rows of the backward of [`vjp_rows`]: `dp = -om^2 sin(a) u g` (and `acc_b += dp`),
+    /// `du = om cos(a) g`; with a one-row `u`, `du` is one row that accumulates.
+    fn vjp_bwd_rows<T>(dp: &mut [T], du: &mut [T], acc_b: &mut [T], p: &[T], b: &[T], u: &[T], g: &[T], om: T, om2: T) {
+        let w = b.len();
+        let broadcast = u.len() == w;
+        for (r, ((dp, p), g)) in dp.chunks_exact_mut(w).zip(p.chunks_exact(w)).zip(g.chunks_exact(w)).enumerate() {
+            let (u, du) = if broadcast {
+                (u, &mut du[..])
+            } else {
+                (&u[r * w..(r + 1) * w], &mut du[r * w..(r + 1) * w])
+            };
+            for ((((((dp, du), acc), &p), &b), &u), &g) in dp
+                .iter_mut()
+                .zip(du.iter_mut())
+                .zip(acc_b.iter_mut())
+                .zip(p)
+                .zip(b)
+                .zip(u)
+                .zip(g)
+            {
+                let (s, c) = (om * (p + b)).sin_cos_fast();
+                let v = om2 * s * u * g;
+                *dp = v;
+                *acc += v;
+                if broadcast {
+                    *du += om * c * g;
+                } else {
+                    *du = om * c * g;
+                }
+            }
+        }
+    }
+}
+
+/// `h = sin(omega (p + b))`: p (N, W), b (W,) -> (N, W).
+#[derive(Clone, Copy, Debug)]
+struct SineAct {
+    omega: f64,
+}
+
+fn sine_act<T: Real>(p: &[T], b: &[T], w: usize, omega: f64) -> Vec<T> {
+    let om = T::lit(omega);
+    let mut out = vec![T::lit(0.0); p.len()];
+    out.par_chunks_mut(ROWS_PER_TASK * w)
+        .zip(p.par_chunks(ROWS_PER_TASK * w))
+        .for_each(|(o, p)| act_rows(o, p, b, om));
+    out
+}
+
+impl candle_core::CustomOp2 for SineAct {
+    fn name(&self) -> &'static str {
+        "lode-sine-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (_, w) = rows_cols(l1)?;
+        if l2.dims() != [w] {
+            candle_core::bail!("sine act: bias {:?} for width {w}", l2.dims());
+        }
+        let out = match s1.dtype() {
+            DType::F32 => CpuStorage::F32(sine_act(
+                contiguous::<f32>(s1, l1)?,
+                contiguous::<f32>(s2, l2)?,
+                w,
+                self.omega,
+            )),
+            DType::F64 => CpuStorage::F64(sine_act(
+                contiguous::<f64>(s1, l1)?,
+                contiguous::<f64>(s2, l2)?,
+                w,
+                self.omega,
+            )),
+            d => candle_core::bail!("sine act: unsupported dtype {d:?}"),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        p: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        // dp = grad * omega cos(omega (p + b)), db = column sums of dp, packed as (N + 1, W).
+        let n = p.dim(0)?;
+        let packed = p.apply_op3_no_bwd(b, &grad.contiguous()?, &SineActBwd { omega: self.omega })?;
+        let dp = packed.narrow(0, 0, n)?;
+        let db = packed.narrow(0, n, 1)?.reshape(b.dims())?;
+        Ok((Some(dp), Some(db)))
+    }
+}
+
+/// Backward of [`SineAct`]: (p, b, grad) -> (N + 1, W) = [dp; db].
+#[derive(Clone, Copy, Debug)]
+struct SineActBwd {
+    omega: f64,
+}
+
+fn sine_act_bwd<T: Real>(p: &[T], b: &[T], g: &[T], w: usize, omega: f64) -> Vec<T> {
+    let om = T::lit(omega);
+    let n = p.len() / w;
+    let mut out = vec![T::lit(0.0); (n + 1) * w];
+    let (dp, db) = out.split_at_mut(n * w);
+    let partial: Vec<Vec<T>> = dp
+        .par_chunks_mut(ROWS_PER_TASK * w)
+        .zip(p.par_chunks(ROWS_PER_TASK * w))
+        .zip(g.par_chunks(ROWS_PER_TASK * w))
+        .map(|((dp, p), g)| {
+            let mut acc = vec![T::lit(0.0); w];
+            act_bwd_rows(dp, &mut acc, p, b, g, om);
+            acc
+        })
+        .collect();
+    for acc in partial {
+        for (d, a) in db.iter_mut().zip(acc) {
+            *d += a;
+        }
+    }
+    out
+}
+
+impl candle_core::CustomOp3 for SineActBwd {
+    fn name(&self) -> &'static str {
+        "lode-sine-act-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, w) = rows_cols(l1)?;
+        if l3.dims() != [n, w] {
+            candle_core::bail!("sine act bwd: grad {:?} for ({n}, {w})", l3.dims());
+        }
+        let out = match s1.dtype() {
+            DType::F32 => CpuStorage::F32(sine_act_bwd(
+                contiguous::<f32>(s1, l1)?,
+                contiguous::<f32>(s2, l2)?,
+                contiguous::<f32>(s3, l3)?,
+                w,
+                self.omega,
+            )),
+            DType::F64 => CpuStorage::F64(sine_act_bwd(
+                contiguous::<f64>(s1, l1)?,
+                contiguous::<f64>(s2, l2)?,
+                contiguous::<f64>(s3, l3)?,
+                w,
+                self.omega,
+            )),
+            d => candle_core::bail!("sine act bwd: unsupported dtype {d:?}"),
+        };
+        Ok((out, Shape::from((n + 1, w))))
+    }
+}
+
+/// `v = u * omega cos(omega (p + b))`: p (N, W), b (W,), u (N, W) or (1, W) -> (N, W).
+#[derive(Clone, Copy, Debug)]
+struct SineVjp {
+    omega: f64,
+}
+
+fn sine_vjp<T: Real>(p: &[T], b: &[T], u: &[T], w: usize, omega: f64) -> Vec<T> {
+    let om = T::lit(omega);
+    let broadcast = u.len() == w;
+    let chunk = ROWS_PER_TASK * w;
+    let mut out = vec![T::lit(0.0); p.len()];
+    out.par_chunks_mut(chunk)
+        .zip(p.par_chunks(chunk))
+        .enumerate()
+        .for_each(|(t, (o, p))| {
+            let u = if broadcast {
+                u
+            } else {
+                &u[t * chunk..t * chunk + p.len()]
+            };
+            vjp_rows(o, p, b, u, om)
+        });
+    out
+}
+
+impl candle_core::CustomOp3 for SineVjp {
+    fn name(&self) -> &'static str {
+        "lode-sine-vjp"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, w) = rows_cols(l1)?;
+        if l2.dims() != [w] || (l3.dims() != [n, w] && l3.dims() != [1, w]) {
+            candle_core::bail!(
+                "sine vjp: bias {:?} and cotangent {:?} for ({n}, {w})",
+                l2.dims(),
+                l3.dims()
+            );
+        }
+        let out = match s1.dtype() {
+            DType::F32 => CpuStorage::F32(sine_vjp(
+                contiguous::<f32>(s1, l1)?,
+                contiguous::<f32>(s2, l2)?,
+                contiguous::<f32>(s3, l3)?,
+                w,
+                self.omega,
+            )),
+            DType::F64 => CpuStorage::F64(sine_vjp(
+                contiguous::<f64>(s1, l1)?,
+                contiguous::<f64>(s2, l2)?,
+                contiguous::<f64>(s3, l3)?,
+                w,
+                self.omega,
+            )),
+            d => candle_core::bail!("sine vjp: unsupported dtype {d:?}"),
+        };
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        p: &Tensor,
+        b: &Tensor,
+        u: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        // With a = omega (p + b): dp = -omega^2 sin(a) u grad, db = column sums of dp,
+        // du = omega cos(a) grad (column sums of it when u is a broadcast row).
+        let (n, w) = p.dims2()?;
+        let bias: Vec<f64> = b.to_dtype(DType::F64)?.to_vec1()?;
+        let packed = p.apply_op3_no_bwd(
+            u,
+            &grad.contiguous()?,
+            &SineVjpBwd {
+                omega: self.omega,
+                bias,
+            },
+        )?;
+        let dp = packed.narrow(0, 0, n)?;
+        let db = packed.narrow(0, n, 1)?.reshape(w)?;
+        let du = packed.narrow(0, n + 1, u.dim(0)?)?;
+        Ok((Some(dp), Some(db), Some(du)))
+    }
+}
+
+/// Backward of [`SineVjp`]: (p, u, grad) -> [dp (N rows); db (1 row); du (N or 1 rows)].
+#[derive(Clone, Debug)]
+struct SineVjpBwd {
+    omega: f64,
+    bias: Vec<f64>,
+}
+
+fn sine_vjp_bwd<T: Real>(p: &[T], b: &[T], u: &[T], g: &[T], w: usize, omega: f64) -> Vec<T> {
+    let om = T::lit(omega);
+    let om2 = T::lit(-omega * omega);
+    let n = p.len() / w;
+    let broadcast = u.len() == w;
+    let u_rows = if broadcast { 1 } else { n };
+    let mut out = vec![T::lit(0.0); (n + 1 + u_rows) * w];
+    let (dp, rest) = out.split_at_mut(n * w);
+    let (db, du) = rest.split_at_mut(w);
+    let chunk = ROWS_PER_TASK * w;
+    // Per task: partial sums of db (and of du when u is a broadcast row), added in task order.
+    let partial: Vec<(Vec<T>, Vec<T>)> = if broadcast {
+        dp.par_chunks_mut(chunk)
+            .zip(p.par_chunks(chunk))
+            .zip(g.par_chunks(chunk))
+            .map(|((dp, p), g)| {
+                let mut acc_b = vec![T::lit(0.0); w];
+                let mut acc_u = vec![T::lit(0.0); w];
+                vjp_bwd_rows(dp, &mut acc_u, &mut acc_b, p, b, u, g, om, om2);
+                (acc_b, acc_u)
+            })
+            .collect()
+    } else {
+        dp.par_chunks_mut(chunk)
+            .zip(du.par_chunks_mut(chunk))
+            .zip(p.par_chunks(chunk).zip(u.par_chunks(chunk)))
+            .zip(g.par_chunks(chunk))
+            .map(|(((dp, du), (p, u)), g)| {
+                let mut acc_b = vec![T::lit(0.0); w];
+                vjp_bwd_rows(dp, du, &mut acc_b, p, b, u, g, om, om2);
+                (acc_b, Vec::new())
+            })
+            .collect()
+    };
+    for (acc_b, acc_u) in partial {
+        for (d, a) in db.iter_mut().zip(acc_b) {
+            *d += a;
+        }
+        for (d, a) in du.iter_mut().zip(acc_u) {
+            *d += a;
+        }
+    }
+    out
+}
+
+impl candle_core::CustomOp3 for SineVjpBwd {
+    fn name(&self) -> &'static str {
+        "lode-sine-vjp-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, w) = rows_cols(l1)?;
+        let u_rows = l2.dims()[0];
+        if l3.dims() != [n, w] || self.bias.len() != w {
+            candle_core::bail!("sine vjp bwd: grad {:?} for ({n}, {w})", l3.dims());
+        }
+        let out = match s1.dtype() {
+            DType::F32 => {
+                let b: Vec<f32> = self.bias.iter().map(|&b| b as f32).collect();
+                CpuStorage::F32(sine_vjp_bwd(
+                    contiguous::<f32>(s1, l1)?,
+                    &b,
+                    contiguous::<f32>(s2, l2)?,
+                    contiguous::<f32>(s3, l3)?,
+                    w,
+                    self.omega,
+                ))
+            }
+            DType::F64 => CpuStorage::F64(sine_vjp_bwd(
+                contiguous::<f64>(s1, l1)?,
+                &self.bias,
+                contiguous::<f64>(s2, l2)?,
+                contiguous::<f64>(s3, l3)?,
+                w,
+                self.omega,
+            )),
+            d => candle_core::bail!("sine vjp bwd: unsupported dtype {d:?}"),
+        };
+        Ok((out, Shape::from((n + 1 + u_rows, w))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_sin_cos_matches_f64() {
+        let mut worst = 0f64;
+        let mut x = -3000.0f32;
+        while x < 3000.0 {
+            let (s, c) = sin_cos_f32(x);
+            let (se, ce) = (x as f64).sin_cos();
+            worst = worst.max((s as f64 - se).abs()).max((c as f64 - ce).abs());
+            x += 0.0137;
+        }
+        assert!(worst < 5e-7, "worst abs error {worst}");
+    }
+}
