@@ -163,6 +163,28 @@ impl Checkpoint {
         self.metadata.get(&format!("lode.{key}")).map(String::as_str)
     }
 
+    /// One f32 tensor of the checkpoint by name, checked against `dims`.
+    pub fn tensor(&self, name: &str, dims: &[usize], device: &Device) -> candle_core::Result<Tensor> {
+        let st = SafeTensors::deserialize(&self.bytes).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let v = st
+            .tensor(name)
+            .map_err(|_| candle_core::Error::Msg(format!("{}: no tensor {name}", self.path.display())))?;
+        if v.dtype() != Dtype::F32 || v.shape() != dims {
+            candle_core::bail!(
+                "{}: tensor {name} is {:?} {:?}, expected F32 {dims:?}",
+                self.path.display(),
+                v.dtype(),
+                v.shape()
+            );
+        }
+        let data: Vec<f32> = v
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        Tensor::from_vec(data, dims, device)
+    }
+
     /// Loads every parameter and buffer of `params` from the checkpoint, after checking that
     /// the embedded configuration equals `config_json` (compared as JSON values, so key order
     /// does not matter).

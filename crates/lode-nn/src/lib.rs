@@ -5,22 +5,35 @@
 //! head, trilinear sampling of the embedding grid, and (with the MLP modules) the SIREN
 //! generative model with explicitly built input gradients and the Eikonal losses.
 
+mod adam;
 mod checkpoint;
+mod eval;
 mod layers;
+mod lode;
 mod loss;
 mod mlp;
 mod optim;
 mod pe;
 mod sampling;
 mod sparse;
+mod train;
 mod unet;
 
+pub use adam::ResumableAdam;
 pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint};
+pub use eval::{
+    EvalReport, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores, evaluate_frames, input_coords,
+    prediction_volume,
+};
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
 };
+pub use lode::{Lode, LodeBatch, LodeConfig, LodeLosses};
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
+pub use train::{
+    OptimConfig, StepMetrics, TrainConfig, TrainEvent, TrainSummary, last_checkpoint, load_model, train,
+};
 pub use unet::{
     PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_probability, prune_targets,
 };

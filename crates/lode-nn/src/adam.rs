@@ -1,0 +1,102 @@
+//! Adam with its state exposed, so that a checkpoint can hold the moments and a resumed run
+//! continues exactly (candle-nn's `AdamW` keeps its moments private).
+
+use candle_core::backprop::GradStore;
+use candle_core::{Device, Result, Tensor, Var};
+
+use crate::checkpoint::Checkpoint;
+use crate::layers::Params;
+use crate::optim::AdamConfig;
+
+/// Adam (PyTorch's `torch.optim.Adam`, bias-corrected, no weight decay) over a fixed list of
+/// variables, with first and second moments that can be saved and restored.
+#[derive(Debug)]
+pub struct ResumableAdam {
+    vars: Vec<Var>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    t: u64,
+    lr: f64,
+    config: AdamConfig,
+}
+
+impl ResumableAdam {
+    /// Adam over `vars`, moments zero.
+    pub fn new(vars: Vec<Var>, config: &AdamConfig) -> Result<Self> {
+        let m = vars.iter().map(|v| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        let v2 = vars.iter().map(|v| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            vars,
+            m,
+            v: v2,
+            t: 0,
+            lr: config.lr,
+            config: config.clone(),
+        })
+    }
+
+    /// Sets the learning rate (the schedule changes it per epoch).
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    /// The learning rate.
+    pub fn learning_rate(&self) -> f64 {
+        self.lr
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// One update from `grads` (variables without a gradient are left alone, their moments
+    /// unchanged, as PyTorch does for parameters whose `.grad` is None).
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.t += 1;
+        let (b1, b2, eps) = (self.config.beta1, self.config.beta2, self.config.eps);
+        let c1 = 1.0 - b1.powi(self.t as i32);
+        let c2 = 1.0 - b2.powi(self.t as i32);
+        for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            *m = ((&*m * b1)? + (g * (1.0 - b1))?)?;
+            *v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let update = ((&*m / c1)? / ((&*v / c2)?.sqrt()? + eps)?)?;
+            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+        }
+        Ok(())
+    }
+
+    /// Registers the moments as buffers `adam.m.<i>` / `adam.v.<i>` in `params` (for
+    /// [`crate::save_checkpoint`]).
+    pub fn add_state_tensors(&self, params: &mut Params) -> Result<()> {
+        for (i, (m, v)) in self.m.iter().zip(&self.v).enumerate() {
+            params.add_buffer(format!("adam.m.{i}"), m.clone());
+            params.add_buffer(format!("adam.v.{i}"), v.clone());
+        }
+        Ok(())
+    }
+
+    /// Metadata entries of the state (the step count).
+    pub fn state_metadata(&self) -> Vec<(&'static str, String)> {
+        vec![("adam_steps", self.t.to_string())]
+    }
+
+    /// Restores the moments and step count from a checkpoint written with
+    /// [`ResumableAdam::add_state_tensors`] and [`ResumableAdam::state_metadata`].
+    pub fn load_state(&mut self, ck: &Checkpoint, device: &Device) -> Result<()> {
+        self.t = ck
+            .extra("adam_steps")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| {
+                candle_core::Error::Msg("checkpoint has no optimiser state (adam_steps)".into())
+            })?;
+        for (i, var) in self.vars.iter().enumerate() {
+            self.m[i] = ck.tensor(&format!("adam.m.{i}"), var.dims(), device)?;
+            self.v[i] = ck.tensor(&format!("adam.v.{i}"), var.dims(), device)?;
+        }
+        Ok(())
+    }
+}

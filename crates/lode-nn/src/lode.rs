@@ -1,0 +1,309 @@
+//! The LODE model: the discriminative U-Net produces local shape embeddings, the generative
+//! MLP conditioned on the trilinearly sampled embedding predicts the SDF, trained with the
+//! pruning BCE and the Eikonal losses (`../shared/LODE.md` §1-§6).
+
+use std::sync::Arc;
+
+use candle_core::{DType, Device, Result, Tensor};
+use lode_data::TrainingSample;
+use lode_sparse::CoordSet;
+use serde::{Deserialize, Serialize};
+
+use crate::layers::Params;
+use crate::loss::{SdfLossWeights, SdfLosses, sdf_losses};
+use crate::mlp::{InputGradMode, Mlp, MlpConfig};
+use crate::sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
+use crate::sparse::SparseTensor;
+use crate::unet::{UNet, UNetConfig, UNetOutput, prune_loss};
+
+/// Configuration of the whole model; the defaults are the reference's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LodeConfig {
+    /// The discriminative sparse U-Net.
+    pub unet: UNetConfig,
+    /// The generative MLP (`embed_dim` must equal `unet.embedding_dim`).
+    pub mlp: MlpConfig,
+    /// Seed of the MLP initialisation.
+    pub mlp_seed: u64,
+    /// Trilinear (reference) or nearest sampling of the embeddings.
+    pub sample_mode: SampleMode,
+    /// grad_x f through the PE branch only (reference) or exact (also through e(x)).
+    pub grad_mode: InputGradMode,
+    /// Weights of the SDF terms.
+    pub losses: SdfLossWeights,
+    /// Weight of the pruning BCE (100).
+    pub prune_weight: f64,
+    /// Fine grid size (256 x 256 x 32).
+    pub grid_dims: [usize; 3],
+}
+
+impl Default for LodeConfig {
+    fn default() -> Self {
+        Self {
+            unet: UNetConfig::default(),
+            mlp: MlpConfig::default(),
+            mlp_seed: 1,
+            sample_mode: SampleMode::Trilinear,
+            grad_mode: InputGradMode::Reference,
+            losses: SdfLossWeights::default(),
+            prune_weight: 100.0,
+            grid_dims: [256, 256, 32],
+        }
+    }
+}
+
+impl LodeConfig {
+    /// Half the x extent of the grid in voxels: one normalised unit (128 on SemanticKITTI).
+    pub fn half_extent(&self) -> f32 {
+        self.grid_dims[0] as f32 / 2.0
+    }
+
+    /// The coarse (embedding) grid size.
+    pub fn coarse_dims(&self) -> [usize; 3] {
+        let s = self.unet.embedding_scale as usize;
+        self.grid_dims.map(|d| d.div_ceil(s))
+    }
+}
+
+/// A training batch: several frames' samples with batch indices.
+#[derive(Debug, Clone)]
+pub struct LodeBatch {
+    /// Input voxels `(batch, x, y, z)` at stride 1, one feature (1.0) each.
+    pub input: Arc<CoordSet>,
+    /// Occupied ground-truth voxels `(batch, x, y, z)`.
+    pub ground_truth: CoordSet,
+    /// `(N, 3)` normalised query points.
+    pub points: Vec<[f32; 3]>,
+    /// `(N,)` batch index of each point.
+    pub batch: Vec<u32>,
+    /// `(N, 3)` normals.
+    pub normals: Vec<[f32; 3]>,
+    /// `(N,)` on-surface flags.
+    pub on_surface: Vec<bool>,
+}
+
+fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
+    candle_core::Error::Msg(e.to_string())
+}
+
+impl LodeBatch {
+    /// Stacks samples, sample `b` becoming batch `b`.
+    pub fn from_samples(samples: &[TrainingSample]) -> Result<Self> {
+        let mut input = Vec::new();
+        let mut gt = Vec::new();
+        let mut out = LodeBatch {
+            input: Arc::new(CoordSet::empty(1).map_err(sparse_err)?),
+            ground_truth: CoordSet::empty(1).map_err(sparse_err)?,
+            points: Vec::new(),
+            batch: Vec::new(),
+            normals: Vec::new(),
+            on_surface: Vec::new(),
+        };
+        for (b, s) in samples.iter().enumerate() {
+            let bi = b as i32;
+            input.extend(s.input.iter().map(|v| [bi, v[0], v[1], v[2]]));
+            gt.extend(s.ground_truth.iter().map(|v| [bi, v[0], v[1], v[2]]));
+            out.points.extend_from_slice(&s.points);
+            out.batch.extend(std::iter::repeat_n(b as u32, s.points.len()));
+            out.normals.extend_from_slice(&s.normals);
+            out.on_surface.extend_from_slice(&s.on_surface);
+        }
+        out.input = Arc::new(CoordSet::from_unsorted(&input, 1).map_err(sparse_err)?);
+        out.ground_truth = CoordSet::from_unsorted(&gt, 1).map_err(sparse_err)?;
+        Ok(out)
+    }
+}
+
+/// The loss terms of one step, still in the graph.
+#[derive(Debug, Clone)]
+pub struct LodeLosses {
+    /// Mean pruning BCE over the heads (unweighted).
+    pub prune: Tensor,
+    /// The four SDF terms and their weighted sum.
+    pub sdf: SdfLosses,
+    /// `prune_weight * prune + sdf.total`: call `backward()` on this.
+    pub total: Tensor,
+}
+
+/// The LODE model.
+pub struct Lode {
+    config: LodeConfig,
+    unet: UNet,
+    mlp: Mlp,
+    params: Params,
+    device: Device,
+}
+
+impl std::fmt::Debug for Lode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Lode")
+            .field("parameters", &self.params.count())
+            .finish()
+    }
+}
+
+fn flat3(v: &[[f32; 3]], device: &Device) -> Result<Tensor> {
+    Tensor::from_vec(
+        v.iter().flatten().copied().collect::<Vec<_>>(),
+        (v.len(), 3),
+        device,
+    )
+}
+
+impl Lode {
+    /// Builds the model.
+    pub fn new(config: LodeConfig, device: &Device) -> Result<Self> {
+        if config.mlp.embed_dim != config.unet.embedding_dim {
+            candle_core::bail!(
+                "LodeConfig: mlp.embed_dim ({}) must equal unet.embedding_dim ({})",
+                config.mlp.embed_dim,
+                config.unet.embedding_dim
+            );
+        }
+        let unet = UNet::new(config.unet.clone(), device)?;
+        let mlp = Mlp::new(config.mlp.clone(), config.mlp_seed, DType::F32, device)?;
+        let mut params = Params::new();
+        params.extend(unet.params());
+        for (name, v) in mlp.named_vars() {
+            params.add(name, v);
+        }
+        Ok(Self {
+            config,
+            unet,
+            mlp,
+            params,
+            device: device.clone(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LodeConfig {
+        &self.config
+    }
+
+    /// Every parameter and buffer, U-Net first, in a deterministic order.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The configuration as JSON (embedded in checkpoints).
+    pub fn config_json(&self) -> String {
+        serde_json::to_string(&self.config).expect("LodeConfig serialises")
+    }
+
+    /// The discriminative part.
+    pub fn unet(&self) -> &UNet {
+        &self.unet
+    }
+
+    /// The generative part.
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
+    fn input_tensor(&self, input: &Arc<CoordSet>) -> Result<SparseTensor> {
+        SparseTensor::new(
+            input.clone(),
+            Tensor::ones((input.len(), 1), DType::F32, &self.device)?,
+        )
+    }
+
+    fn plan(&self, out: &UNetOutput, points: &[[f32; 3]], batch: &[u32]) -> Result<Arc<SamplingPlan>> {
+        Ok(Arc::new(SamplingPlan::new(
+            &out.embedding.coords,
+            self.config.coarse_dims(),
+            self.config.half_extent(),
+            points,
+            batch,
+            self.config.sample_mode,
+        )?))
+    }
+
+    /// The training losses of a batch (`train`: batch norm in training mode and teacher
+    /// forcing).
+    pub fn losses(&self, batch: &LodeBatch, train: bool) -> Result<LodeLosses> {
+        let x = self.input_tensor(&batch.input)?;
+        let out = self.unet.forward(&x, Some(&batch.ground_truth), train)?;
+        // A configuration without pruning heads (an ablation) has no pruning loss.
+        let prune = if out.prune.is_empty() {
+            Tensor::zeros((), DType::F32, &self.device)?
+        } else {
+            prune_loss(&out.prune)?
+        };
+        let plan = self.plan(&out, &batch.points, &batch.batch)?;
+        let emb = &out.embedding.features;
+        let e = sample_embeddings(emb, &plan)?;
+        // The reference detaches the sampling coordinates: x only enters through PE.
+        let xs = flat3(&batch.points, &self.device)?;
+        let sdf_out = self
+            .mlp
+            .forward_with_input_grad(Some(&e), &xs, self.config.grad_mode)?;
+        let grad = match (&sdf_out.df_de, self.config.grad_mode) {
+            (Some(df_de), InputGradMode::Exact) => {
+                sdf_out.add_to_grad_x(&embedding_jacobian_term(emb, df_de, &plan)?)?
+            }
+            _ => sdf_out.grad_x.clone(),
+        };
+        let n = batch.points.len();
+        let normals = flat3(&batch.normals, &self.device)?;
+        let on = Tensor::from_vec(
+            batch
+                .on_surface
+                .iter()
+                .map(|&b| b as u8 as f32)
+                .collect::<Vec<_>>(),
+            (n, 1),
+            &self.device,
+        )?;
+        let sdf = sdf_losses(&sdf_out.f, &grad, &normals, &on, &self.config.losses)?;
+        let total = ((&prune * self.config.prune_weight)? + &sdf.total)?;
+        Ok(LodeLosses { prune, sdf, total })
+    }
+
+    /// Runs the discriminative model on one or more frames' input voxels (evaluation mode).
+    pub fn encode(&self, input: &Arc<CoordSet>) -> Result<UNetOutput> {
+        let x = self.input_tensor(input)?;
+        self.unet.forward(&x, None, false)
+    }
+
+    /// SDF values at normalised `points` of batches `batch`, for inference: no graph kept,
+    /// chunks of `chunk` points.
+    pub fn sdf(
+        &self,
+        encoded: &UNetOutput,
+        points: &[[f32; 3]],
+        batch: &[u32],
+        chunk: usize,
+    ) -> Result<Vec<f32>> {
+        let mut out = Vec::with_capacity(points.len());
+        let emb = encoded.embedding.features.detach();
+        for (p, b) in points.chunks(chunk.max(1)).zip(batch.chunks(chunk.max(1))) {
+            let plan = self.plan(encoded, p, b)?;
+            let e = sample_embeddings(&emb, &plan)?;
+            let xs = flat3(p, &self.device)?;
+            let input = self.mlp.input(Some(&e), &xs)?;
+            let f = self.mlp.forward(&input)?.detach();
+            out.extend(f.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(out)
+    }
+
+    /// Completes one frame: the SDF at every voxel centre of the fine grid (z fastest, the
+    /// SemanticKITTI order), for thresholding `abs(f) < v_th`.
+    pub fn sdf_at_voxel_centres(&self, input: &Arc<CoordSet>) -> Result<Vec<f32>> {
+        let encoded = self.encode(input)?;
+        let [nx, ny, nz] = self.config.grid_dims;
+        let h = self.config.half_extent();
+        let mut pts = Vec::with_capacity(nx * ny * nz);
+        for x in 0..nx {
+            for y in 0..ny {
+                for z in 0..nz {
+                    pts.push([x, y, z].map(|i| lode_data::normalise_index(i as f32, h)));
+                }
+            }
+        }
+        let batch = vec![0u32; pts.len()];
+        self.sdf(&encoded, &pts, &batch, 65_536)
+    }
+}

@@ -1,0 +1,425 @@
+//! The training loop of the reference recipe (`../shared/LODE.md` §5): Adam, step decay of
+//! the learning rate per epoch, gradient-norm clipping, batches prepared on a background
+//! thread, validation IoU, JSON-lines metrics, atomic checkpoints and exact resumption.
+//!
+//! Determinism and resumption: the frame order of epoch `e` and the sample drawn for step
+//! `s` come from RNGs seeded by `(seed, e)` and `(seed, s)`, never from a stream that would
+//! have to be replayed, so a run resumed from the checkpoint of step `s` draws exactly the
+//! batches the uninterrupted run would have drawn. The checkpoint holds the parameters, the
+//! batch-norm statistics and the optimiser moments.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::sync_channel;
+use std::time::Instant;
+
+use candle_core::{Device, Result};
+use lode_data::{DatasetIndex, FrameGeometry, SampleConfig, Split, TrainingSample, VoxelFrame, draw_sample};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::adam::ResumableAdam as Adam;
+use crate::checkpoint::{Checkpoint, save_checkpoint};
+use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, evaluate_frames};
+use crate::lode::{Lode, LodeBatch, LodeConfig};
+use crate::loss::SdfLossValues;
+use crate::optim::{AdamConfig, StepLr, clip_grad_norm};
+
+/// Optimiser settings; the defaults are the reference's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Adam.
+    pub adam: AdamConfig,
+    /// Learning-rate decay per `step_epochs` epochs.
+    pub schedule: StepLr,
+    /// Global gradient-norm clipping (1.0).
+    pub clip_grad_norm: f64,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        Self {
+            adam: AdamConfig::default(),
+            schedule: StepLr::default(),
+            clip_grad_norm: 1.0,
+        }
+    }
+}
+
+/// A training configuration (`configs/*.toml`); the defaults are the reference's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The model.
+    pub model: LodeConfig,
+    /// The sample recipe.
+    pub samples: SampleConfig,
+    /// Optimiser and schedule.
+    pub optim: OptimConfig,
+    /// Epochs over the training frames (200).
+    pub epochs: usize,
+    /// Frames per step (2).
+    pub batch_size: usize,
+    /// Seed of frame order and samples.
+    pub seed: u64,
+    /// Steps between checkpoints (and one at the end).
+    pub checkpoint_every: usize,
+    /// Steps between validations (0: only at the end).
+    pub validate_every: usize,
+    /// Validation frames (the first ones of the validation split).
+    pub validation_frames: usize,
+    /// Thresholds of the validation sweep.
+    pub thresholds: Vec<f32>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            model: LodeConfig::default(),
+            samples: SampleConfig::default(),
+            optim: OptimConfig::default(),
+            epochs: 200,
+            batch_size: 2,
+            seed: 0,
+            checkpoint_every: 500,
+            validate_every: 2000,
+            validation_frames: 4,
+            thresholds: REFERENCE_THRESHOLDS.to_vec(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Parses a TOML configuration; unknown or mistyped keys are errors naming the file.
+    pub fn load(path: impl AsRef<Path>) -> std::result::Result<Self, String> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        toml::from_str(&text).map_err(|e| format!("{}: invalid training configuration: {e}", path.display()))
+    }
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StepMetrics {
+    /// Global step (1-based: after this many optimiser steps).
+    pub step: usize,
+    /// Epoch of the step (0-based).
+    pub epoch: usize,
+    /// Learning rate used.
+    pub lr: f64,
+    /// Weighted total loss.
+    pub loss: f64,
+    /// Unweighted mean pruning BCE.
+    pub prune: f64,
+    /// The SDF terms.
+    pub sdf: SdfLossValues,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Seconds of this step (forward, backward, update).
+    pub seconds: f64,
+    /// Best validation IoU, on steps that validated.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub val_iou: Option<f64>,
+}
+
+/// What the trainer reports as it goes.
+#[derive(Debug, Clone)]
+pub enum TrainEvent {
+    /// Training starts (or resumes) at `step` of `total` steps.
+    Start {
+        /// First step to run.
+        step: usize,
+        /// Total steps of the run.
+        total: usize,
+        /// Training frames.
+        frames: usize,
+    },
+    /// A step finished.
+    Step(StepMetrics),
+    /// A validation finished.
+    Validation {
+        /// After this step.
+        step: usize,
+        /// The report.
+        report: EvalReport,
+    },
+    /// A checkpoint was written.
+    Checkpoint {
+        /// Its step.
+        step: usize,
+        /// Its path.
+        path: PathBuf,
+    },
+}
+
+/// How a run ended.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    /// Steps completed.
+    pub steps: usize,
+    /// Whether it stopped early (interrupted).
+    pub interrupted: bool,
+    /// The last checkpoint.
+    pub checkpoint: PathBuf,
+    /// The last validation, if any.
+    pub validation: Option<EvalReport>,
+}
+
+fn err(e: impl std::fmt::Display) -> candle_core::Error {
+    candle_core::Error::Msg(e.to_string())
+}
+
+/// The last checkpoint of a run directory.
+pub fn last_checkpoint(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints").join("last.safetensors")
+}
+
+fn mix(a: u64, b: u64) -> u64 {
+    // splitmix64 of a combined key: independent streams per (seed, index).
+    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The frames of a step: frame order of each epoch is a seeded shuffle.
+fn step_frames(n_frames: usize, batch: usize, seed: u64, step: usize) -> (usize, Vec<usize>) {
+    let steps_per_epoch = n_frames.div_ceil(batch).max(1);
+    let epoch = step / steps_per_epoch;
+    let mut order: Vec<usize> = (0..n_frames).collect();
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(mix(seed, epoch as u64)));
+    let i = (step % steps_per_epoch) * batch;
+    (epoch, order[i..(i + batch).min(n_frames)].to_vec())
+}
+
+/// Trains `config` on the training split of `data_root`, writing into `run_dir`. With
+/// `resume`, continues from `run_dir/checkpoints/last.safetensors`. `stop` ends the run
+/// early with a checkpoint (Ctrl-C).
+pub fn train(
+    config: &TrainConfig,
+    data_root: &Path,
+    run_dir: &Path,
+    resume: bool,
+    device: &Device,
+    stop: &AtomicBool,
+    mut on_event: impl FnMut(&TrainEvent),
+) -> Result<TrainSummary> {
+    let index = DatasetIndex::open(data_root).map_err(err)?;
+    let frames: Vec<(PathBuf, u32)> = index
+        .split_sequences(Split::Train)
+        .map_err(err)?
+        .iter()
+        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+        .collect();
+    if frames.is_empty() {
+        return Err(err(format!(
+            "{}: the training split has no frames with voxels/*.label",
+            data_root.display()
+        )));
+    }
+    let valid: Vec<(PathBuf, u32)> = index
+        .split_sequences(Split::Valid)
+        .map(|seqs| {
+            seqs.iter()
+                .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+                .take(config.validation_frames)
+                .collect()
+        })
+        .unwrap_or_default();
+    std::fs::create_dir_all(run_dir.join("checkpoints"))
+        .map_err(|e| err(format!("{}: {e}", run_dir.display())))?;
+    let model = Lode::new(config.model.clone(), device)?;
+    let vars: Vec<_> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
+    let mut opt = Adam::new(vars.clone(), &config.optim.adam)?;
+    let config_json = serde_json::to_string(config).map_err(err)?;
+    let model_json = model.config_json();
+    let steps_per_epoch = frames.len().div_ceil(config.batch_size.max(1));
+    let total = steps_per_epoch * config.epochs;
+    let mut start = 0;
+    let metrics_path = run_dir.join("metrics.jsonl");
+    if resume {
+        let ck_path = last_checkpoint(run_dir);
+        let ck = Checkpoint::read(&ck_path).map_err(err)?;
+        if ck.extra("train_config") != Some(config_json.as_str()) {
+            return Err(err(format!(
+                "{}: the run was started with another training configuration; resume with the same one",
+                ck_path.display()
+            )));
+        }
+        ck.load_into(model.params(), &model_json, device).map_err(err)?;
+        opt.load_state(&ck, device)?;
+        start = ck.extra("step").and_then(|s| s.parse().ok()).unwrap_or(0);
+        // Keep the metrics of the steps the checkpoint covers; later lines are redone.
+        if let Ok(text) = std::fs::read_to_string(&metrics_path) {
+            let kept: String = text
+                .lines()
+                .filter(|l| serde_json::from_str::<StepMetrics>(l).is_ok_and(|m| m.step <= start))
+                .map(|l| format!("{l}\n"))
+                .collect();
+            lode_data::write_atomic(&metrics_path, kept.as_bytes()).map_err(err)?;
+        }
+    } else if metrics_path.exists() {
+        std::fs::remove_file(&metrics_path).map_err(err)?;
+    }
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(|e| err(format!("{}: {e}", metrics_path.display())))?;
+    on_event(&TrainEvent::Start {
+        step: start,
+        total,
+        frames: frames.len(),
+    });
+
+    // Batches are drawn on a background thread, two steps ahead; geometry (normals) is cached
+    // per frame.
+    let (tx, rx) = sync_channel::<std::result::Result<LodeBatch, String>>(2);
+    let producer = {
+        let frames = frames.clone();
+        let samples = config.samples.clone();
+        let (seed, batch) = (config.seed, config.batch_size.max(1));
+        let stop_early = Arc::new(AtomicBool::new(false));
+        let stop_flag = stop_early.clone();
+        let handle = std::thread::spawn(move || {
+            let mut cache: HashMap<usize, (Arc<VoxelFrame>, Arc<FrameGeometry>)> = HashMap::new();
+            for step in start..total {
+                if stop_flag.load(Ordering::Relaxed) {
+                    break;
+                }
+                let (_, chosen) = step_frames(frames.len(), batch, seed, step);
+                let mut drawn: Vec<TrainingSample> = Vec::new();
+                for (j, &fi) in chosen.iter().enumerate() {
+                    let entry = match cache.get(&fi) {
+                        Some(e) => e.clone(),
+                        None => {
+                            let (dir, f) = &frames[fi];
+                            let frame = match VoxelFrame::read(dir, *f) {
+                                Ok(fr) => fr,
+                                Err(e) => {
+                                    let _ = tx.send(Err(e.to_string()));
+                                    return;
+                                }
+                            };
+                            let Some(labels) = frame.labels.as_ref() else {
+                                let _ =
+                                    tx.send(Err(format!("{}: frame {f:06} has no labels", dir.display())));
+                                return;
+                            };
+                            let g = FrameGeometry::new(labels, &samples);
+                            let e = (Arc::new(frame), Arc::new(g));
+                            cache.insert(fi, e.clone());
+                            e
+                        }
+                    };
+                    let mut rng = ChaCha8Rng::seed_from_u64(mix(mix(seed, 1 << 40 | step as u64), j as u64));
+                    drawn.push(draw_sample(&entry.0, &entry.1, &samples, &mut rng));
+                }
+                let b = LodeBatch::from_samples(&drawn).map_err(|e| e.to_string());
+                if tx.send(b).is_err() {
+                    return;
+                }
+            }
+        });
+        (handle, stop_early)
+    };
+
+    let mut last_val = None;
+    let mut step = start;
+    let mut interrupted = false;
+    let save = |step: usize, model: &Lode, opt: &Adam| -> Result<PathBuf> {
+        let mut extra = vec![("step", step.to_string()), ("train_config", config_json.clone())];
+        extra.extend(opt.state_metadata());
+        let last = last_checkpoint(run_dir);
+        let mut params = model.params().clone();
+        opt.add_state_tensors(&mut params)?;
+        save_checkpoint(&last, &params, &model_json, &extra).map_err(err)?;
+        Ok(last)
+    };
+    while step < total {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        let batch = rx
+            .recv()
+            .map_err(|_| err("the batch producer stopped"))?
+            .map_err(err)?;
+        let (epoch, _) = step_frames(frames.len(), config.batch_size.max(1), config.seed, step);
+        let lr = config.optim.schedule.lr_at(epoch);
+        opt.set_learning_rate(lr);
+        let t = Instant::now();
+        let losses = model.losses(&batch, true)?;
+        let mut grads = losses.total.backward()?;
+        let grad_norm = clip_grad_norm(&mut grads, &vars, config.optim.clip_grad_norm)?;
+        opt.step(&grads)?;
+        step += 1;
+        let sdf = losses.sdf.values()?;
+        let mut m = StepMetrics {
+            step,
+            epoch,
+            lr,
+            loss: losses.total.to_dtype(candle_core::DType::F64)?.to_scalar()?,
+            prune: losses.prune.to_dtype(candle_core::DType::F64)?.to_scalar()?,
+            sdf,
+            grad_norm,
+            seconds: t.elapsed().as_secs_f64(),
+            val_iou: None,
+        };
+        let validate = !valid.is_empty()
+            && ((config.validate_every > 0 && step % config.validate_every == 0) || step == total);
+        if validate {
+            let map = index.config.kind.label_map();
+            let report = evaluate_frames(&model, &valid, &config.thresholds, map, |_, _, _, _| Ok(()))?;
+            m.val_iou = Some(report.thresholds[report.best].scores.iou);
+            on_event(&TrainEvent::Validation {
+                step,
+                report: report.clone(),
+            });
+            last_val = Some(report);
+        }
+        writeln!(metrics, "{}", serde_json::to_string(&m).map_err(err)?).map_err(err)?;
+        on_event(&TrainEvent::Step(m));
+        if step % config.checkpoint_every.max(1) == 0 || step == total {
+            let p = save(step, &model, &opt)?;
+            on_event(&TrainEvent::Checkpoint { step, path: p });
+        }
+    }
+    producer.1.store(true, Ordering::Relaxed);
+    drop(rx);
+    let _ = producer.0.join();
+    let checkpoint = if interrupted || step % config.checkpoint_every.max(1) != 0 && step != total {
+        let p = save(step, &model, &opt)?;
+        on_event(&TrainEvent::Checkpoint {
+            step,
+            path: p.clone(),
+        });
+        p
+    } else {
+        last_checkpoint(run_dir)
+    };
+    Ok(TrainSummary {
+        steps: step,
+        interrupted,
+        checkpoint,
+        validation: last_val,
+    })
+}
+
+/// Loads a trained model from a checkpoint (its embedded configuration decides the
+/// architecture).
+pub fn load_model(path: impl AsRef<Path>, device: &Device) -> Result<Lode> {
+    let ck = Checkpoint::read(path.as_ref()).map_err(err)?;
+    let config: LodeConfig = serde_json::from_str(ck.config_json())
+        .map_err(|e| err(format!("{}: model configuration: {e}", path.as_ref().display())))?;
+    let model = Lode::new(config, device)?;
+    ck.load_into(model.params(), &model.config_json(), device)
+        .map_err(err)?;
+    Ok(model)
+}

@@ -1,0 +1,165 @@
+//! Training on a tiny dataset: metrics and checkpoints are written, validation runs, and a
+//! run interrupted and resumed ends with exactly the parameters of an uninterrupted run.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use candle_core::Device;
+use lode_data::{
+    DatasetConfig, DatasetKind, SampleConfig, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels,
+};
+use lode_geom::VoxelGrid;
+use lode_nn::{
+    LodeConfig, MlpConfig, StepMetrics, TrainConfig, TrainEvent, UNetConfig, last_checkpoint, load_model,
+    train,
+};
+
+fn write_frame(seq: &Path, frame: u32, shift: usize) {
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let mut labels = vec![0u16; VOLUME_VOXELS];
+    let mut input = vec![false; VOLUME_VOXELS];
+    for x in 20..60 {
+        for y in (100 + shift)..(140 + shift) {
+            labels[g.linear([x, y, 5])] = 40;
+            if (x + y) % 3 == 0 {
+                input[g.linear([x, y, 5])] = true;
+            }
+        }
+    }
+    let dir = seq.join("voxels");
+    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
+    write_voxel_bits(
+        dir.join(format!("{frame:06}.invalid")),
+        &vec![false; VOLUME_VOXELS],
+    )
+    .unwrap();
+    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+}
+
+fn dataset(root: &Path) {
+    DatasetConfig {
+        kind: DatasetKind::SemanticKitti,
+        splits: Splits {
+            train: vec!["00".into()],
+            valid: vec!["01".into()],
+            test: vec![],
+        },
+    }
+    .write(root)
+    .unwrap();
+    write_frame(&root.join("sequences/00"), 0, 0);
+    write_frame(&root.join("sequences/00"), 5, 10);
+    write_frame(&root.join("sequences/00"), 10, 20);
+    write_frame(&root.join("sequences/01"), 0, 5);
+}
+
+fn config() -> TrainConfig {
+    TrainConfig {
+        model: LodeConfig {
+            unet: UNetConfig {
+                channels: vec![4, 8],
+                res_blocks: 1,
+                prune: vec![true],
+                embedding_hidden: vec![],
+                embedding_dim: 8,
+                ..UNetConfig::default()
+            },
+            mlp: MlpConfig {
+                embed_dim: 8,
+                width: 16,
+                hidden_layers: 2,
+                ..MlpConfig::default()
+            },
+            ..LodeConfig::default()
+        },
+        samples: SampleConfig {
+            on_surface: 400,
+            off_uniform: 200,
+            off_empty: 200,
+            max_rotation_deg: 10,
+            ..SampleConfig::default()
+        },
+        epochs: 3,
+        batch_size: 2,
+        checkpoint_every: 2,
+        validate_every: 3,
+        validation_frames: 1,
+        ..TrainConfig::default()
+    }
+}
+
+fn params_of(ck: &Path) -> Vec<Vec<f32>> {
+    let m = load_model(ck, &Device::Cpu).unwrap();
+    m.params()
+        .vars()
+        .iter()
+        .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap())
+        .collect()
+}
+
+#[test]
+fn train_validate_checkpoint_and_resume_exactly() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    dataset(&data);
+    let cfg = config();
+    let never = AtomicBool::new(false);
+
+    // Uninterrupted: 3 frames / batch 2 = 2 steps per epoch, 3 epochs = 6 steps.
+    let run_a = d.path().join("a");
+    let mut validations = 0;
+    let s = train(&cfg, &data, &run_a, false, &Device::Cpu, &never, |e| {
+        if let TrainEvent::Validation { report, .. } = e {
+            validations += 1;
+            assert_eq!(report.frames, 1);
+            assert_eq!(report.thresholds.len(), 8);
+        }
+    })
+    .unwrap();
+    assert_eq!(s.steps, 6);
+    assert!(!s.interrupted);
+    assert_eq!(validations, 2, "steps 3 and 6");
+    let lines: Vec<StepMetrics> = std::fs::read_to_string(run_a.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(
+        lines.iter().map(|m| m.step).collect::<Vec<_>>(),
+        vec![1, 2, 3, 4, 5, 6]
+    );
+    assert!(
+        lines
+            .iter()
+            .all(|m| m.loss.is_finite() && m.grad_norm.is_finite())
+    );
+    assert!(lines[2].val_iou.is_some());
+
+    // Interrupted after 3 steps (Ctrl-C), then resumed.
+    let run_b = d.path().join("b");
+    let stop = AtomicBool::new(false);
+    let s = train(&cfg, &data, &run_b, false, &Device::Cpu, &stop, |e| {
+        if let TrainEvent::Step(m) = e
+            && m.step == 3
+        {
+            stop.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    assert!(s.interrupted);
+    assert_eq!(s.steps, 3);
+    let s = train(&cfg, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
+    assert_eq!(s.steps, 6);
+    let lines = std::fs::read_to_string(run_b.join("metrics.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 6, "the resumed log has each step once");
+    assert_eq!(
+        params_of(&last_checkpoint(&run_a)),
+        params_of(&last_checkpoint(&run_b))
+    );
+
+    // Resuming with another configuration is refused.
+    let mut other = cfg.clone();
+    other.seed = 5;
+    let e = train(&other, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap_err();
+    assert!(e.to_string().contains("another training configuration"), "{e}");
+}
