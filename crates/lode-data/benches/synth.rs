@@ -2,10 +2,9 @@
 //!
 //! - `synth/raycast_scan`: one HDL-64E revolution (64 x 2160 rays) against the street scene
 //!   of sequence 0, frame 0; throughput in rays.
-//! - `synth/ground_truth_frame`: the completion ground truth of frame 0 from its window of
-//!   scans (5 past, 45 future: 46 scans at the start of a sequence), already simulated:
-//!   voxel votes, majority labels, and the line-of-sight passes for `.occluded` and
-//!   `.invalid`.
+//! - `synth/ground_truth_frame`: the completion ground truth of frame 50 from its full window
+//!   of scans (45 past, 45 future: 91 scans), already simulated: voxel votes, majority
+//!   labels, and the line-of-sight passes for `.occluded` and `.invalid`.
 //!
 //! One 5th frame in `lode synth` costs one `ground_truth_frame` plus five `raycast_scan`s.
 
@@ -16,7 +15,7 @@ use rayon::prelude::*;
 
 fn synth(c: &mut Criterion) {
     let cfg = SynthConfig {
-        frames: 51,
+        frames: 100,
         ..SynthConfig::default()
     };
     let sim = SequenceSim::new(&cfg, 0);
@@ -31,10 +30,13 @@ fn synth(c: &mut Criterion) {
         b.iter(|| lode_data::synth::simulate_scan(sim.world(), &dynamic, &pose, &cfg.sensor, 1))
     });
 
-    let frames: Vec<usize> = sim.window(0).collect();
+    let frames: Vec<usize> = sim.window(50).collect();
+    let first = frames[0];
     let scans: Vec<SimScan> = frames.par_iter().map(|&f| sim.scan(f)).collect();
     g.throughput(Throughput::Elements(1));
-    g.bench_function("ground_truth_frame", |b| b.iter(|| sim.truth(0, |i| &scans[i])));
+    g.bench_function("ground_truth_frame", |b| {
+        b.iter(|| sim.truth(50, |i| &scans[i - first]))
+    });
     g.finish();
 }
 

@@ -284,9 +284,13 @@ impl Default for TruthConfig {
     fn default() -> Self {
         Self {
             every: 5,
-            window_past: 5,
+            // Scans far behind see the tops of the objects in the grid (the top beam climbs
+            // 3.5 cm per metre): with 45 past scans the accumulated occupancy, and so
+            // `.occluded`, come close to the real files' (RESULTS.md); every 10th position
+            // as a viewpoint keeps a 5th frame within its time budget.
+            window_past: 45,
             window_future: 45,
-            visibility_stride: 5,
+            visibility_stride: 10,
             invalid: InvalidMode::LineOfSight,
         }
     }

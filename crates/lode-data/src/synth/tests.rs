@@ -205,7 +205,8 @@ fn line_of_sight_stops_at_occupied_voxels() {
 }
 
 /// The realism ranges: each contains the real SemanticKITTI figures of sequence 00
-/// (points per scan 121k-125k, occupied input voxels 9.5k-13.8k, invalid fraction 25-40%)
+/// (points per scan 121k-125k, occupied input voxels 9.5k-12.8k, invalid fraction 25-40%,
+/// occluded fraction 64-72%)
 /// and the synthetic frames must fall in it too. Default configuration, full window.
 #[test]
 fn statistics_bracket_real_semantickitti() {
@@ -238,6 +239,10 @@ fn statistics_bracket_real_semantickitti() {
         assert!(
             (0.12..=0.45).contains(&s.invalid_fraction),
             "invalid fraction {s:?}"
+        );
+        assert!(
+            (0.15..=0.80).contains(&s.occluded_fraction),
+            "occluded fraction {s:?}"
         );
         assert!(
             s.label_voxels > 3 * s.input_voxels,
