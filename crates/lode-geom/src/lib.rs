@@ -33,6 +33,9 @@
 mod bvh;
 mod dda;
 mod grid;
+mod marching_cubes;
+mod mc_tables;
+mod mesh;
 mod normals;
 mod shape;
 mod transform;
@@ -40,6 +43,8 @@ mod transform;
 pub use bvh::Bvh;
 pub use dda::VoxelTraversal;
 pub use grid::VoxelGrid;
+pub use marching_cubes::{Lattice, marching_cubes};
+pub use mesh::{GeomError, PlyFormat, TriangleMesh, read_ply};
 pub use normals::{NormalOrientation, pca_normals, symmetric_eigen3};
 pub use shape::{Aabb, Hit, Primitive, Ray, Shape, T_MIN, height_field_triangles};
 pub use transform::Transform;
