@@ -5,9 +5,12 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod eval;
 mod inspect;
+mod plot;
 mod score;
 mod synth;
+mod train;
 
 /// LODE-rs: locally conditioned Eikonal implicit scene completion from sparse LiDAR.
 #[derive(Debug, Parser)]
@@ -26,6 +29,30 @@ enum Command {
     /// Write a synthetic SemanticKITTI dataset: procedural streets, a simulated HDL-64E,
     /// completion ground truth made like SemanticKITTI's.
     Synth(synth::Args),
+    /// Train LODE on a dataset with a configuration file (checkpoints, metrics, --resume).
+    Train(train::Args),
+    /// Evaluate a checkpoint with the official protocol, one IoU per threshold.
+    Eval(eval::Args),
+}
+
+/// Where the model runs.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum DeviceArg {
+    /// The CPU (multithreaded).
+    Cpu,
+    /// The first CUDA GPU (needs a build with `--features cuda`).
+    Cuda,
+}
+
+/// The candle device of a `--device` argument.
+pub fn device(d: DeviceArg) -> anyhow::Result<candle_core::Device> {
+    match d {
+        DeviceArg::Cpu => Ok(candle_core::Device::Cpu),
+        DeviceArg::Cuda if cfg!(feature = "cuda") => Ok(candle_core::Device::new_cuda(0)?),
+        DeviceArg::Cuda => {
+            anyhow::bail!("this `lode` was built without CUDA: rebuild with `--features cuda`")
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -34,6 +61,8 @@ fn main() -> ExitCode {
         Command::Inspect(a) => inspect::run(a),
         Command::Score(a) => score::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Eval(a) => eval::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

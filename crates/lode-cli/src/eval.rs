@@ -1,0 +1,176 @@
+//! `lode eval`: the official protocol over a split, one confusion matrix per threshold.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use lode_data::{DatasetIndex, Split, prediction_path, write_voxel_labels};
+use lode_nn::{REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume};
+
+use crate::plot::{Series, line_chart};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Model checkpoint (`run/model.safetensors` or any training checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Dataset root.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split to evaluate.
+    #[arg(long, default_value = "valid")]
+    split: Split,
+    /// Thresholds v_th on abs(f) (comma separated); default the reference's sweep.
+    #[arg(long, value_delimiter = ',')]
+    thresholds: Option<Vec<f32>>,
+    /// Evaluate only the first N frames.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Write prediction files (at the best threshold) under this root, laid out for
+    /// `lode score`: `DIR/sequences/XX/predictions/NNNNNN.label`.
+    #[arg(long, value_name = "DIR", num_args = 0..=1, default_missing_value = "predictions")]
+    write_predictions: Option<PathBuf>,
+    /// Raw label id written for predicted-occupied voxels (the model predicts occupancy
+    /// only; the completion IoU does not look at the class).
+    #[arg(long, default_value_t = 40)]
+    occupied_label: u16,
+    /// Where to write the IoU-versus-threshold PNG.
+    #[arg(long, default_value = "eval-iou.png")]
+    plot: PathBuf,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: crate::DeviceArg,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let device = crate::device(a.device)?;
+    let model = load_model(&a.checkpoint, &device)?;
+    let index = DatasetIndex::open(&a.data)?;
+    let map = index.config.kind.label_map();
+    let mut frames: Vec<(PathBuf, u32)> = index
+        .split_sequences(a.split)?
+        .iter()
+        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+        .collect();
+    if let Some(n) = a.limit {
+        frames.truncate(n);
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: the {:?} split has no frames with ground truth",
+            a.data.display(),
+            a.split
+        );
+    }
+    let thresholds = a
+        .thresholds
+        .clone()
+        .unwrap_or_else(|| REFERENCE_THRESHOLDS.to_vec());
+    let bar = ProgressBar::new(frames.len() as u64).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {per_sec}  ETA {eta}").expect("template"),
+    );
+    if a.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    // Keep each frame's SDF only when predictions are wanted (at the best threshold, known
+    // at the end): 8 MB per frame.
+    let mut kept: Vec<(PathBuf, u32, Vec<f32>)> = Vec::new();
+    let report = evaluate_frames(&model, &frames, &thresholds, map, |dir, f, _, sdf| {
+        if a.write_predictions.is_some() {
+            kept.push((dir.to_path_buf(), f, sdf.to_vec()));
+        }
+        bar.inc(1);
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    let best = &report.thresholds[report.best];
+    if let Some(root) = &a.write_predictions {
+        for (dir, f, sdf) in &kept {
+            let seq = dir.file_name().and_then(|n| n.to_str()).unwrap_or("00");
+            write_voxel_labels(
+                prediction_path(root, seq, *f),
+                &prediction_volume(sdf, best.threshold, a.occupied_label),
+            )?;
+        }
+        eprintln!(
+            "wrote {} prediction files under {} (v_th {})",
+            kept.len(),
+            root.display(),
+            best.threshold
+        );
+    }
+    let pts: Vec<(f64, f64)> = report
+        .thresholds
+        .iter()
+        .map(|t| (t.threshold as f64, 100.0 * t.scores.iou))
+        .collect();
+    let input = [
+        (pts.first().map_or(0.0, |p| p.0), 100.0 * report.input.iou),
+        (pts.last().map_or(1.0, |p| p.0), 100.0 * report.input.iou),
+    ];
+    line_chart(
+        &a.plot,
+        &[
+            Series {
+                points: &pts,
+                colour: [200, 40, 40],
+            },
+            Series {
+                points: &input,
+                colour: [120, 120, 120],
+            },
+        ],
+        false,
+        600,
+        400,
+    )?;
+    if a.json {
+        let v = serde_json::json!({
+            "frames": report.frames,
+            "input": { "iou": report.input.iou, "precision": report.input.precision, "recall": report.input.recall },
+            "best_threshold": best.threshold,
+            "thresholds": report.thresholds.iter().map(|t| serde_json::json!({
+                "threshold": t.threshold, "iou": t.scores.iou, "precision": t.scores.precision, "recall": t.scores.recall,
+            })).collect::<Vec<_>>(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "{} frames of the {:?} split of {}",
+        report.frames,
+        a.split,
+        a.data.display()
+    );
+    println!();
+    println!("  v_th      IoU %   precision %   recall %");
+    for t in &report.thresholds {
+        println!(
+            "  {:<7} {:7.2}   {:11.2}   {:8.2}{}",
+            t.threshold,
+            100.0 * t.scores.iou,
+            100.0 * t.scores.precision,
+            100.0 * t.scores.recall,
+            if t.threshold == best.threshold {
+                "   <- best"
+            } else {
+                ""
+            }
+        );
+    }
+    println!(
+        "  input   {:7.2}   {:11.2}   {:8.2}",
+        100.0 * report.input.iou,
+        100.0 * report.input.precision,
+        100.0 * report.input.recall
+    );
+    println!();
+    println!(
+        "IoU versus threshold: {} (red: LODE, grey: input)",
+        a.plot.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,167 @@
+//! `lode train`: trains LODE with a configuration file, with progress, metrics, loss curve,
+//! checkpoints, Ctrl-C and `--resume`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use lode_nn::{StepMetrics, TrainConfig, TrainEvent, train};
+
+use crate::plot::{Series, line_chart};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Training configuration (TOML; see configs/).
+    #[arg(long)]
+    config: PathBuf,
+    /// Dataset root (with `sequences/`); the training split comes from its lode-dataset.toml.
+    #[arg(long, default_value = "data/synth")]
+    data: PathBuf,
+    /// Run directory for checkpoints, metrics.jsonl and loss.png (default runs/<config name>).
+    #[arg(long)]
+    run: Option<PathBuf>,
+    /// Continue from the run's last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Device to train on.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: crate::DeviceArg,
+}
+
+/// Writes `loss.png` (total loss per step, log scale) from `metrics.jsonl`.
+pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl"))?;
+    let m: Vec<StepMetrics> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let total: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.loss)).collect();
+    let sdf: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.sdf.total)).collect();
+    let png = run.join("loss.png");
+    let (xr, yr) = line_chart(
+        &png,
+        &[
+            Series {
+                points: &total,
+                colour: [200, 40, 40],
+            },
+            Series {
+                points: &sdf,
+                colour: [40, 80, 200],
+            },
+        ],
+        true,
+        800,
+        400,
+    )?;
+    eprintln!(
+        "loss curve {}: red total, blue SDF terms; steps {:.0}..{:.0}, loss 10^{:.2}..10^{:.2}",
+        png.display(),
+        xr[0],
+        xr[1],
+        yr[0],
+        yr[1]
+    );
+    Ok(png)
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let config = TrainConfig::load(&a.config).map_err(anyhow::Error::msg)?;
+    if !a.data.join("sequences").is_dir() {
+        bail!(
+            "{}: no dataset there (no sequences/); make one with `lode synth --out {}`",
+            a.data.display(),
+            a.data.display()
+        );
+    }
+    let run = a.run.unwrap_or_else(|| {
+        PathBuf::from("runs").join(a.config.file_stem().and_then(|s| s.to_str()).unwrap_or("run"))
+    });
+    let device = crate::device(a.device)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::Relaxed) {
+                eprintln!("\nsecond Ctrl-C: exiting without a checkpoint");
+                std::process::exit(130);
+            }
+            eprintln!("\nCtrl-C: finishing the step and writing a checkpoint (Ctrl-C again to quit now)");
+        })
+        .context("installing the Ctrl-C handler")?;
+    }
+    let bar = ProgressBar::hidden();
+    let mut last_validation = None;
+    let summary = train(&config, &a.data, &run, a.resume, &device, &stop, |e| match e {
+        TrainEvent::Start { step, total, frames } => {
+            eprintln!(
+                "training on {frames} frames of {}, {total} steps{}; run directory {}",
+                a.data.display(),
+                if *step > 0 {
+                    format!(", resuming at step {step}")
+                } else {
+                    String::new()
+                },
+                run.display()
+            );
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            bar.set_length(*total as u64);
+            bar.set_position(*step as u64);
+            bar.set_style(
+                ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}")
+                    .expect("valid template"),
+            );
+            bar.reset_eta();
+        }
+        TrainEvent::Step(m) => {
+            bar.set_position(m.step as u64);
+            bar.set_message(format!(
+                "loss {:.3} (prune {:.3}, sdf {:.4}, inter {:.4}, normal {:.3}, eik {:.3}) lr {:.1e}",
+                m.loss, m.prune, m.sdf.sdf, m.sdf.inter, m.sdf.normal, m.sdf.eikonal, m.lr
+            ));
+        }
+        TrainEvent::Validation { step, report } => {
+            let best = &report.thresholds[report.best];
+            bar.println(format!(
+                "step {step}: validation IoU {:.1} % at v_th {} (input {:.1} %) on {} frames",
+                100.0 * best.scores.iou,
+                best.threshold,
+                100.0 * report.input.iou,
+                report.frames
+            ));
+            last_validation = Some(best.scores.iou);
+        }
+        TrainEvent::Checkpoint { step, path } => {
+            bar.println(format!("step {step}: checkpoint {}", path.display()));
+        }
+    })?;
+    bar.finish_and_clear();
+    write_loss_curve(&run)?;
+    // The last checkpoint holds the optimiser moments for --resume; model.safetensors holds
+    // the weights only, for eval / complete / shipping.
+    let model = lode_nn::load_model(&summary.checkpoint, &device)?;
+    let out = run.join("model.safetensors");
+    lode_nn::save_checkpoint(
+        &out,
+        model.params(),
+        &model.config_json(),
+        &[("steps", summary.steps.to_string())],
+    )?;
+    println!(
+        "{} after {} steps: {} (weights only: {}){}",
+        if summary.interrupted {
+            "stopped"
+        } else {
+            "finished"
+        },
+        summary.steps,
+        summary.checkpoint.display(),
+        out.display(),
+        last_validation
+            .map(|v| format!("; last validation IoU {:.1} %", 100.0 * v))
+            .unwrap_or_default()
+    );
+    Ok(())
+}

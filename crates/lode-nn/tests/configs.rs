@@ -1,0 +1,46 @@
+//! The shipped configurations parse, and `configs/semantickitti.toml` is exactly the
+//! reference (`TrainConfig::default()`).
+
+use std::path::PathBuf;
+
+use lode_nn::{Lode, TrainConfig};
+
+fn configs() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs")
+}
+
+#[test]
+fn semantickitti_config_is_the_reference() {
+    let c = TrainConfig::load(configs().join("semantickitti.toml")).unwrap();
+    assert_eq!(c, TrainConfig::default());
+}
+
+#[test]
+fn every_config_parses_and_builds_a_model() {
+    for name in ["semantickitti.toml", "semanticposs.toml", "cpu-small.toml"] {
+        let c = TrainConfig::load(configs().join(name)).unwrap_or_else(|e| panic!("{e}"));
+        if name == "cpu-small.toml" {
+            let m = Lode::new(c.model.clone(), &candle_core::Device::Cpu).unwrap();
+            let n = m.params().count();
+            // Shipped as a checkpoint of at most 20 MB (4 bytes per parameter).
+            assert!(n * 4 < 20_000_000, "{n} parameters");
+        }
+    }
+}
+
+#[test]
+fn a_typo_in_a_config_is_an_error_naming_the_file_and_key() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("bad.toml");
+    std::fs::write(&p, "epochs = 3\nbatch_szie = 2\n").unwrap();
+    let e = TrainConfig::load(&p).unwrap_err();
+    assert!(e.contains("bad.toml") && e.contains("batch_szie"), "{e}");
+}
+
+/// Prints the reference configuration as TOML (`cargo test -p lode-nn --test configs --
+/// --ignored --nocapture print_reference`), the source of configs/semantickitti.toml.
+#[test]
+#[ignore]
+fn print_reference() {
+    println!("{}", toml::to_string(&TrainConfig::default()).unwrap());
+}

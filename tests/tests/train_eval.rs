@@ -1,0 +1,170 @@
+//! `lode train`, `lode eval` and `lode score` on a tiny hand-made dataset: training writes
+//! its files, evaluation reports every threshold, and the official scorer agrees exactly
+//! with the evaluation's IoU on the prediction files it wrote.
+
+use std::path::Path;
+
+use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
+use lode_e2e::{lode, lode_ok};
+use serde_json::Value;
+
+fn write_frame(seq: &Path, frame: u32, shift: usize) {
+    let mut labels = vec![0u16; VOLUME_VOXELS];
+    let mut input = vec![false; VOLUME_VOXELS];
+    let mut invalid = vec![false; VOLUME_VOXELS];
+    let k = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
+    for x in 30..70 {
+        for y in (100 + shift)..(130 + shift) {
+            labels[k(x, y, 5)] = 40;
+            if (x + y) % 3 == 0 {
+                input[k(x, y, 5)] = true;
+            }
+            if x > 65 {
+                invalid[k(x, y, 9)] = true;
+            }
+        }
+        for z in 6..12 {
+            labels[k(x, 130 + shift, z)] = 50;
+        }
+    }
+    let dir = seq.join("voxels");
+    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
+    write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
+    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+}
+
+const CONFIG: &str = r#"
+epochs = 2
+batch_size = 2
+checkpoint_every = 2
+validate_every = 0
+validation_frames = 1
+[model.unet]
+channels = [4, 8]
+res_blocks = 1
+prune = [true]
+embedding_hidden = []
+embedding_dim = 8
+[model.mlp]
+embed_dim = 8
+width = 16
+hidden_layers = 2
+[samples]
+on_surface = 300
+off_uniform = 150
+off_empty = 150
+"#;
+
+#[test]
+fn train_eval_score_agree() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    DatasetConfig {
+        kind: DatasetKind::SemanticKitti,
+        splits: Splits {
+            train: vec!["00".into()],
+            valid: vec!["01".into()],
+            test: vec![],
+        },
+    }
+    .write(&data)
+    .unwrap();
+    write_frame(&data.join("sequences/00"), 0, 0);
+    write_frame(&data.join("sequences/00"), 5, 12);
+    write_frame(&data.join("sequences/01"), 0, 6);
+    write_frame(&data.join("sequences/01"), 5, 18);
+    let cfg = d.path().join("tiny.toml");
+    std::fs::write(&cfg, CONFIG).unwrap();
+    let run = d.path().join("run");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+
+    let out = lode_ok(&[
+        "train",
+        "--config",
+        &s(&cfg),
+        "--data",
+        &s(&data),
+        "--run",
+        &s(&run),
+    ]);
+    assert!(out.contains("finished after 2 steps"), "{out}");
+    for f in [
+        "metrics.jsonl",
+        "loss.png",
+        "model.safetensors",
+        "checkpoints/last.safetensors",
+    ] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+
+    let pred = d.path().join("pred");
+    let plot = d.path().join("iou.png");
+    let v: Value = serde_json::from_str(&lode_ok(&[
+        "eval",
+        "--checkpoint",
+        &s(&run.join("model.safetensors")),
+        "--data",
+        &s(&data),
+        "--json",
+        "--write-predictions",
+        &s(&pred),
+        "--plot",
+        &s(&plot),
+    ]))
+    .unwrap();
+    assert_eq!(v["frames"], 2);
+    assert_eq!(v["thresholds"].as_array().unwrap().len(), 8);
+    assert!(v["input"]["iou"].as_f64().unwrap() > 0.0);
+    assert!(plot.exists());
+    let best = v["best_threshold"].as_f64().unwrap();
+    let best_iou = v["thresholds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["threshold"].as_f64().unwrap() == best)
+        .unwrap()["iou"]
+        .as_f64()
+        .unwrap();
+    let sc: Value = serde_json::from_str(&lode_ok(&[
+        "score",
+        "--data",
+        &s(&data),
+        "--predictions",
+        &s(&pred),
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(sc["frames"], 2);
+    assert!(
+        (sc["iou"].as_f64().unwrap() - best_iou).abs() < 1e-12,
+        "score {} vs eval {best_iou}",
+        sc["iou"]
+    );
+
+    // Resume with nothing left to do, and a missing dataset, and a config typo.
+    let out = lode(&[
+        "train",
+        "--config",
+        &s(&cfg),
+        "--data",
+        &s(&d.path().join("nowhere")),
+        "--run",
+        &s(&run),
+    ]);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("lode synth"),
+        "points to lode synth"
+    );
+    std::fs::write(&cfg, format!("{CONFIG}\nbatch_szie = 1\n")).unwrap();
+    let out = lode(&[
+        "train",
+        "--config",
+        &s(&cfg),
+        "--data",
+        &s(&data),
+        "--run",
+        &s(&run),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("tiny.toml") && err.contains("batch_szie"), "{err}");
+}
