@@ -155,9 +155,6 @@ fn profile(b: &Inputs) -> Result<()> {
         (MlpKernel::Plain, None),
         (MlpKernel::Fused, None),
         (MlpKernel::Fused, Some(8000)),
-        (MlpKernel::Fused, Some(4000)),
-        (MlpKernel::Fused, Some(2000)),
-        (MlpKernel::Fused, Some(1000)),
     ] {
         let mut step = Step::new(kernel, chunk)?;
         step.run(b)?;
@@ -185,10 +182,19 @@ fn profile(b: &Inputs) -> Result<()> {
 
 fn bench(c: &mut Criterion) {
     let b = inputs().unwrap();
-    if std::env::var("LODE_MLP_PROFILE").is_ok_and(|v| v == "1") {
-        profile(&b).unwrap();
+    match std::env::var("LODE_MLP_PROFILE").as_deref() {
+        Ok("1") => profile(&b).unwrap(),
+        // Only steps of the benchmarked configuration, for `perf record`.
+        Ok("steps") => {
+            let mut step = Step::new(MlpKernel::Auto, None).unwrap();
+            for _ in 0..8 {
+                step.run(&b).unwrap();
+            }
+            return;
+        }
+        _ => {}
     }
-    let mut step = Step::new(MlpKernel::Auto, Some(4000)).unwrap();
+    let mut step = Step::new(MlpKernel::Auto, None).unwrap();
     let mut group = c.benchmark_group("mlp_step");
     group.sample_size(10);
     group.bench_function("reference_32k", |bench| bench.iter(|| step.run(&b).unwrap()));

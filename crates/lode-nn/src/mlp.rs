@@ -340,8 +340,12 @@ impl Mlp {
         let mut h = input.clone();
         let omega = self.config.omega;
         let (out, hidden) = self.layers.split_last().expect("at least one layer");
-        for l in hidden {
-            let p = h.matmul(&l.weight.t()?)?;
+        for (i, l) in hidden.iter().enumerate() {
+            let p = if i == 0 && fused && !h.track_op() {
+                h.apply_op2(l.weight.as_tensor(), ConstInputLinear)?
+            } else {
+                h.matmul(&l.weight.t()?)?
+            };
             h = match self.config.activation {
                 MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
                 MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
@@ -368,8 +372,14 @@ impl Mlp {
         // Forward, keeping the pre-activations p_i = h_{i-1} W_i^T (bias not yet added).
         let mut pre = Vec::with_capacity(hidden.len());
         let mut h = input;
-        for l in hidden {
-            let p = h.matmul(&l.weight.t()?)?;
+        for (i, l) in hidden.iter().enumerate() {
+            let p = if i == 0 && fused && !h.track_op() {
+                // The input is a constant: candle's matmul backward would still compute its
+                // (N, 319) gradient, a GEMM as large as the layer's own; this op skips it.
+                h.apply_op2(l.weight.as_tensor(), ConstInputLinear)?
+            } else {
+                h.matmul(&l.weight.t()?)?
+            };
             h = match self.config.activation {
                 MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
                 MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
@@ -597,6 +607,43 @@ simd_kernel! {
                 }
             }
         }
+    }
+}
+
+/// `input W^T` for an input that is not in the graph: (N, in) x (out, in) -> (N, out), whose
+/// backward returns the weight gradient only.
+#[derive(Clone, Copy, Debug)]
+struct ConstInputLinear;
+
+impl candle_core::CustomOp2 for ConstInputLinear {
+    fn name(&self) -> &'static str {
+        "lode-const-input-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (m, k) = rows_cols(l1)?;
+        let (n, k2) = rows_cols(l2)?;
+        if k != k2 {
+            candle_core::bail!("const-input linear: input ({m}, {k}) with weight ({n}, {k2})");
+        }
+        let out = s1.matmul(s2, (1, m, n, k), l1, &l2.transpose(0, 1)?)?;
+        Ok((out, Shape::from((m, n))))
+    }
+
+    fn bwd(
+        &self,
+        input: &Tensor,
+        _weight: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((None, Some(grad.t()?.matmul(input)?)))
     }
 }
 
