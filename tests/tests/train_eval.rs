@@ -141,7 +141,42 @@ fn train_eval_score_agree() {
         sc["iou"]
     );
 
-    // Resume with nothing left to do, and a missing dataset, and a config typo.
+    // Complete a voxel input and a raw scan: prediction, mesh at resolution 2, pictures.
+    let out_dir = d.path().join("complete");
+    let model = run.join("model.safetensors");
+    let vox = data.join("sequences/01/voxels/000000.bin");
+    lode_ok(&[
+        "complete",
+        &s(&vox),
+        "--checkpoint",
+        &s(&model),
+        "--out",
+        &s(&out_dir),
+        "--resolution",
+        "2",
+    ]);
+    let pred = lode_data::read_voxel_labels(out_dir.join("000000.label")).unwrap();
+    assert_eq!(pred.len(), VOLUME_VOXELS);
+    let mesh = lode_geom::read_ply(out_dir.join("000000.ply")).unwrap();
+    mesh.validate().unwrap();
+    for f in ["000000_input.png", "000000_completed.png"] {
+        assert!(out_dir.join(f).exists(), "{f}");
+    }
+    if let Some(real) = lode_e2e::kitti_mini() {
+        let scan = real.join("sequences/00/velodyne/000000.bin");
+        let out_real = d.path().join("complete-real");
+        lode_ok(&[
+            "complete",
+            &s(&scan),
+            "--checkpoint",
+            &s(&model),
+            "--out",
+            &s(&out_real),
+        ]);
+        assert!(out_real.join("000000.label").exists());
+    }
+
+    // A missing dataset, and a config typo.
     let out = lode(&[
         "train",
         "--config",

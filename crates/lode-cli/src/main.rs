@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod complete;
 mod eval;
 mod inspect;
 mod plot;
@@ -33,6 +34,8 @@ enum Command {
     Train(train::Args),
     /// Evaluate a checkpoint with the official protocol, one IoU per threshold.
     Eval(eval::Args),
+    /// Complete one scan: the predicted volume, a mesh and bird's-eye pictures.
+    Complete(complete::Args),
 }
 
 /// Where the model runs.
@@ -63,6 +66,7 @@ fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Complete(a) => complete::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

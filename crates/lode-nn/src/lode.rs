@@ -293,17 +293,30 @@ impl Lode {
     /// SemanticKITTI order), for thresholding `abs(f) < v_th`.
     pub fn sdf_at_voxel_centres(&self, input: &Arc<CoordSet>) -> Result<Vec<f32>> {
         let encoded = self.encode(input)?;
-        let [nx, ny, nz] = self.config.grid_dims;
+        self.sdf_on_lattice(&encoded, 1)
+    }
+
+    /// The SDF on the lattice of `resolution` samples per voxel edge (z fastest):
+    /// `(256 R) x (256 R) x (32 R)` samples on SemanticKITTI, sample `[i, j, k]` at fine voxel
+    /// position `(idx + 0.5) / R - 0.5`. The representation is continuous, so any resolution
+    /// can be queried; resolution 1 is the voxel centres.
+    pub fn sdf_on_lattice(&self, encoded: &UNetOutput, resolution: usize) -> Result<Vec<f32>> {
+        let r = resolution.max(1);
+        let [nx, ny, nz] = self.config.grid_dims.map(|d| d * r);
         let h = self.config.half_extent();
-        let mut pts = Vec::with_capacity(nx * ny * nz);
+        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        let mut out = Vec::with_capacity(nx * ny * nz);
+        // One x-plane of samples at a time keeps the sampling plans small.
+        let batch = vec![0u32; ny * nz];
         for x in 0..nx {
+            let mut pts = Vec::with_capacity(ny * nz);
             for y in 0..ny {
                 for z in 0..nz {
-                    pts.push([x, y, z].map(|i| lode_data::normalise_index(i as f32, h)));
+                    pts.push([coord(x), coord(y), coord(z)]);
                 }
             }
+            out.extend(self.sdf(encoded, &pts, &batch, 65_536)?);
         }
-        let batch = vec![0u32; pts.len()];
-        self.sdf(&encoded, &pts, &batch, 65_536)
+        Ok(out)
     }
 }

@@ -1,0 +1,152 @@
+//! `lode complete`: one scan in, a completed volume, a mesh and pictures out.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use lode_data::{VOLUME_VOXELS, VoxelFrame, read_scan, read_voxel_bits, synth, write_voxel_labels};
+use lode_geom::{Lattice, VoxelGrid, marching_cubes};
+use lode_nn::{input_coords, load_model, prediction_volume};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A `voxels/NNNNNN.bin` input volume, or a raw `velodyne/NNNNNN.bin` scan (voxelised on
+    /// the reference grid).
+    input: PathBuf,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Model checkpoint; default the shipped model (models/lode-cpu-small.safetensors).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Mesh lattice resolution: samples per voxel edge (1: 256x256x32, 2: 512x512x64, ...).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4))]
+    resolution: u32,
+    /// Occupancy threshold v_th on abs(f) (normalised units; 0.015 is about 0.38 m).
+    #[arg(long, default_value_t = 0.015)]
+    threshold: f32,
+    /// Raw label id written for occupied voxels.
+    #[arg(long, default_value_t = 40)]
+    occupied_label: u16,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: crate::DeviceArg,
+}
+
+/// The shipped model: `models/lode-cpu-small.safetensors` next to the working directory or in
+/// the source tree this binary was built from.
+pub fn shipped_model() -> Result<PathBuf> {
+    let name = "models/lode-cpu-small.safetensors";
+    let candidates = [
+        PathBuf::from(name),
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(name),
+    ];
+    candidates
+        .iter()
+        .find(|p| p.exists())
+        .cloned()
+        .with_context(|| format!("no --checkpoint given and the shipped model {name} is not there"))
+}
+
+/// The input occupancy of a voxel `.bin` or a velodyne scan.
+fn read_input(path: &Path) -> Result<Vec<bool>> {
+    let size = std::fs::metadata(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .len();
+    let in_voxels = path
+        .parent()
+        .and_then(|p| p.file_name())
+        .is_some_and(|n| n == "voxels");
+    if in_voxels || (size == lode_data::BITS_BYTES as u64 && !path.to_string_lossy().contains("velodyne")) {
+        return Ok(read_voxel_bits(path)?);
+    }
+    let scan = read_scan(path)?;
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let mut occ = vec![false; VOLUME_VOXELS];
+    for p in &scan.points {
+        if let Some(v) = g.voxel_of(*p) {
+            occ[g.linear(v)] = true;
+        }
+    }
+    if !occ.iter().any(|&b| b) {
+        bail!(
+            "{}: no point of the scan lies inside the completion grid",
+            path.display()
+        );
+    }
+    Ok(occ)
+}
+
+fn save_png(pic: synth::Picture, path: &Path) -> Result<()> {
+    image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
+        .context("picture buffer size")?
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let device = crate::device(a.device)?;
+    let ckpt = match &a.checkpoint {
+        Some(p) => p.clone(),
+        None => shipped_model()?,
+    };
+    let model = load_model(&ckpt, &device)?;
+    let input = read_input(&a.input)?;
+    let stem = a
+        .input
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("frame")
+        .to_string();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let frame = VoxelFrame {
+        input,
+        labels: None,
+        invalid: vec![false; VOLUME_VOXELS],
+    };
+    let t = std::time::Instant::now();
+    let encoded = model.encode(&input_coords(&frame)?)?;
+    let sdf = model.sdf_on_lattice(&encoded, 1)?;
+    let pred = prediction_volume(&sdf, a.threshold, a.occupied_label);
+    let occupied = pred.iter().filter(|&&l| l != 0).count();
+    let label_path = a.out.join(format!("{stem}.label"));
+    write_voxel_labels(&label_path, &pred)?;
+    eprintln!(
+        "completed {} input voxels to {occupied} voxels in {:.1} s: {}",
+        frame.input.iter().filter(|&&b| b).count(),
+        t.elapsed().as_secs_f64(),
+        label_path.display()
+    );
+    // Mesh abs(f) = v_th on the requested lattice.
+    let r = a.resolution as usize;
+    let field = if r == 1 {
+        sdf.clone()
+    } else {
+        model.sdf_on_lattice(&encoded, r)?
+    };
+    let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let dims = g.dims.map(|d| d * r);
+    let mesh = marching_cubes(&abs, dims, a.threshold, Lattice::voxel_centres(&g, r))?;
+    let ply = a.out.join(format!("{stem}.ply"));
+    mesh.write_ply(&ply)?;
+    eprintln!(
+        "mesh of {} triangles on a {}x{}x{} lattice: {}",
+        mesh.triangles.len(),
+        dims[0],
+        dims[1],
+        dims[2],
+        ply.display()
+    );
+    // Bird's-eye pictures: the input and the completion (occupied columns, top voxel).
+    let input_labels: Vec<u16> = frame
+        .input
+        .iter()
+        .map(|&b| if b { a.occupied_label } else { 0 })
+        .collect();
+    let before = a.out.join(format!("{stem}_input.png"));
+    let after = a.out.join(format!("{stem}_completed.png"));
+    save_png(synth::birds_eye(&[(&input_labels, None)], 2), &before)?;
+    save_png(synth::birds_eye(&[(&pred, None)], 2), &after)?;
+    eprintln!("pictures: {} and {}", before.display(), after.display());
+    Ok(())
+}
