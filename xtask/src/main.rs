@@ -2,8 +2,11 @@
 //!
 //! - `ci`: exactly what CI runs (`.ci/run`: fmt check, clippy, the README test command).
 //! - `bench`: every criterion bench of the workspace.
-//!
-//! Later issues add `demo`, `train` and `eval` as wrappers of the `lode` commands.
+//! - `demo`: `lode demo` in a release build.
+//! - `train`: the shipped model: the synthetic demo dataset (`data/synth`, made if absent),
+//!   `lode train --config configs/cpu-small.toml`, then the weights copied to
+//!   `models/lode-cpu-small.safetensors`. Extra arguments go to `lode train` (`--resume`).
+//! - `eval`: `lode eval` of the shipped model on the synthetic validation split.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -26,16 +29,65 @@ fn run(cmd: &mut Command) -> Result<()> {
     Ok(())
 }
 
+/// `cargo run --release -p lode-cli -- ARGS`.
+fn lode(args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO"));
+    c.args(["run", "--release", "--quiet", "-p", "lode-cli", "--"])
+        .args(args);
+    c
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    let rest: Vec<&str> = args.iter().skip(1).map(String::as_str).collect();
     match args.first().map(String::as_str) {
         Some("ci") => run(Command::new("bash").arg(".ci/run")),
         Some("bench") => run(Command::new(env!("CARGO"))
             .args(["bench", "--workspace"])
-            .args(&args[1..])),
-        Some(other) => bail!("unknown xtask command {other:?}; expected one of: ci, bench"),
+            .args(&rest)),
+        Some("demo") => run(&mut lode(&[&["demo"], rest.as_slice()].concat())),
+        Some("train") => {
+            if !root().join("data/synth/sequences").is_dir() {
+                run(&mut lode(&["synth", "--out", "data/synth"]))?;
+            }
+            let base = [
+                "train",
+                "--config",
+                "configs/cpu-small.toml",
+                "--data",
+                "data/synth",
+                "--run",
+                "runs/cpu-small",
+            ];
+            run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
+            std::fs::create_dir_all(root().join("models"))?;
+            std::fs::copy(
+                root().join("runs/cpu-small/model.safetensors"),
+                root().join("models/lode-cpu-small.safetensors"),
+            )
+            .context("copying the trained weights to models/")?;
+            eprintln!("xtask: models/lode-cpu-small.safetensors updated");
+            Ok(())
+        }
+        Some("eval") => run(&mut lode(
+            &[
+                [
+                    "eval",
+                    "--checkpoint",
+                    "models/lode-cpu-small.safetensors",
+                    "--data",
+                    "data/synth",
+                ]
+                .as_slice(),
+                rest.as_slice(),
+            ]
+            .concat(),
+        )),
+        Some(other) => {
+            bail!("unknown xtask command {other:?}; expected one of: ci, bench, demo, train, eval")
+        }
         None => {
-            eprintln!("usage: cargo xtask <ci|bench> [ARGS...]");
+            eprintln!("usage: cargo xtask <ci|bench|demo|train|eval> [ARGS...]");
             Ok(())
         }
     }

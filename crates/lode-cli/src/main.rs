@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod complete;
+mod demo;
 mod eval;
 mod inspect;
 mod plot;
@@ -36,6 +37,9 @@ enum Command {
     Eval(eval::Args),
     /// Complete one scan: the predicted volume, a mesh and bird's-eye pictures.
     Complete(complete::Args),
+    /// The whole pipeline on built-in defaults: synthetic data, the shipped model, scores,
+    /// pictures, a mesh and demo-out/report.md.
+    Demo(demo::Args),
 }
 
 /// Where the model runs.
@@ -67,6 +71,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Complete(a) => complete::run(a),
+        Command::Demo(a) => demo::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
