@@ -45,6 +45,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::mem::MaybeUninit;
 
 /// The nonlinearity of the hidden layers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -538,10 +539,10 @@ macro_rules! simd_kernel {
 
 simd_kernel! {
     /// Rows of `o = sin(om (p + b))`.
-    fn act_rows<T>(o: &mut [T], p: &[T], b: &[T], om: T) {
+    fn act_rows<T>(o: &mut [MaybeUninit<T>], p: &[T], b: &[T], om: T) {
         for (o, p) in o.chunks_exact_mut(b.len()).zip(p.chunks_exact(b.len())) {
             for ((o, &p), &b) in o.iter_mut().zip(p).zip(b) {
-                *o = (om * (p + b)).sin_cos_fast().0;
+                o.write((om * (p + b)).sin_cos_fast().0);
             }
         }
     }
@@ -549,12 +550,12 @@ simd_kernel! {
 
 simd_kernel! {
     /// Rows of `dp = g om cos(om (p + b))`, with `acc += dp` (column sums).
-    fn act_bwd_rows<T>(dp: &mut [T], acc: &mut [T], p: &[T], b: &[T], g: &[T], om: T) {
+    fn act_bwd_rows<T>(dp: &mut [MaybeUninit<T>], acc: &mut [T], p: &[T], b: &[T], g: &[T], om: T) {
         let w = b.len();
         for ((dp, p), g) in dp.chunks_exact_mut(w).zip(p.chunks_exact(w)).zip(g.chunks_exact(w)) {
             for ((((dp, acc), &p), &b), &g) in dp.iter_mut().zip(acc.iter_mut()).zip(p).zip(b).zip(g) {
                 let v = g * om * (om * (p + b)).sin_cos_fast().1;
-                *dp = v;
+                dp.write(v);
                 *acc += v;
             }
         }
@@ -563,30 +564,30 @@ simd_kernel! {
 
 simd_kernel! {
     /// Rows of `o = u om cos(om (p + b))`; `u` has as many rows as `p` or one row.
-    fn vjp_rows<T>(o: &mut [T], p: &[T], b: &[T], u: &[T], om: T) {
+    fn vjp_rows<T>(o: &mut [MaybeUninit<T>], p: &[T], b: &[T], u: &[T], om: T) {
         let w = b.len();
         let broadcast = u.len() == w;
         for (r, (o, p)) in o.chunks_exact_mut(w).zip(p.chunks_exact(w)).enumerate() {
             let u = if broadcast { u } else { &u[r * w..(r + 1) * w] };
             for (((o, &p), &b), &u) in o.iter_mut().zip(p).zip(b).zip(u) {
-                *o = u * om * (om * (p + b)).sin_cos_fast().1;
+                o.write(u * om * (om * (p + b)).sin_cos_fast().1);
             }
         }
     }
 }
 
 simd_kernel! {
-    /// Rows of the backward of [`vjp_rows`]: `dp = -om^2 sin(a) u g` (and `acc_b += dp`),
-    /// `du = om cos(a) g`; with a one-row `u`, `du` is one row that accumulates.
-    fn vjp_bwd_rows<T>(dp: &mut [T], du: &mut [T], acc_b: &mut [T], p: &[T], b: &[T], u: &[T], g: &[T], om: T, om2: T) {
+    /// Rows of the backward of [`vjp_rows`] for a full `u`: `dp = -om^2 sin(a) u g` (and
+    /// `acc_b += dp`), `du = om cos(a) g`.
+    fn vjp_bwd_rows<T>(dp: &mut [MaybeUninit<T>], du: &mut [MaybeUninit<T>], acc_b: &mut [T], p: &[T], b: &[T], u: &[T], g: &[T], om: T, om2: T) {
         let w = b.len();
-        let broadcast = u.len() == w;
-        for (r, ((dp, p), g)) in dp.chunks_exact_mut(w).zip(p.chunks_exact(w)).zip(g.chunks_exact(w)).enumerate() {
-            let (u, du) = if broadcast {
-                (u, &mut du[..])
-            } else {
-                (&u[r * w..(r + 1) * w], &mut du[r * w..(r + 1) * w])
-            };
+        for ((((dp, du), p), u), g) in dp
+            .chunks_exact_mut(w)
+            .zip(du.chunks_exact_mut(w))
+            .zip(p.chunks_exact(w))
+            .zip(u.chunks_exact(w))
+            .zip(g.chunks_exact(w))
+        {
             for ((((((dp, du), acc), &p), &b), &u), &g) in dp
                 .iter_mut()
                 .zip(du.iter_mut())
@@ -598,16 +599,55 @@ simd_kernel! {
             {
                 let (s, c) = (om * (p + b)).sin_cos_fast();
                 let v = om2 * s * u * g;
-                *dp = v;
+                dp.write(v);
                 *acc += v;
-                if broadcast {
-                    *du += om * c * g;
-                } else {
-                    *du = om * c * g;
-                }
+                du.write(om * c * g);
             }
         }
     }
+}
+
+simd_kernel! {
+    /// [`vjp_bwd_rows`] for a one-row `u`: `du` is the column sum `acc_u`.
+    fn vjp_bwd_rows_broadcast<T>(dp: &mut [MaybeUninit<T>], acc_u: &mut [T], acc_b: &mut [T], p: &[T], b: &[T], u: &[T], g: &[T], om: T, om2: T) {
+        let w = b.len();
+        for ((dp, p), g) in dp.chunks_exact_mut(w).zip(p.chunks_exact(w)).zip(g.chunks_exact(w)) {
+            for ((((((dp, du), acc), &p), &b), &u), &g) in dp
+                .iter_mut()
+                .zip(acc_u.iter_mut())
+                .zip(acc_b.iter_mut())
+                .zip(p)
+                .zip(b)
+                .zip(u)
+                .zip(g)
+            {
+                let (s, c) = (om * (p + b)).sin_cos_fast();
+                let v = om2 * s * u * g;
+                dp.write(v);
+                *acc += v;
+                *du += om * c * g;
+            }
+        }
+    }
+}
+
+/// Writes `rows` into the tail of `spare` (uninitialised output rows).
+fn write_rows<T: Copy>(spare: &mut [MaybeUninit<T>], rows: &[T]) {
+    for (o, &v) in spare.iter_mut().zip(rows) {
+        o.write(v);
+    }
+}
+
+/// A `len`-element output filled by `fill`, which must initialise every element of the slice
+/// it is given; the buffer is never zeroed first (a full pass over 33 MB per op at the
+/// reference size).
+fn filled_vec<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
+    let mut out = Vec::with_capacity(len);
+    fill(&mut out.spare_capacity_mut()[..len]);
+    // SAFETY: `fill` initialised all `len` elements (every caller writes each output row; the
+    // kernels iterate over exact row chunks of a slice whose length is a multiple of the row).
+    unsafe { out.set_len(len) };
+    out
 }
 
 /// `input W^T` for an input that is not in the graph: (N, in) x (out, in) -> (N, out), whose
@@ -655,11 +695,11 @@ struct SineAct {
 
 fn sine_act<T: Real>(p: &[T], b: &[T], w: usize, omega: f64) -> Vec<T> {
     let om = T::lit(omega);
-    let mut out = vec![T::lit(0.0); p.len()];
-    out.par_chunks_mut(ROWS_PER_TASK * w)
-        .zip(p.par_chunks(ROWS_PER_TASK * w))
-        .for_each(|(o, p)| act_rows(o, p, b, om));
-    out
+    filled_vec(p.len(), |out| {
+        out.par_chunks_mut(ROWS_PER_TASK * w)
+            .zip(p.par_chunks(ROWS_PER_TASK * w))
+            .for_each(|(o, p)| act_rows(o, p, b, om))
+    })
 }
 
 impl candle_core::CustomOp2 for SineAct {
@@ -721,24 +761,31 @@ struct SineActBwd {
 fn sine_act_bwd<T: Real>(p: &[T], b: &[T], g: &[T], w: usize, omega: f64) -> Vec<T> {
     let om = T::lit(omega);
     let n = p.len() / w;
-    let mut out = vec![T::lit(0.0); (n + 1) * w];
-    let (dp, db) = out.split_at_mut(n * w);
-    let partial: Vec<Vec<T>> = dp
-        .par_chunks_mut(ROWS_PER_TASK * w)
-        .zip(p.par_chunks(ROWS_PER_TASK * w))
-        .zip(g.par_chunks(ROWS_PER_TASK * w))
-        .map(|((dp, p), g)| {
-            let mut acc = vec![T::lit(0.0); w];
-            act_bwd_rows(dp, &mut acc, p, b, g, om);
-            acc
-        })
-        .collect();
+    filled_vec((n + 1) * w, |out| {
+        let (dp, db) = out.split_at_mut(n * w);
+        let partial: Vec<Vec<T>> = dp
+            .par_chunks_mut(ROWS_PER_TASK * w)
+            .zip(p.par_chunks(ROWS_PER_TASK * w))
+            .zip(g.par_chunks(ROWS_PER_TASK * w))
+            .map(|((dp, p), g)| {
+                let mut acc = vec![T::lit(0.0); w];
+                act_bwd_rows(dp, &mut acc, p, b, g, om);
+                acc
+            })
+            .collect();
+        write_rows(db, &sum_in_order(partial, w));
+    })
+}
+
+/// Column sums of per-task partial sums, added in task order (deterministic).
+fn sum_in_order<T: Real>(partial: Vec<Vec<T>>, w: usize) -> Vec<T> {
+    let mut total = vec![T::lit(0.0); w];
     for acc in partial {
-        for (d, a) in db.iter_mut().zip(acc) {
-            *d += a;
+        for (t, a) in total.iter_mut().zip(acc) {
+            *t += a;
         }
     }
-    out
+    total
 }
 
 impl candle_core::CustomOp3 for SineActBwd {
@@ -790,19 +837,19 @@ fn sine_vjp<T: Real>(p: &[T], b: &[T], u: &[T], w: usize, omega: f64) -> Vec<T> 
     let om = T::lit(omega);
     let broadcast = u.len() == w;
     let chunk = ROWS_PER_TASK * w;
-    let mut out = vec![T::lit(0.0); p.len()];
-    out.par_chunks_mut(chunk)
-        .zip(p.par_chunks(chunk))
-        .enumerate()
-        .for_each(|(t, (o, p))| {
-            let u = if broadcast {
-                u
-            } else {
-                &u[t * chunk..t * chunk + p.len()]
-            };
-            vjp_rows(o, p, b, u, om)
-        });
-    out
+    filled_vec(p.len(), |out| {
+        out.par_chunks_mut(chunk)
+            .zip(p.par_chunks(chunk))
+            .enumerate()
+            .for_each(|(t, (o, p))| {
+                let u = if broadcast {
+                    u
+                } else {
+                    &u[t * chunk..t * chunk + p.len()]
+                };
+                vjp_rows(o, p, b, u, om)
+            })
+    })
 }
 
 impl candle_core::CustomOp3 for SineVjp {
@@ -887,43 +934,42 @@ fn sine_vjp_bwd<T: Real>(p: &[T], b: &[T], u: &[T], g: &[T], w: usize, omega: f6
     let n = p.len() / w;
     let broadcast = u.len() == w;
     let u_rows = if broadcast { 1 } else { n };
-    let mut out = vec![T::lit(0.0); (n + 1 + u_rows) * w];
-    let (dp, rest) = out.split_at_mut(n * w);
-    let (db, du) = rest.split_at_mut(w);
     let chunk = ROWS_PER_TASK * w;
-    // Per task: partial sums of db (and of du when u is a broadcast row), added in task order.
-    let partial: Vec<(Vec<T>, Vec<T>)> = if broadcast {
-        dp.par_chunks_mut(chunk)
-            .zip(p.par_chunks(chunk))
-            .zip(g.par_chunks(chunk))
-            .map(|((dp, p), g)| {
-                let mut acc_b = vec![T::lit(0.0); w];
-                let mut acc_u = vec![T::lit(0.0); w];
-                vjp_bwd_rows(dp, &mut acc_u, &mut acc_b, p, b, u, g, om, om2);
-                (acc_b, acc_u)
-            })
-            .collect()
-    } else {
-        dp.par_chunks_mut(chunk)
-            .zip(du.par_chunks_mut(chunk))
-            .zip(p.par_chunks(chunk).zip(u.par_chunks(chunk)))
-            .zip(g.par_chunks(chunk))
-            .map(|(((dp, du), (p, u)), g)| {
-                let mut acc_b = vec![T::lit(0.0); w];
-                vjp_bwd_rows(dp, du, &mut acc_b, p, b, u, g, om, om2);
-                (acc_b, Vec::new())
-            })
-            .collect()
-    };
-    for (acc_b, acc_u) in partial {
-        for (d, a) in db.iter_mut().zip(acc_b) {
-            *d += a;
+    filled_vec((n + 1 + u_rows) * w, |out| {
+        let (dp, rest) = out.split_at_mut(n * w);
+        let (db, du) = rest.split_at_mut(w);
+        // Per task: partial sums of db (and of du when u is a broadcast row), added in task
+        // order.
+        if broadcast {
+            let partial: Vec<(Vec<T>, Vec<T>)> = dp
+                .par_chunks_mut(chunk)
+                .zip(p.par_chunks(chunk))
+                .zip(g.par_chunks(chunk))
+                .map(|((dp, p), g)| {
+                    let mut acc_b = vec![T::lit(0.0); w];
+                    let mut acc_u = vec![T::lit(0.0); w];
+                    vjp_bwd_rows_broadcast(dp, &mut acc_u, &mut acc_b, p, b, u, g, om, om2);
+                    (acc_b, acc_u)
+                })
+                .collect();
+            let (pb, pu): (Vec<Vec<T>>, Vec<Vec<T>>) = partial.into_iter().unzip();
+            write_rows(db, &sum_in_order(pb, w));
+            write_rows(du, &sum_in_order(pu, w));
+        } else {
+            let partial: Vec<Vec<T>> = dp
+                .par_chunks_mut(chunk)
+                .zip(du.par_chunks_mut(chunk))
+                .zip(p.par_chunks(chunk).zip(u.par_chunks(chunk)))
+                .zip(g.par_chunks(chunk))
+                .map(|(((dp, du), (p, u)), g)| {
+                    let mut acc_b = vec![T::lit(0.0); w];
+                    vjp_bwd_rows(dp, du, &mut acc_b, p, b, u, g, om, om2);
+                    acc_b
+                })
+                .collect();
+            write_rows(db, &sum_in_order(partial, w));
         }
-        for (d, a) in du.iter_mut().zip(acc_u) {
-            *d += a;
-        }
-    }
-    out
+    })
 }
 
 impl candle_core::CustomOp3 for SineVjpBwd {
