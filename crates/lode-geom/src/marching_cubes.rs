@@ -181,7 +181,6 @@ pub fn marching_cubes(
 
     // Pass 3: triangles, per slab of cells between planes x and x + 1.
     let index = VertexIndex {
-        rows,
         edges: &edges,
         row_start: &row_start,
         plane_start: &plane_start,
@@ -323,39 +322,42 @@ fn plane_vertices(
     vertices
 }
 
-/// Turns (plane, row, axis, z) of a crossing edge into its vertex's global index.
+/// Where the vertex of a crossing edge is: the edge masks and first vertices of pass 2.
 struct VertexIndex<'a> {
-    rows: Rows,
+    /// Three masks of `words` words per row (x-, y-, z-edges).
     edges: &'a [u64],
+    /// Per row and axis, its first vertex counted from its plane's first.
     row_start: &'a [[u32; 3]],
+    /// Per plane, its first vertex.
     plane_start: &'a [u32],
 }
 
-impl VertexIndex<'_> {
-    #[inline]
-    fn get(&self, x: usize, y: usize, axis: usize, z: usize) -> u32 {
-        let Rows { ny, words, .. } = self.rows;
-        let r = x * ny + y;
-        let mask = &self.edges[(r * 3 + axis) * words..][..words];
-        let (w, bit) = (z / 64, z % 64);
-        let mut rank = (mask[w] & ((1u64 << bit) - 1)).count_ones();
-        for &m in &mask[..w] {
-            rank += m.count_ones();
-        }
-        self.plane_start[x] + self.row_start[r][axis] + rank
-    }
-}
-
-/// Where each edge of a cell starts, as (x offset, y offset, z offset, axis).
-const EDGE_START: [(usize, usize, usize, usize); 12] = {
-    let mut starts = [(0, 0, 0, 0); 12];
+/// A cell's twelve edges lie on eight (x offset, y offset, axis) edge rows of its slab; edge
+/// `e` is on row `EDGE_ROW[e].0` at z offset `EDGE_ROW[e].1`.
+const EDGE_ROWS: [(usize, usize, usize); 8] = [
+    (0, 0, 0),
+    (0, 1, 0),
+    (0, 0, 1),
+    (1, 0, 1),
+    (0, 0, 2),
+    (1, 0, 2),
+    (0, 1, 2),
+    (1, 1, 2),
+];
+const EDGE_ROW: [(usize, usize); 12] = {
+    let mut rows = [(0, 0); 12];
     let mut e = 0;
     while e < 12 {
         let (lo, _) = edge_corners(e);
-        starts[e] = (lo & 1, (lo >> 1) & 1, (lo >> 2) & 1, e / 4);
+        let (dx, dy, dz, axis) = (lo & 1, (lo >> 1) & 1, (lo >> 2) & 1, e / 4);
+        let mut s = 0;
+        while !(EDGE_ROWS[s].0 == dx && EDGE_ROWS[s].1 == dy && EDGE_ROWS[s].2 == axis) {
+            s += 1;
+        }
+        rows[e] = (s, dz);
         e += 1;
     }
-    starts
+    rows
 };
 
 /// Pass 3 for the cells between planes `x` and `x + 1`.
@@ -370,11 +372,25 @@ fn slab_triangles(
     let cases = &*CASES;
     let row = |x: usize, y: usize| (x * ny + y) * words;
     let mut triangles = Vec::new();
+    // Per edge row and word: the index of the first vertex in that word.
+    let mut first = vec![0u32; 8 * words];
     for y in 0..ny - 1 {
         // The four z-rows at the cell corners, in corner order (cx + 2 cy).
         let r = [row(x, y), row(x + 1, y), row(x, y + 1), row(x + 1, y + 1)];
         let a = r.map(|r| &above[r..r + words]);
         let n = r.map(|r| &nan[r..r + words]);
+        let edge_masks = EDGE_ROWS.map(|(dx, dy, axis)| {
+            let r = (x + dx) * ny + y + dy;
+            let masks = &index.edges[(r * 3 + axis) * words..][..words];
+            (masks, index.plane_start[x + dx] + index.row_start[r][axis])
+        });
+        for (s, (masks, start)) in edge_masks.iter().enumerate() {
+            let mut count = *start;
+            for w in 0..words {
+                first[s * words + w] = count;
+                count += masks[w].count_ones();
+            }
+        }
         for w in 0..words {
             // Bit k of `lo[c]` / `up[c]`: corner c (or c + 4) of the cell at z = 64 w + k.
             let lo = a.map(|a| a[w]);
@@ -393,13 +409,17 @@ fn slab_triangles(
                     case |= ((lo[c] >> bit) as usize & 1) << c;
                     case |= ((up[c] >> bit) as usize & 1) << (c + 4);
                 }
+                // The edge-indexed vertex cache: a vertex's index is its edge row's first
+                // vertex plus the rank of its edge among the row's crossing edges.
                 let mut vertex = [0u32; 12];
                 let mut mask = cases.edge_masks[case];
                 while mask != 0 {
                     let e = mask.trailing_zeros() as usize;
                     mask &= mask - 1;
-                    let (dx, dy, dz, axis) = EDGE_START[e];
-                    vertex[e] = index.get(x + dx, y + dy, axis, z + dz);
+                    let (s, dz) = EDGE_ROW[e];
+                    let (zw, zb) = ((z + dz) / 64, (z + dz) % 64);
+                    let below = edge_masks[s].0[zw] & ((1u64 << zb) - 1);
+                    vertex[e] = first[s * words + zw] + below.count_ones();
                 }
                 for t in cases.triangles(case) {
                     triangles.push(t.map(|e| vertex[e as usize]));
