@@ -441,7 +441,7 @@ impl World {
                     let u: f32 = rng.random();
                     let zone = if u < cfg.building_probability {
                         Zone::Built
-                    } else if u < cfg.building_probability + 0.6 * (1.0 - cfg.building_probability) {
+                    } else if u < cfg.building_probability + 0.8 * (1.0 - cfg.building_probability) {
                         Zone::Park
                     } else {
                         Zone::Open
@@ -727,7 +727,7 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                     b.place(&parts, m, mid, sg * l_front, terrain(mid, l_front) - 0.3, 0.0);
                     // Front-yard shrubs between the sidewalk and the facade.
                     if setback > 2.5 && rng.random::<f32>() < cfg.yard_shrub_probability {
-                        for _ in 0..rng.random_range(1..5) {
+                        for _ in 0..rng.random_range(2..7) {
                             let bs = rng.random_range(a..e);
                             let r = rng.random_range(0.5..1.3f32);
                             let bl = ls + rng.random_range(0.6..(setback - 0.6).max(0.7));
@@ -744,7 +744,7 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
                 }
             }
             Zone::Park | Zone::Open => {
-                let density = if st.zone == Zone::Park { 0.05 } else { 0.008 };
+                let density = if st.zone == Zone::Park { 0.07 } else { 0.012 };
                 let n = ((s_end - st.s0) * density * rng.random_range(0.5..1.5)) as usize;
                 for _ in 0..n {
                     let s = rng.random_range(st.s0..s_end.max(st.s0 + 1.0));
