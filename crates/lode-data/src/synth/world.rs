@@ -1075,7 +1075,9 @@ fn add_traffic(b: &mut Builder<'_>, sides: &[Side], lanes: u32, road_half: f64, 
             parts,
             material: m,
             s0: rng.random_range(0.0..len),
-            lateral: -dir * (road_half - 0.7),
+            // Along the right-hand edge of their carriageway, clear of the ego car (which
+            // spans 0.6-2.4 m right of the centreline).
+            lateral: -dir * (road_half - 0.3),
             speed: dir * rng.random_range(3.0..6.5),
             dz: 0.0,
         });
