@@ -8,9 +8,10 @@
 //! 11-13 m from the road's centre line), 12 cars (4.2 x 1.8 x 1.5 m boxes) and 16 poles
 //! (vertical cylinders of radius 0.1-0.2 m, 3-7 m high). Dividing by 25.6 m gives LODE's
 //! normalised units (one unit = 128 voxels), and the field is meshed at level 0.015 (about
-//! 0.38 m), as LODE meshes its completed SDF: a thin shell on both sides of every surface, so
-//! about 2 % of the 16.4 M cells straddle the level. The layout is drawn from a fixed seed.
-//! Throughput is counted in cells, (512 - 1) x (512 - 1) x (64 - 1).
+//! 0.38 m), as LODE meshes its completed SDF: a thin shell on both sides of every surface.
+//! 646,999 of the 16,450,623 cells (3.9 %) straddle the level; the mesh has 651,002 vertices
+//! and 1,294,008 triangles. The layout is drawn from a fixed seed. Throughput is counted in
+//! cells, (512 - 1) x (512 - 1) x (64 - 1).
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
@@ -128,8 +129,33 @@ fn bench_marching_cubes(c: &mut Criterion) {
     let (dims, lattice, values) = street_field();
     let cells = (dims[0] - 1) * (dims[1] - 1) * (dims[2] - 1);
     let mesh = marching_cubes(&values, dims, 0.015, lattice).unwrap();
+    let at = |i: usize, j: usize, k: usize| values[(i * dims[1] + j) * dims[2] + k] >= 0.015;
+    let straddling = (0..dims[0] - 1)
+        .into_par_iter()
+        .map(|i| {
+            let mut n = 0usize;
+            for j in 0..dims[1] - 1 {
+                for k in 0..dims[2] - 1 {
+                    let first = at(i, j, k);
+                    let corners = [
+                        (1, 0, 0),
+                        (0, 1, 0),
+                        (1, 1, 0),
+                        (0, 0, 1),
+                        (1, 0, 1),
+                        (0, 1, 1),
+                        (1, 1, 1),
+                    ];
+                    n += usize::from(corners.iter().any(|&(a, b, c)| at(i + a, j + b, k + c) != first));
+                }
+            }
+            n
+        })
+        .sum::<usize>();
     eprintln!(
-        "street field: {} vertices, {} triangles, {:.0} m^2",
+        "street field: {} of {cells} cells straddle the level ({:.1} %); {} vertices, {} triangles, {:.0} m^2",
+        straddling,
+        100.0 * straddling as f64 / cells as f64,
         mesh.vertices.len(),
         mesh.triangles.len(),
         mesh.area()
