@@ -160,6 +160,7 @@ fn bench_marching_cubes(c: &mut Criterion) {
         mesh.triangles.len(),
         mesh.area()
     );
+    cpu_time_per_core(&values, dims, lattice, cells);
     let mut group = c.benchmark_group("mesh");
     group.throughput(Throughput::Elements(cells as u64));
     group.sample_size(20);
@@ -167,6 +168,39 @@ fn bench_marching_cubes(c: &mut Criterion) {
         b.iter(|| marching_cubes(std::hint::black_box(&values), dims, 0.015, lattice).unwrap())
     });
     group.finish();
+}
+
+/// This thread's user + system CPU time in seconds, from `/proc/thread-self/stat` (Linux).
+fn thread_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ is 100 on every Linux we run on
+}
+
+/// Cells per second of CPU time on one thread: on a shared machine, wall-clock throughput
+/// depends on the other jobs, CPU time much less so. Printed beside criterion's figure.
+fn cpu_time_per_core(values: &[f32], dims: [usize; 3], lattice: Lattice, cells: usize) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let measured = pool.install(|| {
+        let (start, wall) = (thread_cpu_seconds()?, std::time::Instant::now());
+        let mut runs = 0;
+        while wall.elapsed().as_secs_f64() < 10.0 || runs < 10 {
+            std::hint::black_box(marching_cubes(values, dims, 0.015, lattice).unwrap());
+            runs += 1;
+        }
+        Some((runs, thread_cpu_seconds()? - start, wall.elapsed().as_secs_f64()))
+    });
+    if let Some((runs, cpu, wall)) = measured {
+        eprintln!(
+            "one thread, {runs} runs: {:.1} ms CPU time per run ({:.0} M cells per CPU second), {:.1} ms wall",
+            1e3 * cpu / runs as f64,
+            (runs * cells) as f64 / cpu / 1e6,
+            1e3 * wall / runs as f64
+        );
+    }
 }
 
 criterion_group!(benches, bench_marching_cubes);
