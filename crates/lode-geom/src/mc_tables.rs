@@ -308,6 +308,21 @@ mod tests {
     }
 
     #[test]
+    fn ambiguous_faces_join_the_region_below() {
+        let table = derive();
+        // Corners 0 and 3 (diagonal on the z = 0 face) above: two separate corner triangles.
+        assert_eq!(table.triangles(0b0000_1001).len(), 2);
+        // The same two corners below: the region below is one tube across the face, a band
+        // of four triangles around it.
+        assert_eq!(table.triangles(0b1111_0110).len(), 4);
+        // Unambiguous cases triangulate as in the classic table: one corner, one edge, one
+        // face.
+        assert_eq!(table.triangles(0b0000_0001).len(), 1);
+        assert_eq!(table.triangles(0b0000_0011).len(), 2);
+        assert_eq!(table.triangles(0b0000_1111).len(), 2);
+    }
+
+    #[test]
     fn complement_has_the_same_edges() {
         let table = derive();
         for case in 0..256 {
