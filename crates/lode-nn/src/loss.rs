@@ -149,10 +149,10 @@ pub struct ChunkedSdfBackward {
 /// The SDF losses of a batch and their gradients, computed `chunk` points at a time and
 /// accumulated: exactly the gradient of one backward over the whole batch (every term is a sum
 /// over points divided by N), with peak memory proportional to `chunk` instead of N. This is
-/// for memory, not speed: on this 2-core CPU at the reference size it costs more CPU time than
-/// one graph (measured with `LODE_MLP_PROFILE=1 cargo bench -p lode-nn --bench mlp_step`:
-/// 3.2 CPU-s per step with chunks of 8000 against 2.5 CPU-s in one graph), because the GEMMs
-/// get shorter and the per-op overheads repeat. grad_x f is taken in the reference mode
+/// for memory, not speed: at the reference size on the 2-core CPU it does the same work on one
+/// thread (1.58 against 1.54 core-seconds per step with chunks of 8,000) and spins more on two
+/// (2.4 against 1.9 CPU-s), as the products get shorter (`LODE_MLP_PROFILE=1 cargo bench -p
+/// lode-nn --bench mlp_step`, docs/RESULTS.md). grad_x f is taken in the reference mode
 /// (e held fixed); the exact mode needs the sampler's de/dx and goes through
 /// [`crate::Mlp::forward_with_input_grad`].
 ///
