@@ -253,3 +253,34 @@ fn embedding_gradients_match_finite_differences() -> Result<()> {
     }
     Ok(())
 }
+
+/// Chunked accumulation gives the one-graph loss values and gradients (parameters and e).
+#[test]
+fn chunked_backward_equals_one_graph() -> Result<()> {
+    let d_e = 4;
+    let mlp = Mlp::new(
+        small_config(MlpActivation::Sine, d_e),
+        17,
+        DType::F64,
+        &Device::Cpu,
+    )?;
+    let b = batch(23, d_e, 18, DType::F64)?;
+    let e = candle_core::Var::from_tensor(b.e.as_ref().unwrap())?;
+    let out = mlp.forward_with_input_grad(Some(e.as_tensor()), &b.x, InputGradMode::Reference)?;
+    let weights = lode_nn::SdfLossWeights::default();
+    let losses = lode_nn::sdf_losses(&out.f, &out.grad_x, &b.normals, &b.on, &weights)?;
+    let whole = losses.values()?;
+    let grads = losses.total.backward()?;
+    let chunked = lode_nn::sdf_backward_chunked(&mlp, b.e.as_ref(), &b.x, &b.normals, &b.on, &weights, 5)?;
+    assert!((chunked.values.total - whole.total).abs() < 1e-12 * whole.total.abs());
+    assert!((chunked.values.eikonal - whole.eikonal).abs() < 1e-12);
+    for v in mlp.vars() {
+        let a = rows(grads.get(v.as_tensor()).unwrap());
+        let c = rows(chunked.grads.get(v.as_tensor()).unwrap());
+        assert!(max_abs_diff(&a, &c) < 1e-10, "{a:?} vs {c:?}");
+    }
+    let de = rows(grads.get(e.as_tensor()).unwrap());
+    let de_chunked = rows(chunked.d_loss_d_e.as_ref().unwrap());
+    assert!(max_abs_diff(&de, &de_chunked) < 1e-10);
+    Ok(())
+}
