@@ -63,6 +63,14 @@ pub fn device(d: DeviceArg) -> anyhow::Result<candle_core::Device> {
 }
 
 fn main() -> ExitCode {
+    // candle's CPU thread pool spins 25,000 times before parking an idle worker; next to
+    // rayon's pool (the sparse kernels) on a 2-core machine the spinning steals the cores
+    // doing the work. Parking at once measured 25-30 % faster training steps there
+    // (docs/RESULTS.md). A value the user set wins.
+    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+        // SAFETY: first statement of main, before any thread exists.
+        unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "0") };
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),

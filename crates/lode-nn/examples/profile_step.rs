@@ -46,7 +46,16 @@ fn main() {
     let sample = draw_sample(&frame, &geometry, &cfg, &mut ChaCha8Rng::seed_from_u64(0));
     println!("draw sample (with rotation): {:.3} s", t.elapsed().as_secs_f64());
     let batch = LodeBatch::from_samples(&[sample]).unwrap();
-    let model = Lode::new(LodeConfig::default(), &Device::Cpu).unwrap();
+    // `profile_step [CONFIG.toml]`: the reference model by default.
+    let config = match std::env::args().nth(1) {
+        Some(p) => {
+            lode_nn::TrainConfig::load(&p)
+                .expect("training configuration")
+                .model
+        }
+        None => LodeConfig::default(),
+    };
+    let model = Lode::new(config, &Device::Cpu).unwrap();
     for _ in 0..2 {
         let t = Instant::now();
         let out = model

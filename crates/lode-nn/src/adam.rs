@@ -2,7 +2,7 @@
 //! continues exactly (candle-nn's `AdamW` keeps its moments private).
 
 use candle_core::backprop::GradStore;
-use candle_core::{Device, Result, Tensor, Var};
+use candle_core::{Device, Result, Var};
 
 use crate::checkpoint::Checkpoint;
 use crate::layers::Params;
@@ -13,8 +13,8 @@ use crate::optim::AdamConfig;
 #[derive(Debug)]
 pub struct ResumableAdam {
     vars: Vec<Var>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    m: Vec<Var>,
+    v: Vec<Var>,
     t: u64,
     lr: f64,
     config: AdamConfig,
@@ -23,8 +23,9 @@ pub struct ResumableAdam {
 impl ResumableAdam {
     /// Adam over `vars`, moments zero.
     pub fn new(vars: Vec<Var>, config: &AdamConfig) -> Result<Self> {
-        let m = vars.iter().map(|v| v.zeros_like()).collect::<Result<Vec<_>>>()?;
-        let v2 = vars.iter().map(|v| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        let zeros = |v: &Var| Var::zeros(v.shape(), v.dtype(), v.device());
+        let m = vars.iter().map(zeros).collect::<Result<Vec<_>>>()?;
+        let v2 = vars.iter().map(zeros).collect::<Result<Vec<_>>>()?;
         Ok(Self {
             vars,
             m,
@@ -61,10 +62,17 @@ impl ResumableAdam {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            *m = ((&*m * b1)? + (g * (1.0 - b1))?)?;
-            *v = ((&*v * b2)? + (g.sqr()? * (1.0 - b2))?)?;
-            let update = ((&*m / c1)? / ((&*v / c2)?.sqrt()? + eps)?)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            // Gradients may still hang on to the graph of the step that made them; moments
+            // built from them as fresh tensors kept every step's graph alive through the
+            // m_t -> m_{t-1} chain (measured: +350 MB per step). Detached gradients and
+            // moments updated in place, as candle-nn's AdamW does, keep memory flat.
+            let g = g.detach();
+            let m_new = ((m.as_tensor() * b1)? + (&g * (1.0 - b1))?)?;
+            let v_new = ((v.as_tensor() * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            m.set(&m_new)?;
+            v.set(&v_new)?;
+            let update = ((m_new / c1)? / ((v_new / c2)?.sqrt()? + eps)?)?;
+            var.set(&(var.as_tensor().detach() - (update * self.lr)?)?)?;
         }
         Ok(())
     }
@@ -73,8 +81,8 @@ impl ResumableAdam {
     /// [`crate::save_checkpoint`]).
     pub fn add_state_tensors(&self, params: &mut Params) -> Result<()> {
         for (i, (m, v)) in self.m.iter().zip(&self.v).enumerate() {
-            params.add_buffer(format!("adam.m.{i}"), m.clone());
-            params.add_buffer(format!("adam.v.{i}"), v.clone());
+            params.add_buffer(format!("adam.m.{i}"), m.as_tensor().clone());
+            params.add_buffer(format!("adam.v.{i}"), v.as_tensor().clone());
         }
         Ok(())
     }
@@ -94,8 +102,8 @@ impl ResumableAdam {
                 candle_core::Error::Msg("checkpoint has no optimiser state (adam_steps)".into())
             })?;
         for (i, var) in self.vars.iter().enumerate() {
-            self.m[i] = ck.tensor(&format!("adam.m.{i}"), var.dims(), device)?;
-            self.v[i] = ck.tensor(&format!("adam.v.{i}"), var.dims(), device)?;
+            self.m[i].set(&ck.tensor(&format!("adam.m.{i}"), var.dims(), device)?)?;
+            self.v[i].set(&ck.tensor(&format!("adam.v.{i}"), var.dims(), device)?)?;
         }
         Ok(())
     }
