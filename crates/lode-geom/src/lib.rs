@@ -4,8 +4,8 @@
 //! tensors: rigid transforms (the SemanticKITTI pose chain), the reference voxel grid of the
 //! semantic scene completion benchmark, analytic primitives (planes, height fields, boxes,
 //! cylinders, ellipsoids, triangles) with exact ray intersection, a bounding volume hierarchy
-//! over them, and the exact voxel traversal of a segment (Amanatides-Woo); as later work lands,
-//! k-NN normals, marching cubes and meshes.
+//! over them, the exact voxel traversal of a segment (Amanatides-Woo), PCA normals over the k
+//! nearest neighbours, and marching cubes into triangle meshes written as PLY.
 //!
 //! ```
 //! use lode_geom::{Transform, VoxelGrid};
