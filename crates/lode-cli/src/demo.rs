@@ -199,8 +199,9 @@ pub fn run(a: Args) -> Result<()> {
     let _ = writeln!(
         md,
         "\n![IoU versus threshold (red: LODE, grey: input)](pictures/iou_vs_threshold.png)\n\n\
-         Bird's-eye views of the first validation frame (top voxel of each column, coloured by \
-         ground-truth class):\n\n\
+         Bird's-eye views of the first validation frame (top voxel of each column, coloured by its \
+         ground-truth class; in the completion, red (id 1) marks voxels predicted where the ground \
+         truth is empty):\n\n\
          | input | completed (v_th {}) | ground truth (grey: invalid) |\n|---|---|---|\n\
          | ![](pictures/input.png) | ![](pictures/completed.png) | ![](pictures/ground_truth.png) |\n\n\
          Mesh of the same frame, marching cubes on abs(f) = {} on the 512 x 512 x 64 lattice: \
