@@ -10,6 +10,7 @@ mod demo;
 mod eval;
 mod inspect;
 mod plot;
+mod render;
 mod score;
 mod synth;
 mod train;
@@ -37,6 +38,8 @@ enum Command {
     Eval(eval::Args),
     /// Complete one scan: the predicted volume, a mesh and bird's-eye pictures.
     Complete(complete::Args),
+    /// A bird's-eye PNG of a scan, voxel frame or prediction, in the class colours.
+    Render(render::Args),
     /// The whole pipeline on built-in defaults: synthetic data, the shipped model, scores,
     /// pictures, a mesh and demo-out/report.md.
     Demo(demo::Args),
@@ -79,6 +82,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Complete(a) => complete::run(a),
+        Command::Render(a) => render::run(a),
         Command::Demo(a) => demo::run(a),
     };
     match result {
