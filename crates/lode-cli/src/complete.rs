@@ -76,13 +76,6 @@ fn read_input(path: &Path) -> Result<Vec<bool>> {
     Ok(occ)
 }
 
-fn save_png(pic: synth::Picture, path: &Path) -> Result<()> {
-    image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
-        .context("picture buffer size")?
-        .save(path)
-        .with_context(|| format!("writing {}", path.display()))
-}
-
 pub fn run(a: Args) -> Result<()> {
     let device = crate::device(a.device)?;
     let ckpt = match &a.checkpoint {
@@ -145,8 +138,8 @@ pub fn run(a: Args) -> Result<()> {
         .collect();
     let before = a.out.join(format!("{stem}_input.png"));
     let after = a.out.join(format!("{stem}_completed.png"));
-    save_png(synth::birds_eye(&[(&input_labels, None)], 2), &before)?;
-    save_png(synth::birds_eye(&[(&pred, None)], 2), &after)?;
+    crate::render::save_picture(synth::birds_eye(&[(&input_labels, None)], 2), &before)?;
+    crate::render::save_picture(synth::birds_eye(&[(&pred, None)], 2), &after)?;
     eprintln!("pictures: {} and {}", before.display(), after.display());
     Ok(())
 }

@@ -31,13 +31,6 @@ pub struct Args {
     seed: u64,
 }
 
-fn save_png(pic: synth::Picture, path: &std::path::Path) -> Result<()> {
-    image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
-        .context("picture buffer size")?
-        .save(path)
-        .with_context(|| format!("writing {}", path.display()))
-}
-
 pub fn run(a: Args) -> Result<()> {
     let start = Instant::now();
     let ckpt = match &a.checkpoint {
@@ -106,15 +99,15 @@ pub fn run(a: Args) -> Result<()> {
         .zip(&gt)
         .map(|(&p, &l)| if p != 0 { l.max(1) } else { 0 })
         .collect();
-    save_png(
+    crate::render::save_picture(
         synth::birds_eye(&[(&input, None)], 2),
         &pictures.join("input.png"),
     )?;
-    save_png(
+    crate::render::save_picture(
         synth::birds_eye(&[(&completed, None)], 2),
         &pictures.join("completed.png"),
     )?;
-    save_png(
+    crate::render::save_picture(
         synth::birds_eye(&[(&gt, Some(&frame.invalid))], 2),
         &pictures.join("ground_truth.png"),
     )?;

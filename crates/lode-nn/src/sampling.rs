@@ -20,6 +20,8 @@ use lode_sparse::CoordSet;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::sparse::{cpu_f32, to_vec};
+
 /// How embeddings are read at a point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -154,18 +156,6 @@ impl SamplingPlan {
     pub fn is_empty(&self) -> bool {
         self.rows.is_empty()
     }
-}
-
-fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let data = s.as_slice::<f32>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&data[a..b]),
-        None => candle_core::bail!("{what}: expected a contiguous f32 tensor"),
-    }
-}
-
-fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
-    t.contiguous()?.flatten_all()?.to_vec1::<f32>()
 }
 
 /// Scatter-adds per-query contributions `coef(q, c) * vec(q)` into embedding rows, in a

@@ -60,7 +60,7 @@ impl SparseTensor {
 }
 
 /// The contiguous f32 data of a CPU storage under a layout.
-fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
+pub(crate) fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let data = s.as_slice::<f32>()?;
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&data[a..b]),
@@ -72,7 +72,7 @@ fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
     candle_core::Error::Msg(e.to_string())
 }
 
-fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
+pub(crate) fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
     t.contiguous()?.flatten_all()?.to_vec1::<f32>()
 }
 

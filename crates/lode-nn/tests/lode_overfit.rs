@@ -2,7 +2,6 @@
 //! completion IoU of the official metric rises well above the input's own IoU (measured
 //! 0.23 -> 0.40 with 150 steps).
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::Device;
@@ -11,7 +10,6 @@ use lode_geom::VoxelGrid;
 use lode_nn::{
     Adam, AdamConfig, InputGradMode, Lode, LodeBatch, LodeConfig, MlpConfig, UNetConfig, clip_grad_norm,
 };
-use lode_sparse::CoordSet;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -133,18 +131,7 @@ fn small_model_overfits_one_frame() {
     assert!(last * 10.0 <= first, "loss fell from {first} to {last} only");
 
     // Completion: |f| < v_th at every voxel centre, the best of the reference thresholds.
-    let g = VoxelGrid::SEMANTIC_KITTI;
-    let input: Vec<[i32; 4]> = frame
-        .input
-        .iter()
-        .enumerate()
-        .filter(|(_, b)| **b)
-        .map(|(k, _)| {
-            let v = g.unlinear(k);
-            [0, v[0] as i32, v[1] as i32, v[2] as i32]
-        })
-        .collect();
-    let input = Arc::new(CoordSet::from_unsorted(&input, 1).unwrap());
+    let input = lode_nn::input_coords(&frame).unwrap();
     let f = model.sdf_at_voxel_centres(&input).unwrap();
     let input_iou = iou(&frame.input, &labels);
     let best = [0.015f32, 0.012, 0.011, 0.01, 0.008, 0.006, 0.004, 0.002]
