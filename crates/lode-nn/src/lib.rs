@@ -34,9 +34,7 @@ pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, uni
 pub use train::{
     OptimConfig, StepMetrics, TrainConfig, TrainEvent, TrainSummary, last_checkpoint, load_model, train,
 };
-pub use unet::{
-    PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_probability, prune_targets,
-};
+pub use unet::{PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_targets};
 
 pub use loss::{
     ChunkedSdfBackward, SdfLossValues, SdfLossWeights, SdfLosses, sdf_backward_chunked, sdf_losses,

@@ -5,7 +5,6 @@
 use std::sync::Arc;
 
 use candle_core::{Device, Result, Tensor};
-use candle_nn::ops::sigmoid;
 use lode_sparse::{CoordSet, DenseGrid, KernelMapCache};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -423,9 +422,4 @@ pub fn bce_with_logits(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
     let relu = logits.relu()?;
     let soft = (logits.abs()?.neg()?.exp()? + 1.0)?.log()?;
     ((relu - (logits * target)?)? + soft)?.mean_all()
-}
-
-/// The probability of a logit (for reports).
-pub fn prune_probability(logits: &Tensor) -> Result<Tensor> {
-    sigmoid(logits)
 }
