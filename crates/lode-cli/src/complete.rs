@@ -27,6 +27,8 @@ pub struct Args {
     /// Raw label id written for occupied voxels.
     #[arg(long, default_value_t = 40)]
     occupied_label: u16,
+    #[command(flatten)]
+    region: crate::RegionArgs,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
@@ -98,7 +100,8 @@ pub fn run(a: Args) -> Result<()> {
     };
     let t = std::time::Instant::now();
     let encoded = model.encode(&input_coords(&frame)?)?;
-    let sdf = model.sdf_on_lattice(&encoded, 1)?;
+    let region = a.region.region();
+    let sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
     let pred = prediction_volume(&sdf, a.threshold, a.occupied_label);
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
@@ -114,7 +117,7 @@ pub fn run(a: Args) -> Result<()> {
     let field = if r == 1 {
         sdf.clone()
     } else {
-        model.sdf_on_lattice(&encoded, r)?
+        model.sdf_on_lattice_in(&encoded, r, region)?
     };
     let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
     let g = VoxelGrid::SEMANTIC_KITTI;

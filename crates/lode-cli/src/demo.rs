@@ -29,6 +29,8 @@ pub struct Args {
     /// Seed of the synthetic dataset (the shipped model never saw seed 2026).
     #[arg(long, default_value_t = 2026)]
     seed: u64,
+    #[command(flatten)]
+    region: crate::RegionArgs,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -73,13 +75,20 @@ pub fn run(a: Args) -> Result<()> {
     let pictures = a.out.join("pictures");
     std::fs::create_dir_all(&pictures)?;
     let mut first: Option<(VoxelFrame, Vec<f32>)> = None;
-    let report = evaluate_frames(&model, &frames, &REFERENCE_THRESHOLDS, map, |_, _, frame, sdf| {
-        if first.is_none() {
-            first = Some((frame.clone(), sdf.to_vec()));
-        }
-        bar.inc(1);
-        Ok(())
-    })?;
+    let report = evaluate_frames(
+        &model,
+        &frames,
+        &REFERENCE_THRESHOLDS,
+        map,
+        a.region.region(),
+        |_, _, frame, sdf| {
+            if first.is_none() {
+                first = Some((frame.clone(), sdf.to_vec()));
+            }
+            bar.inc(1);
+            Ok(())
+        },
+    )?;
     bar.finish_and_clear();
     let best = &report.thresholds[report.best];
 
@@ -113,7 +122,7 @@ pub fn run(a: Args) -> Result<()> {
     )?;
     let g = VoxelGrid::SEMANTIC_KITTI;
     let encoded = model.encode(&input_coords(&frame)?)?;
-    let fine = model.sdf_on_lattice(&encoded, 2)?;
+    let fine = model.sdf_on_lattice_in(&encoded, 2, a.region.region())?;
     let abs: Vec<f32> = fine.iter().map(|f| f.abs()).collect();
     let mesh = marching_cubes(
         &abs,

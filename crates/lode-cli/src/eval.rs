@@ -37,6 +37,8 @@ pub struct Args {
     /// Where to write the IoU-versus-threshold PNG.
     #[arg(long, default_value = "eval-iou.png")]
     plot: PathBuf,
+    #[command(flatten)]
+    region: crate::RegionArgs,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
@@ -78,13 +80,20 @@ pub fn run(a: Args) -> Result<()> {
     // Keep each frame's SDF only when predictions are wanted (at the best threshold, known
     // at the end): 8 MB per frame.
     let mut kept: Vec<(PathBuf, u32, Vec<f32>)> = Vec::new();
-    let report = evaluate_frames(&model, &frames, &thresholds, map, |dir, f, _, sdf| {
-        if a.write_predictions.is_some() {
-            kept.push((dir.to_path_buf(), f, sdf.to_vec()));
-        }
-        bar.inc(1);
-        Ok(())
-    })?;
+    let report = evaluate_frames(
+        &model,
+        &frames,
+        &thresholds,
+        map,
+        a.region.region(),
+        |dir, f, _, sdf| {
+            if a.write_predictions.is_some() {
+                kept.push((dir.to_path_buf(), f, sdf.to_vec()));
+            }
+            bar.inc(1);
+            Ok(())
+        },
+    )?;
     bar.finish_and_clear();
     let best = &report.thresholds[report.best];
     if let Some(root) = &a.write_predictions {

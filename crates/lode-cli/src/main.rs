@@ -45,6 +45,33 @@ enum Command {
     Demo(demo::Args),
 }
 
+/// Where inference queries the MLP (`--full-grid`, `--band`), shared by `complete`, `eval`
+/// and `demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RegionArgs {
+    /// Query the MLP at every lattice sample, as the reference does (same prediction as the
+    /// default, several times slower; the default queries it only where a kept embedding is
+    /// read and reuses the model's scene-independent background field elsewhere).
+    #[arg(long, conflicts_with = "band")]
+    full_grid: bool,
+    /// Approximate and fastest: query only voxels within RADIUS voxels of those the last
+    /// pruning kept and call everything else empty (differs from the reference protocol:
+    /// see docs/RESULTS.md).
+    #[arg(long, value_name = "RADIUS")]
+    band: Option<usize>,
+}
+
+impl RegionArgs {
+    /// The query region these flags select.
+    pub fn region(&self) -> lode_nn::QueryRegion {
+        match (self.full_grid, self.band) {
+            (true, _) => lode_nn::QueryRegion::FullGrid,
+            (false, Some(radius)) => lode_nn::QueryRegion::Band { radius },
+            (false, None) => lode_nn::QueryRegion::Support,
+        }
+    }
+}
+
 /// Where the model runs.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum DeviceArg {

@@ -12,7 +12,7 @@ use lode_geom::VoxelGrid;
 use lode_sparse::CoordSet;
 use serde::Serialize;
 
-use crate::lode::Lode;
+use crate::lode::{Lode, QueryRegion};
 
 /// The thresholds the reference sweeps.
 pub const REFERENCE_THRESHOLDS: [f32; 8] = [0.015, 0.012, 0.011, 0.01, 0.008, 0.006, 0.004, 0.002];
@@ -136,19 +136,21 @@ pub fn prediction_volume(sdf: &[f32], threshold: f32, raw_label: u16) -> Vec<u16
         .collect()
 }
 
-/// Evaluates `model` on frames `(sequence_dir, frame)`, calling `on_frame` after each with
-/// the frame and its SDF (to write predictions or pictures).
+/// Evaluates `model` on frames `(sequence_dir, frame)`, the MLP queried in `region`, calling
+/// `on_frame` after each with the frame and its SDF (to write predictions or pictures).
 pub fn evaluate_frames(
     model: &Lode,
     frames: &[(std::path::PathBuf, u32)],
     thresholds: &[f32],
     map: &lode_data::LabelMap,
+    region: QueryRegion,
     mut on_frame: impl FnMut(&Path, u32, &VoxelFrame, &[f32]) -> Result<()>,
 ) -> Result<EvalReport> {
     let mut ev = ThresholdEvaluator::new(thresholds, map);
     for (dir, f) in frames {
         let frame = VoxelFrame::read(dir, *f).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        let sdf = model.sdf_at_voxel_centres(&input_coords(&frame)?)?;
+        let encoded = model.encode(&input_coords(&frame)?)?;
+        let sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
         ev.add(&sdf, &frame)?;
         on_frame(dir, *f, &frame, &sdf)?;
     }

@@ -28,7 +28,7 @@ pub use eval::{
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
 };
-pub use lode::{Lode, LodeBatch, LodeConfig, LodeLosses};
+pub use lode::{Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion};
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
 pub use train::{

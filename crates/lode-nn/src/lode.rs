@@ -2,7 +2,8 @@
 //! MLP conditioned on the trilinearly sampled embedding predicts the SDF, trained with the
 //! pruning BCE and the Eikonal losses (`../shared/LODE.md` §1-§6).
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Result, Tensor};
 use lode_data::TrainingSample;
@@ -126,6 +127,38 @@ pub struct LodeLosses {
     pub total: Tensor,
 }
 
+/// Where inference queries the MLP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QueryRegion {
+    /// Every sample of the lattice, as the reference does (2,097,152 at resolution 1).
+    FullGrid,
+    /// Exactly the full grid's values, faster: the MLP with sampled embeddings only at samples
+    /// whose trilinear blend reads a kept embedding; everywhere else e(x) = 0 and f is the
+    /// model's background field `f([0, PE(x)])`, which does not depend on the scene and is
+    /// computed once per model and resolution ([`Lode::background_field`]).
+    Support,
+    /// Only samples inside fine voxels within Chebyshev distance `radius` of a voxel that the
+    /// last pruning head kept; the others are set to [`OUTSIDE_BAND`].
+    Band {
+        /// Dilation of the kept voxels, in fine voxels.
+        radius: usize,
+    },
+}
+
+impl QueryRegion {
+    /// The default of `lode complete` and `lode eval`: a band of
+    /// [`QueryRegion::DEFAULT_BAND_RADIUS`] voxels.
+    pub const DEFAULT: QueryRegion = QueryRegion::Band {
+        radius: Self::DEFAULT_BAND_RADIUS,
+    };
+    /// The band radius measured to give the full grid's prediction (docs/RESULTS.md).
+    pub const DEFAULT_BAND_RADIUS: usize = 2;
+}
+
+/// The SDF value given to lattice samples outside the band: one normalised unit (25.6 m on
+/// SemanticKITTI), farther from a surface than any occupancy threshold.
+pub const OUTSIDE_BAND: f32 = 1.0;
+
 /// The LODE model.
 pub struct Lode {
     config: LodeConfig,
@@ -133,6 +166,8 @@ pub struct Lode {
     mlp: Mlp,
     params: Params,
     device: Device,
+    /// [`Lode::background_field`] per resolution.
+    background: Mutex<HashMap<usize, Arc<Vec<f32>>>>,
 }
 
 impl std::fmt::Debug for Lode {
@@ -174,6 +209,7 @@ impl Lode {
             mlp,
             params,
             device: device.clone(),
+            background: Mutex::new(HashMap::new()),
         })
     }
 
@@ -296,6 +332,149 @@ impl Lode {
         self.sdf_on_lattice(&encoded, 1)
     }
 
+    /// The fine voxels (linear indices, z fastest, ascending) within Chebyshev distance
+    /// `radius` of a voxel the last pruning kept (`encoded.completed`, batch 0).
+    pub fn band_voxels(&self, encoded: &UNetOutput, radius: usize) -> Vec<u32> {
+        let [nx, ny, nz] = self.config.grid_dims;
+        let mut mask = vec![false; nx * ny * nz];
+        let r = radius as i64;
+        let clamp = |v: i64, n: usize| (v.max(0) as usize, (v + 1).min(n as i64).max(0) as usize);
+        for c in encoded.completed.iter().filter(|c| c[0] == 0) {
+            let (x, y, z) = (c[1] as i64, c[2] as i64, c[3] as i64);
+            let (x0, x1) = (clamp(x - r, nx).0, clamp(x + r, nx).1);
+            let (y0, y1) = (clamp(y - r, ny).0, clamp(y + r, ny).1);
+            let (z0, z1) = (clamp(z - r, nz).0, clamp(z + r, nz).1);
+            for i in x0..x1 {
+                for j in y0..y1 {
+                    mask[(i * ny + j) * nz + z0..(i * ny + j) * nz + z1].fill(true);
+                }
+            }
+        }
+        mask.iter()
+            .enumerate()
+            .filter(|&(_, &m)| m)
+            .map(|(k, _)| k as u32)
+            .collect()
+    }
+
+    /// The SDF on the lattice of `resolution` samples per voxel edge like
+    /// [`Lode::sdf_on_lattice`], the MLP queried only where `region` says: samples outside
+    /// the band get [`OUTSIDE_BAND`], farther from the surface than every threshold.
+    pub fn sdf_on_lattice_in(
+        &self,
+        encoded: &UNetOutput,
+        resolution: usize,
+        region: QueryRegion,
+    ) -> Result<Vec<f32>> {
+        let radius = match region {
+            QueryRegion::FullGrid => return self.sdf_on_lattice(encoded, resolution),
+            QueryRegion::Support => return self.sdf_on_lattice_support(encoded, resolution),
+            QueryRegion::Band { radius } => radius,
+        };
+        let r = resolution.max(1);
+        let [gx, gy, gz] = self.config.grid_dims;
+        let [ny, nz] = [gy * r, gz * r];
+        let h = self.config.half_extent();
+        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        // Lattice samples in band voxels, in lattice order.
+        let band = self.band_voxels(encoded, radius);
+        let mut idx: Vec<usize> = Vec::with_capacity(band.len() * r * r * r);
+        let mut pts: Vec<[f32; 3]> = Vec::with_capacity(band.len() * r * r * r);
+        for &k in &band {
+            let k = k as usize;
+            let (vx, vy, vz) = (k / (gy * gz), (k / gz) % gy, k % gz);
+            for a in 0..r {
+                for b in 0..r {
+                    for c in 0..r {
+                        let (i, j, l) = (vx * r + a, vy * r + b, vz * r + c);
+                        idx.push((i * ny + j) * nz + l);
+                        pts.push([coord(i), coord(j), coord(l)]);
+                    }
+                }
+            }
+        }
+        let mut out = vec![OUTSIDE_BAND; gx * r * ny * nz];
+        let batch = vec![0u32; pts.len().min(65_536)];
+        for (p, ix) in pts.chunks(65_536).zip(idx.chunks(65_536)) {
+            let f = self.sdf(encoded, p, &batch[..p.len()], 65_536)?;
+            for (&i, v) in ix.iter().zip(f) {
+                out[i] = v;
+            }
+        }
+        Ok(out)
+    }
+
+    /// The lattice positions of x-plane `x` at `resolution` (z fastest).
+    fn lattice_plane(&self, x: usize, resolution: usize) -> Vec<[f32; 3]> {
+        let r = resolution.max(1);
+        let [_, ny, nz] = self.config.grid_dims.map(|d| d * r);
+        let h = self.config.half_extent();
+        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        let mut pts = Vec::with_capacity(ny * nz);
+        for y in 0..ny {
+            for z in 0..nz {
+                pts.push([coord(x), coord(y), coord(z)]);
+            }
+        }
+        pts
+    }
+
+    /// The background field `f([0, PE(x)])` on the lattice of `resolution`: what the model
+    /// predicts where no embedding is read. It depends on the parameters only, so it is
+    /// computed on first use and kept (`resolution` 1: 8 MB); after changing the parameters
+    /// call [`Lode::forget_background`].
+    pub fn background_field(&self, resolution: usize) -> Result<Arc<Vec<f32>>> {
+        let r = resolution.max(1);
+        let mut cache = self.background.lock().expect("background cache lock");
+        if let Some(b) = cache.get(&r) {
+            return Ok(b.clone());
+        }
+        let nx = self.config.grid_dims[0] * r;
+        let d_e = self.config.mlp.embed_dim;
+        let mut out = Vec::new();
+        for x in 0..nx {
+            let pts = self.lattice_plane(x, r);
+            for p in pts.chunks(65_536) {
+                let e = Tensor::zeros((p.len(), d_e), DType::F32, &self.device)?;
+                let input = self.mlp.input(Some(&e), &flat3(p, &self.device)?)?;
+                out.extend(self.mlp.forward(&input)?.flatten_all()?.to_vec1::<f32>()?);
+            }
+        }
+        let out = Arc::new(out);
+        cache.insert(r, out.clone());
+        Ok(out)
+    }
+
+    /// Drops the cached background fields (the parameters have changed).
+    pub fn forget_background(&self) {
+        self.background.lock().expect("background cache lock").clear();
+    }
+
+    fn sdf_on_lattice_support(&self, encoded: &UNetOutput, resolution: usize) -> Result<Vec<f32>> {
+        let r = resolution.max(1);
+        let background = self.background_field(r)?;
+        let nx = self.config.grid_dims[0] * r;
+        let mut out = Vec::with_capacity(background.len());
+        for x in 0..nx {
+            let pts = self.lattice_plane(x, r);
+            let base = out.len();
+            out.extend_from_slice(&background[base..base + pts.len()]);
+            let plan = self.plan(encoded, &pts, &vec![0u32; pts.len()])?;
+            let (idx, touched): (Vec<usize>, Vec<[f32; 3]>) = (0..pts.len())
+                .filter(|&q| plan.touches_embedding(q))
+                .map(|q| (q, pts[q]))
+                .unzip();
+            if touched.is_empty() {
+                continue;
+            }
+            let f = self.sdf(encoded, &touched, &vec![0u32; touched.len()], 65_536)?;
+            for (q, v) in idx.into_iter().zip(f) {
+                out[base + q] = v;
+            }
+        }
+        Ok(out)
+    }
+
     /// The SDF on the lattice of `resolution` samples per voxel edge (z fastest):
     /// `(256 R) x (256 R) x (32 R)` samples on SemanticKITTI, sample `[i, j, k]` at fine voxel
     /// position `(idx + 0.5) / R - 0.5`. The representation is continuous, so any resolution
@@ -303,18 +482,11 @@ impl Lode {
     pub fn sdf_on_lattice(&self, encoded: &UNetOutput, resolution: usize) -> Result<Vec<f32>> {
         let r = resolution.max(1);
         let [nx, ny, nz] = self.config.grid_dims.map(|d| d * r);
-        let h = self.config.half_extent();
-        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
         let mut out = Vec::with_capacity(nx * ny * nz);
         // One x-plane of samples at a time keeps the sampling plans small.
         let batch = vec![0u32; ny * nz];
         for x in 0..nx {
-            let mut pts = Vec::with_capacity(ny * nz);
-            for y in 0..ny {
-                for z in 0..nz {
-                    pts.push([coord(x), coord(y), coord(z)]);
-                }
-            }
+            let pts = self.lattice_plane(x, r);
             out.extend(self.sdf(encoded, &pts, &batch, 65_536)?);
         }
         Ok(out)

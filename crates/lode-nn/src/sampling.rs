@@ -147,6 +147,15 @@ impl SamplingPlan {
         })
     }
 
+    /// Whether point `q` reads any embedding (a corner row present with a non-zero weight);
+    /// where it does not, the sampled e(x) is exactly zero.
+    pub fn touches_embedding(&self, q: usize) -> bool {
+        self.rows[q]
+            .iter()
+            .zip(&self.weights[q])
+            .any(|(&r, &w)| r != EMPTY && w != 0.0)
+    }
+
     /// Number of query points.
     pub fn len(&self) -> usize {
         self.rows.len()

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::ResumableAdam as Adam;
 use crate::checkpoint::{Checkpoint, save_checkpoint};
 use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, evaluate_frames};
-use crate::lode::{Lode, LodeBatch, LodeConfig};
+use crate::lode::{Lode, LodeBatch, LodeConfig, QueryRegion};
 use crate::loss::SdfLossValues;
 use crate::optim::{AdamConfig, StepLr, clip_grad_norm};
 
@@ -376,7 +376,15 @@ pub fn train(
             && ((config.validate_every > 0 && step % config.validate_every == 0) || step == total);
         if validate {
             let map = index.config.kind.label_map();
-            let report = evaluate_frames(&model, &valid, &config.thresholds, map, |_, _, _, _| Ok(()))?;
+            let report = evaluate_frames(
+                &model,
+                &valid,
+                &config.thresholds,
+                map,
+                // The parameters change between validations: no cached background field.
+                QueryRegion::FullGrid,
+                |_, _, _, _| Ok(()),
+            )?;
             m.val_iou = Some(report.thresholds[report.best].scores.iou);
             on_event(&TrainEvent::Validation {
                 step,
