@@ -100,7 +100,19 @@ impl TrainConfig {
     pub fn load(path: impl AsRef<Path>) -> std::result::Result<Self, String> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        toml::from_str(&text).map_err(|e| format!("{}: invalid training configuration: {e}", path.display()))
+        let config: Self = toml::from_str(&text)
+            .map_err(|e| format!("{}: invalid training configuration: {e}", path.display()))?;
+        // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
+        // initial value. Two different numbers would silently train with the schedule's.
+        let (adam, base) = (config.optim.adam.lr, config.optim.schedule.base_lr);
+        if adam != base {
+            return Err(format!(
+                "{}: optim.adam.lr ({adam}) and optim.schedule.base_lr ({base}) differ; \
+                 the schedule's base_lr is the learning rate of epoch 0: set both to it",
+                path.display()
+            ));
+        }
+        Ok(config)
     }
 }
 

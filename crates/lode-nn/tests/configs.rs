@@ -37,6 +37,28 @@ fn a_typo_in_a_config_is_an_error_naming_the_file_and_key() {
     assert!(e.contains("bad.toml") && e.contains("batch_szie"), "{e}");
 }
 
+#[test]
+fn two_different_learning_rates_are_an_error() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("lr.toml");
+    std::fs::write(
+        &p,
+        "[optim.adam]\nlr = 0.001\n[optim.schedule]\nbase_lr = 0.0001\n",
+    )
+    .unwrap();
+    let e = TrainConfig::load(&p).unwrap_err();
+    assert!(
+        e.contains("lr.toml") && e.contains("base_lr") && e.contains("0.001"),
+        "{e}"
+    );
+    std::fs::write(
+        &p,
+        "[optim.adam]\nlr = 0.001\n[optim.schedule]\nbase_lr = 0.001\n",
+    )
+    .unwrap();
+    assert_eq!(TrainConfig::load(&p).unwrap().optim.schedule.lr_at(0), 0.001);
+}
+
 /// Prints the reference configuration as TOML (`cargo test -p lode-nn --test configs --
 /// --ignored --nocapture print_reference`), the source of configs/semantickitti.toml.
 #[test]
