@@ -13,7 +13,7 @@ use lode_data::{DatasetIndex, Split, VoxelFrame};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{REFERENCE_THRESHOLDS, evaluate_frames, input_coords, load_model, prediction_volume};
 
-use crate::plot::{Series, line_chart};
+use crate::plot::{ChartLabels, Series, line_chart};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -143,14 +143,21 @@ pub fn run(a: Args) -> Result<()> {
     ];
     line_chart(
         &pictures.join("iou_vs_threshold.png"),
+        &ChartLabels {
+            title: "IoU versus threshold",
+            x: "threshold v_th",
+            y: "IoU %",
+        },
         &[
             Series {
                 points: &pts,
                 colour: [200, 40, 40],
+                name: "LODE",
             },
             Series {
                 points: &flat,
                 colour: [120, 120, 120],
+                name: "input",
             },
         ],
         false,

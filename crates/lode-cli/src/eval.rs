@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{DatasetIndex, Split, prediction_path, write_voxel_labels};
 use lode_nn::{REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume};
 
-use crate::plot::{Series, line_chart};
+use crate::plot::{ChartLabels, Series, line_chart};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -122,14 +122,21 @@ pub fn run(a: Args) -> Result<()> {
     ];
     line_chart(
         &a.plot,
+        &ChartLabels {
+            title: "IoU versus threshold",
+            x: "threshold v_th",
+            y: "IoU %",
+        },
         &[
             Series {
                 points: &pts,
                 colour: [200, 40, 40],
+                name: "LODE",
             },
             Series {
                 points: &input,
                 colour: [120, 120, 120],
+                name: "input",
             },
         ],
         false,

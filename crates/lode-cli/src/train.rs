@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_nn::{StepMetrics, TrainConfig, TrainEvent, train};
 
-use crate::plot::{Series, line_chart};
+use crate::plot::{ChartLabels, Series, line_chart};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -42,14 +42,21 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     let png = run.join("loss.png");
     let (xr, yr) = line_chart(
         &png,
+        &ChartLabels {
+            title: "training loss",
+            x: "step",
+            y: "loss (log)",
+        },
         &[
             Series {
                 points: &total,
                 colour: [200, 40, 40],
+                name: "total",
             },
             Series {
                 points: &sdf,
                 colour: [40, 80, 200],
+                name: "sdf terms",
             },
         ],
         true,
