@@ -71,6 +71,18 @@ pub fn run(a: Args) -> Result<()> {
             );
             println!("  points in grid        {}", s.points_in_grid);
             println!("  occupied grid voxels  {}", s.occupied_voxels);
+            let m = |v: Option<f32>| v.map_or("-".to_string(), |v| format!("{v:.2} m"));
+            let r = &s.ground_rings;
+            println!(
+                "  first ground ring     ahead {}, behind {}, left {}, right {}",
+                m(r.ahead),
+                m(r.behind),
+                m(r.left),
+                m(r.right)
+            );
+            if let Some(d) = r.spacing_ahead_6m {
+                println!("  ring spacing at 6 m   {d:.3} m (median, ahead)");
+            }
         }
         Inspection::PointLabels { path, stats: s } => {
             println!("point labels {}", path.display());

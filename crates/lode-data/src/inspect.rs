@@ -41,6 +41,78 @@ pub struct ScanStats {
     pub points_in_grid: usize,
     /// Distinct grid voxels those points fall in (the scan voxelised on the reference grid).
     pub occupied_voxels: usize,
+    /// Where the laser rings meet the ground near the sensor.
+    pub ground_rings: GroundRings,
+}
+
+/// The first laser rings on the ground, a fingerprint of the sensor's elevation angles and
+/// mounting height (used to compare synthetic scans with real ones). Measured on points with
+/// z < -1 m in 1 m wide corridors through the sensor: |y| < 0.5 m ahead (x > 0) and behind,
+/// |x| < 0.5 m to the left (y > 0) and right. `None` where a corridor has no such point.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroundRings {
+    /// Range of the nearest ground point ahead (m).
+    pub ahead: Option<f32>,
+    /// Behind.
+    pub behind: Option<f32>,
+    /// To the left.
+    pub left: Option<f32>,
+    /// To the right.
+    pub right: Option<f32>,
+    /// Median gap between consecutive rings ahead with centres between 5 and 7 m (rings:
+    /// runs of at least 5 ranges with gaps under 2.5 cm).
+    pub spacing_ahead_6m: Option<f32>,
+}
+
+/// Gap between two ranges of one corridor that separates two rings (m).
+const RING_GAP: f32 = 0.025;
+/// Fewest points of a ring (fewer: a stray return).
+const RING_POINTS: usize = 5;
+
+fn ground_rings(points: &[[f32; 3]]) -> GroundRings {
+    let mut corridors: [Vec<f32>; 4] = Default::default();
+    for p in points.iter().filter(|p| p[2] < -1.0) {
+        if p[1].abs() < 0.5 {
+            corridors[if p[0] > 0.0 { 0 } else { 1 }].push(p[0].abs());
+        }
+        if p[0].abs() < 0.5 {
+            corridors[if p[1] > 0.0 { 2 } else { 3 }].push(p[1].abs());
+        }
+    }
+    for c in &mut corridors {
+        c.sort_by(f32::total_cmp);
+    }
+    let nearest = |c: &Vec<f32>| c.first().copied();
+    // Ring centres ahead: means of runs of ranges closer than RING_GAP.
+    let mut centres = Vec::new();
+    let mut run: Vec<f32> = Vec::new();
+    let mut close = |run: &mut Vec<f32>| {
+        if run.len() >= RING_POINTS {
+            centres.push(run.iter().sum::<f32>() / run.len() as f32);
+        }
+        run.clear();
+    };
+    for &r in &corridors[0] {
+        if run.last().is_some_and(|&l| r - l >= RING_GAP) {
+            close(&mut run);
+        }
+        run.push(r);
+    }
+    close(&mut run);
+    let mut gaps: Vec<f32> = centres
+        .windows(2)
+        .filter(|w| (5.0..=7.0).contains(&w[0]) && (5.0..=7.0).contains(&w[1]))
+        .map(|w| w[1] - w[0])
+        .collect();
+    gaps.sort_by(f32::total_cmp);
+    let spacing = gaps.get(gaps.len() / 2).copied();
+    GroundRings {
+        ahead: nearest(&corridors[0]),
+        behind: nearest(&corridors[1]),
+        left: nearest(&corridors[2]),
+        right: nearest(&corridors[3]),
+        spacing_ahead_6m: spacing,
+    }
 }
 
 /// Statistics of a point-label file.
@@ -182,6 +254,7 @@ pub fn scan_stats(path: impl AsRef<Path>) -> Result<ScanStats> {
         remission_range: [rmin, rmax],
         points_in_grid: in_grid,
         occupied_voxels: occupied.iter().filter(|&&b| b).count(),
+        ground_rings: ground_rings(&scan.points),
     })
 }
 

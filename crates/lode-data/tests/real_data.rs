@@ -124,3 +124,27 @@ fn index_lists_voxel_frames() {
         "sequence 08 is absent"
     );
 }
+
+/// The ground-ring fingerprint of `lode inspect` on the real scans: the figures of the
+/// realism table in docs/RESULTS.md (first ring ahead 4.62-4.66 m, behind 4.96-5.11 m, left
+/// 4.39-4.47 m, right 3.09-3.90 m, rings 0.17-0.21 m apart 6 m ahead).
+#[test]
+fn ground_rings_of_the_real_scans() {
+    let Some(dir) = common::kitti_mini() else { return };
+    for f in 0..10 {
+        let p = dir.join(format!("sequences/00/velodyne/{f:06}.bin"));
+        let r = lode_data::scan_stats(&p).unwrap().ground_rings;
+        let within = |v: Option<f32>, lo: f32, hi: f32, what: &str| {
+            let v = v.unwrap_or_else(|| panic!("{f}: no {what} ring"));
+            assert!(
+                (lo..=hi).contains(&v),
+                "{f}: {what} ring at {v} m, expected {lo}..{hi}"
+            );
+        };
+        within(r.ahead, 4.5, 4.8, "ahead");
+        within(r.behind, 4.9, 5.2, "behind");
+        within(r.left, 4.3, 4.6, "left");
+        within(r.right, 3.0, 4.0, "right");
+        within(r.spacing_ahead_6m, 0.15, 0.25, "spacing of the");
+    }
+}
