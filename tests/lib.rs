@@ -41,7 +41,11 @@ pub fn lode_bin() -> PathBuf {
 
 /// Runs `lode ARGS` and returns its output.
 pub fn lode(args: &[&str]) -> Output {
-    Command::new(lode_bin()).args(args).output().expect("run lode")
+    Command::new(lode_bin())
+        .args(args)
+        .env("LODE_CACHE_DIR", workspace_root().join("target/e2e-cache"))
+        .output()
+        .expect("run lode")
 }
 
 /// Runs `lode ARGS`, asserts success, and returns stdout.

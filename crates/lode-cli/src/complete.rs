@@ -98,9 +98,10 @@ pub fn run(a: Args) -> Result<()> {
         labels: None,
         invalid: vec![false; VOLUME_VOXELS],
     };
+    let region = a.region.region();
+    crate::background::prepare(&model, &ckpt, 1, region)?;
     let t = std::time::Instant::now();
     let encoded = model.encode(&input_coords(&frame)?)?;
-    let region = a.region.region();
     let sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
     let pred = prediction_volume(&sdf, a.threshold, a.occupied_label);
     let occupied = pred.iter().filter(|&&l| l != 0).count();
@@ -117,6 +118,7 @@ pub fn run(a: Args) -> Result<()> {
     let field = if r == 1 {
         sdf.clone()
     } else {
+        crate::background::prepare(&model, &ckpt, r, region)?;
         model.sdf_on_lattice_in(&encoded, r, region)?
     };
     let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();

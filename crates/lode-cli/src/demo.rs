@@ -40,6 +40,7 @@ pub fn run(a: Args) -> Result<()> {
         None => crate::complete::shipped_model()?,
     };
     let model = load_model(&ckpt, &candle_core::Device::Cpu)?;
+    crate::background::prepare(&model, &ckpt, 1, a.region.region())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // 1. A small synthetic dataset (seed unseen in training).
@@ -122,6 +123,7 @@ pub fn run(a: Args) -> Result<()> {
     )?;
     let g = VoxelGrid::SEMANTIC_KITTI;
     let encoded = model.encode(&input_coords(&frame)?)?;
+    crate::background::prepare(&model, &ckpt, 2, a.region.region())?;
     let fine = model.sdf_on_lattice_in(&encoded, 2, a.region.region())?;
     let abs: Vec<f32> = fine.iter().map(|f| f.abs()).collect();
     let mesh = marching_cubes(

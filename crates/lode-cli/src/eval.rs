@@ -50,6 +50,7 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let device = crate::device(a.device)?;
     let model = load_model(&a.checkpoint, &device)?;
+    crate::background::prepare(&model, &a.checkpoint, 1, a.region.region())?;
     let index = DatasetIndex::open(&a.data)?;
     let map = index.config.kind.label_map();
     let mut frames: Vec<(PathBuf, u32)> = index

@@ -445,6 +445,22 @@ impl Lode {
         Ok(out)
     }
 
+    /// Installs a background field computed earlier (e.g. read from a cache file) for
+    /// `resolution`; it must have one value per lattice sample.
+    pub fn set_background_field(&self, resolution: usize, field: Vec<f32>) -> Result<()> {
+        let r = resolution.max(1);
+        let n: usize = self.config.grid_dims.iter().map(|d| d * r).product();
+        if field.len() != n {
+            candle_core::bail!(
+                "background field for resolution {r}: {} values, the lattice has {n}",
+                field.len()
+            );
+        }
+        let mut cache = self.background.lock().expect("background cache lock");
+        cache.insert(r, Arc::new(field));
+        Ok(())
+    }
+
     /// Drops the cached background fields (the parameters have changed).
     pub fn forget_background(&self) {
         self.background.lock().expect("background cache lock").clear();
