@@ -1,7 +1,7 @@
 //! How wide the inference band must be: for a checkpoint and some voxel frames, the number of
 //! band voxels per radius and how many thresholded voxels differ from the full grid.
 //!
-//! `cargo run --release -p lode-nn --example band_study -- CKPT SEQ_DIR FRAME...`
+//! `cargo run --release -p lode-nn --example band_study -- CKPT|reference SEQ_DIR FRAME...`
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -15,7 +15,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if args.len() < 3 {
         return Err("usage: band_study CKPT SEQ_DIR FRAME...".into());
     }
-    let model = load_model(&args[0], &Device::Cpu)?;
+    // `reference`: the reference sizes with their initial weights.
+    let model = if args[0] == "reference" {
+        lode_nn::Lode::new(lode_nn::LodeConfig::default(), &Device::Cpu)?
+    } else {
+        load_model(&args[0], &Device::Cpu)?
+    };
     let dir = PathBuf::from(&args[1]);
     for f in &args[2..] {
         let f: u32 = f.parse()?;
@@ -51,6 +56,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .filter(|a| a.abs() < REFERENCE_THRESHOLDS[0])
             .count();
+        let t = Instant::now();
+        let enc2 = model.encode(&input_coords(&frame)?)?;
+        let t_enc2 = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        model.sdf_on_lattice_in(&enc2, 1, QueryRegion::Support)?;
+        println!(
+            "  warm: encode {t_enc2:.2} s, support MLP {:.2} s, {} embeddings",
+            t.elapsed().as_secs_f64(),
+            enc2.embedding.coords.len()
+        );
         println!(
             "  support: background {t_bg:.2} s (occupied at 0.015: {bg_occ}), support pass {t_sup:.2} s, max |diff| {max_diff:e}, {bitwise} values not bitwise equal"
         );
