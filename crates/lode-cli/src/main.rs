@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod background;
+mod compare;
 mod complete;
 mod demo;
 mod eval;
@@ -39,6 +40,9 @@ enum Command {
     Eval(eval::Args),
     /// Complete one scan: the predicted volume, a mesh and bird's-eye pictures.
     Complete(complete::Args),
+    /// Several `lode eval --json` results side by side: a Markdown table and one
+    /// IoU-versus-threshold chart (the paper's Table I and its figure).
+    Compare(compare::Args),
     /// A bird's-eye PNG of a scan, voxel frame or prediction, in the class colours.
     Render(render::Args),
     /// The whole pipeline on built-in defaults: synthetic data, the shipped model, scores,
@@ -110,6 +114,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Complete(a) => complete::run(a),
+        Command::Compare(a) => compare::run(a),
         Command::Render(a) => render::run(a),
         Command::Demo(a) => demo::run(a),
     };
