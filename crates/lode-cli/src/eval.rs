@@ -5,15 +5,62 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{DatasetIndex, Split, prediction_path, write_voxel_labels};
-use lode_nn::{REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume};
+use lode_nn::{Method, REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume};
 
 use crate::plot::{Series, line_chart};
 
+/// What `lode eval` evaluates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalMethod {
+    /// A LODE checkpoint (`--checkpoint`).
+    Lode,
+    /// SIREN fitted to each frame.
+    Siren,
+    /// Fourier Features fitted to each frame.
+    Ff,
+    /// BACON fitted to each frame.
+    Bacon,
+    /// DiGS fitted to each frame.
+    Digs,
+}
+
+impl EvalMethod {
+    fn baseline(self) -> Option<Method> {
+        match self {
+            EvalMethod::Lode => None,
+            EvalMethod::Siren => Some(Method::Siren),
+            EvalMethod::Ff => Some(Method::Ff),
+            EvalMethod::Bacon => Some(Method::Bacon),
+            EvalMethod::Digs => Some(Method::Digs),
+        }
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Model checkpoint (`run/model.safetensors` or any training checkpoint).
+    /// What to evaluate: a LODE checkpoint, or a per-scene baseline fitted to every frame.
+    #[arg(long, value_enum, default_value = "lode")]
+    method: EvalMethod,
+    /// Model checkpoint (`run/model.safetensors` or any training checkpoint); needed for
+    /// `--method lode`.
     #[arg(long)]
-    checkpoint: PathBuf,
+    checkpoint: Option<PathBuf>,
+    /// Baselines: where each frame's fitted SDF is cached (a rerun skips cached frames);
+    /// default `baselines/<method>`.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Baselines: frames fitted in parallel.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Baselines: configuration file (default the built-in values of `configs/baselines/`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Baselines: iterations per frame (overrides the configuration).
+    #[arg(long)]
+    iters: Option<usize>,
+    /// Baselines: seed of every fit.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// Dataset root.
     #[arg(long)]
     data: PathBuf,
@@ -46,8 +93,6 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let device = crate::device(a.device)?;
-    let model = load_model(&a.checkpoint, &device)?;
     let index = DatasetIndex::open(&a.data)?;
     let map = index.config.kind.label_map();
     let mut frames: Vec<(PathBuf, u32)> = index
@@ -78,13 +123,45 @@ pub fn run(a: Args) -> Result<()> {
     // Keep each frame's SDF only when predictions are wanted (at the best threshold, known
     // at the end): 8 MB per frame.
     let mut kept: Vec<(PathBuf, u32, Vec<f32>)> = Vec::new();
-    let report = evaluate_frames(&model, &frames, &thresholds, map, |dir, f, _, sdf| {
-        if a.write_predictions.is_some() {
-            kept.push((dir.to_path_buf(), f, sdf.to_vec()));
+    let report = match a.method.baseline() {
+        None => {
+            let Some(checkpoint) = &a.checkpoint else {
+                bail!("--method lode needs --checkpoint (or pass --method siren|ff|bacon|digs)");
+            };
+            let device = crate::device(a.device)?;
+            let model = load_model(checkpoint, &device)?;
+            evaluate_frames(&model, &frames, &thresholds, map, |dir, f, _, sdf| {
+                if a.write_predictions.is_some() {
+                    kept.push((dir.to_path_buf(), f, sdf.to_vec()));
+                }
+                bar.inc(1);
+                Ok(())
+            })?
         }
-        bar.inc(1);
-        Ok(())
-    })?;
+        Some(method) => {
+            let e = crate::baseline_eval::BaselineEval {
+                config: crate::fit::load_config(method, a.config.as_deref(), a.iters)?,
+                out: a
+                    .out
+                    .clone()
+                    .unwrap_or_else(|| PathBuf::from("baselines").join(method.name())),
+                jobs: a.jobs,
+                seed: a.seed,
+                thresholds: &thresholds,
+                keep: a.write_predictions.is_some(),
+            };
+            let (report, k, fitted) = crate::baseline_eval::evaluate(&e, &frames, map, &bar)?;
+            kept = k;
+            if !a.json {
+                eprintln!(
+                    "{method}: {fitted} frames fitted, {} from the cache in {}",
+                    frames.len() - fitted,
+                    e.out.display()
+                );
+            }
+            report
+        }
+    };
     bar.finish_and_clear();
     let best = &report.thresholds[report.best];
     if let Some(root) = &a.write_predictions {
@@ -169,8 +246,9 @@ pub fn run(a: Args) -> Result<()> {
     );
     println!();
     println!(
-        "IoU versus threshold: {} (red: LODE, grey: input)",
-        a.plot.display()
+        "IoU versus threshold: {} (red: {}, grey: input)",
+        a.plot.display(),
+        a.method.baseline().map_or("LODE", |m| m.name())
     );
     Ok(())
 }

@@ -5,9 +5,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod baseline_eval;
 mod complete;
 mod demo;
 mod eval;
+mod fit;
 mod inspect;
 mod plot;
 mod render;
@@ -36,6 +38,9 @@ enum Command {
     Train(train::Args),
     /// Evaluate a checkpoint with the official protocol, one IoU per threshold.
     Eval(eval::Args),
+    /// Fit a per-scene Eikonal baseline (SIREN, Fourier Features, BACON, DiGS) to one scan:
+    /// the predicted volume, a mesh, a picture and, with ground truth, the scores.
+    Fit(fit::Args),
     /// Complete one scan: the predicted volume, a mesh and bird's-eye pictures.
     Complete(complete::Args),
     /// A bird's-eye PNG of a scan, voxel frame or prediction, in the class colours.
@@ -81,6 +86,7 @@ fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Fit(a) => fit::run(a),
         Command::Complete(a) => complete::run(a),
         Command::Render(a) => render::run(a),
         Command::Demo(a) => demo::run(a),

@@ -6,6 +6,7 @@
 //! generative model with explicitly built input gradients and the Eikonal losses.
 
 mod adam;
+mod baselines;
 mod checkpoint;
 mod eval;
 mod layers;
@@ -20,6 +21,11 @@ mod train;
 mod unet;
 
 pub use adam::ResumableAdam;
+pub use baselines::{
+    Bacon, BaconConfig, BaselineConfig, BaselineLoss, BaselineNet, DigsConfig, FieldDerivatives, FitBatch,
+    FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, ScanPoints, SineNet, SirenConfig,
+    baseline_loss, fit_scan, grid_box, predict_grid, sensor_position,
+};
 pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint};
 pub use eval::{
     EvalReport, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores, evaluate_frames, input_coords,

@@ -1,0 +1,50 @@
+//! `fit/siren_iteration`: one iteration of the SIREN baseline at 32,768 points (16,384 scan
+//! points, 16,384 uniform points): batch drawing, forward with grad_x f, the SDF losses, one
+//! backward and Adam, f32 on the CPU. The scan is a real voxelised frame from
+//! `../shared/data/semantickitti-mini` when present (a synthetic plane otherwise).
+
+use candle_core::{DType, Device};
+use criterion::{Criterion, criterion_group, criterion_main};
+use lode_geom::VoxelGrid;
+use lode_nn::{Adam, AdamConfig, BaselineConfig, BaselineNet, FitBatch, Method, ScanPoints, baseline_loss};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn scan(config: &BaselineConfig) -> ScanPoints {
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/semantickitti-mini/sequences/00/voxels/000000.bin");
+    let occupied = match lode_data::read_voxel_bits(&path) {
+        Ok(bits) => bits,
+        Err(_) => {
+            eprintln!("{} not found: benchmarking on a synthetic plane", path.display());
+            (0..grid.len()).map(|k| k % 32 == 4).collect()
+        }
+    };
+    ScanPoints::from_voxels(&occupied, &grid, &config.fit)
+}
+
+fn bench(c: &mut Criterion) {
+    let mut config = BaselineConfig::for_method(Method::Siren);
+    config.fit.on_surface = 16_384;
+    config.fit.off_surface = 16_384;
+    let scan = scan(&config);
+    let dev = Device::Cpu;
+    let net = BaselineNet::new(&config, 0, DType::F32, &dev).unwrap();
+    let mut adam = Adam::new(net.vars(), &AdamConfig::default()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut group = c.benchmark_group("fit");
+    group.sample_size(10);
+    group.bench_function("siren_iteration", |b| {
+        b.iter(|| {
+            let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &dev).unwrap();
+            let loss = baseline_loss(&net, &batch, &config, 0.0).unwrap();
+            let grads = loss.total.backward().unwrap();
+            adam.step(&grads).unwrap();
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,345 @@
+//! Derivatives of every baseline network against finite differences (f64), the fast paths
+//! against the jets, parameter gradients of every method's loss against finite differences,
+//! and a fit of an analytic scene per method.
+
+use super::*;
+
+fn small_config(method: Method) -> BaselineConfig {
+    let mut c = BaselineConfig::for_method(method);
+    c.siren = SirenConfig {
+        width: 12,
+        hidden_layers: 3,
+        omega: 30.0,
+    };
+    c.digs.net = c.siren.clone();
+    c.ff = FourierConfig {
+        features: 6,
+        sigma: 2.0,
+        width: 10,
+        hidden_layers: 2,
+    };
+    c.bacon = BaconConfig {
+        width: 10,
+        layers: 3,
+        outputs: 2,
+        max_frequency: 6.0,
+    };
+    c
+}
+
+fn points(n: usize, seed: u64) -> Vec<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..3 * n).map(|_| rng.random_range(-0.9..0.9)).collect()
+}
+
+fn value_at(net: &BaselineNet, p: [f64; 3]) -> f64 {
+    let x = Tensor::from_vec(p.to_vec(), (1, 3), &Device::Cpu).unwrap();
+    net.value(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap()[0]
+}
+
+/// The finest output's f, grad and Laplacian by jets.
+fn finest(net: &BaselineNet, x: &Tensor) -> FieldDerivatives {
+    net.jet_fields(x, true).unwrap().pop().unwrap()
+}
+
+fn rows(t: &Tensor) -> Vec<Vec<f64>> {
+    t.to_dtype(DType::F64).unwrap().to_vec2::<f64>().unwrap()
+}
+
+#[test]
+fn network_derivatives_match_finite_differences() {
+    for method in Method::ALL {
+        let net = BaselineNet::new(&small_config(method), 3, DType::F64, &Device::Cpu).unwrap();
+        let n = 6;
+        let p = points(n, 11);
+        let x = Tensor::from_vec(p.clone(), (n, 3), &Device::Cpu).unwrap();
+        let field = finest(&net, &x);
+        let f = rows(&field.f);
+        let g = rows(&field.grad_x);
+        let l = rows(field.laplacian.as_ref().unwrap());
+        let h = 1e-4;
+        for i in 0..n {
+            let c = [p[3 * i], p[3 * i + 1], p[3 * i + 2]];
+            let f0 = value_at(&net, c);
+            assert!(
+                (f0 - f[i][0]).abs() < 1e-10,
+                "{method}: jet value {} vs {f0}",
+                f[i][0]
+            );
+            let mut lap = 0.0;
+            for k in 0..3 {
+                let (mut a, mut b) = (c, c);
+                a[k] += h;
+                b[k] -= h;
+                let (fa, fb) = (value_at(&net, a), value_at(&net, b));
+                let d = (fa - fb) / (2.0 * h);
+                lap += (fa - 2.0 * f0 + fb) / (h * h);
+                let tol = 1e-5 * (1.0 + d.abs());
+                assert!(
+                    (d - g[i][k]).abs() < tol,
+                    "{method}: df/dx{k} {} vs fd {d}",
+                    g[i][k]
+                );
+            }
+            let tol = 1e-3 * (1.0 + lap.abs());
+            assert!(
+                (lap - l[i][0]).abs() < tol,
+                "{method}: Laplacian {} vs fd {lap}",
+                l[i][0]
+            );
+        }
+    }
+}
+
+#[test]
+fn fast_paths_match_jets() {
+    for method in [Method::Siren, Method::Ff, Method::Digs] {
+        let net = BaselineNet::new(&small_config(method), 5, DType::F64, &Device::Cpu).unwrap();
+        let n = 9;
+        let x = Tensor::from_vec(points(n, 2), (n, 3), &Device::Cpu).unwrap();
+        let fast = net.fields(&x, false).unwrap().pop().unwrap();
+        let jet = net.jet_fields(&x, false).unwrap().pop().unwrap();
+        for (a, b) in [(&fast.f, &jet.f), (&fast.grad_x, &jet.grad_x)] {
+            let d = (a - b)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap();
+            assert!(d < 1e-9, "{method}: fast path differs from the jet by {d}");
+        }
+    }
+}
+
+fn loss_value(net: &BaselineNet, batch: &FitBatch, config: &BaselineConfig, w: f64) -> f64 {
+    baseline_loss(net, batch, config, w)
+        .unwrap()
+        .total
+        .to_scalar::<f64>()
+        .unwrap()
+}
+
+#[test]
+fn loss_parameter_gradients_match_finite_differences() {
+    for method in Method::ALL {
+        let mut config = small_config(method);
+        config.fit.on_surface = 7;
+        config.fit.off_surface = 9;
+        // A milder inter term keeps the finite differences well conditioned.
+        config.fit.loss.inter_alpha = 5.0;
+        if method == Method::Digs {
+            // Keep abs(Laplace f) inside the clamp, where the term is differentiable.
+            config.digs.clamp = [0.0, 1e9];
+        }
+        let net = BaselineNet::new(&config, 7, DType::F64, &Device::Cpu).unwrap();
+        let scan = ScanPoints {
+            points: (0..20).map(|i| [0.05 * i as f32 - 0.5, 0.3, -0.8]).collect(),
+            normals: (0..20).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+            lower: [-1.0, -1.0, -1.0],
+            upper: [1.0, 1.0, -0.5],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F64, &Device::Cpu).unwrap();
+        let w = 100.0;
+        let loss = baseline_loss(&net, &batch, &config, w).unwrap();
+        if method == Method::Digs {
+            assert!(loss.divergence.is_some(), "DiGS's loss has its divergence term");
+        }
+        let grads = loss.total.backward().unwrap();
+        let mut checked = 0;
+        for var in net.vars() {
+            let g = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{method}: a parameter without gradient"))
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f64>()
+                .unwrap();
+            let orig = var.as_tensor().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let shape = var.as_tensor().shape().clone();
+            for idx in [0, orig.len() / 2, orig.len() - 1] {
+                let eps = 1e-6;
+                let set = |delta: f64| {
+                    let mut v = orig.clone();
+                    v[idx] += delta;
+                    var.set(&Tensor::from_vec(v, shape.clone(), &Device::Cpu).unwrap())
+                        .unwrap();
+                };
+                set(eps);
+                let lp = loss_value(&net, &batch, &config, w);
+                set(-eps);
+                let lm = loss_value(&net, &batch, &config, w);
+                set(0.0);
+                let fd = (lp - lm) / (2.0 * eps);
+                let tol = 1e-4 * (1.0 + fd.abs().max(g[idx].abs()));
+                assert!(
+                    (fd - g[idx]).abs() < tol,
+                    "{method}: parameter gradient {} vs finite difference {fd}",
+                    g[idx]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= 9, "{method}: checked {checked} entries");
+    }
+}
+
+#[test]
+fn divergence_weight_anneals_linearly() {
+    let d = DigsConfig::default();
+    assert_eq!(d.weight_at(0, 100), 100.0);
+    assert_eq!(d.weight_at(20, 100), 100.0);
+    assert!((d.weight_at(30, 100) - 50.0).abs() < 1e-9);
+    assert_eq!(d.weight_at(40, 100), 0.0);
+    assert_eq!(d.weight_at(99, 100), 0.0);
+}
+
+#[test]
+fn config_rejects_unknown_keys_and_parses_methods() {
+    let err = BaselineConfig::from_toml("[fit]\niterations = 3\nlearning_rate = 1.0\n").unwrap_err();
+    assert!(err.to_string().contains("learning_rate"), "{err}");
+    let c = BaselineConfig::from_toml("method = \"digs\"\n[digs]\ndivergence = 10.0\n").unwrap();
+    assert_eq!(c.method, Method::Digs);
+    assert_eq!(c.digs.divergence, 10.0);
+    assert_eq!("bacon".parse::<Method>().unwrap(), Method::Bacon);
+    assert!("nerf".parse::<Method>().is_err());
+}
+
+/// A ground plane with a box on it, on a 32 x 32 x 8 grid of unit voxels (normalised box
+/// [-1, 1]^2 x [-1, -0.5], one voxel = 1/16): surface samples with exact normals and the
+/// ground-truth occupancy (voxels that contain surface samples).
+fn plane_and_box() -> (ScanPoints, VoxelGrid, Vec<bool>) {
+    let grid = VoxelGrid {
+        origin: [0.0; 3],
+        voxel_size: 1.0,
+        dims: [32, 32, 8],
+    };
+    let (ground, top, b) = (-0.9f32, -0.65f32, 0.3f32);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut points = Vec::new();
+    let mut normals = Vec::new();
+    while points.len() < 12_000 {
+        let (u, v) = (rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0));
+        let w = rng.random_range(ground..top);
+        match rng.random_range(0..6) {
+            0 | 1 if u.abs() > b || v.abs() > b => {
+                points.push([u, v, ground]);
+                normals.push([0.0, 0.0, 1.0]);
+            }
+            2 => {
+                points.push([b * u, b * v, top]);
+                normals.push([0.0, 0.0, 1.0]);
+            }
+            3 => {
+                let s = if u > 0.0 { 1.0 } else { -1.0 };
+                points.push([s * b, b * v, w]);
+                normals.push([s, 0.0, 0.0]);
+            }
+            4 => {
+                let s = if u > 0.0 { 1.0 } else { -1.0 };
+                points.push([b * v, s * b, w]);
+                normals.push([0.0, s, 0.0]);
+            }
+            _ => {}
+        }
+    }
+    let mut occ = vec![false; grid.len()];
+    for p in &points {
+        let v: [usize; 3] =
+            std::array::from_fn(|a| (((p[a] + 1.0) * 16.0).floor() as usize).min(grid.dims[a] - 1));
+        occ[grid.linear(v)] = true;
+    }
+    let (lower, upper) = grid_box(&grid);
+    (
+        ScanPoints {
+            points,
+            normals,
+            lower,
+            upper,
+        },
+        grid,
+        occ,
+    )
+}
+
+fn iou(pred: &[bool], gt: &[bool]) -> f64 {
+    let tp = pred.iter().zip(gt).filter(|(p, g)| **p && **g).count();
+    let union = pred.iter().zip(gt).filter(|(p, g)| **p || **g).count();
+    tp as f64 / union.max(1) as f64
+}
+
+#[test]
+fn every_method_fits_a_plane_and_a_box() {
+    let (scan, grid, gt) = plane_and_box();
+    let only = std::env::var("LODE_TEST_METHOD").ok();
+    for method in Method::ALL {
+        if only.as_deref().is_some_and(|m| m != method.name()) {
+            continue;
+        }
+        let mut config = BaselineConfig::for_method(method);
+        config.siren.width = 64;
+        config.digs.net.width = 64;
+        config.ff.width = 64;
+        config.ff.features = 64;
+        config.bacon.width = 64;
+        config.bacon.max_frequency = 8.0;
+        config.fit.iterations = 300;
+        config.fit.on_surface = 1024;
+        config.fit.off_surface = 1024;
+        config.fit.lr = 1e-3;
+        let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+        if let Some(v) = env("LODE_TEST_LR") {
+            config.fit.lr = v;
+        }
+        if let Some(v) = env("LODE_TEST_ITERS") {
+            config.fit.iterations = v as usize;
+        }
+        if let Some(v) = env("LODE_TEST_SIGMA") {
+            config.ff.sigma = v;
+        }
+        if let Some(v) = env("LODE_TEST_BF") {
+            config.bacon.max_frequency = v;
+        }
+        let t = std::time::Instant::now();
+        let mut last = None;
+        let net = fit_scan(&scan, &config, 1, &Device::Cpu, |p| last = Some(p.terms)).unwrap();
+        eprintln!(
+            "{method}: {:.1} s, last loss {:?}",
+            t.elapsed().as_secs_f64(),
+            last
+        );
+        let sdf = predict_grid(&net, &grid, 4096, &Device::Cpu).unwrap();
+        // Half a voxel (1/32): a voxel is occupied if the surface passes within it.
+        let pred: Vec<bool> = sdf.iter().map(|f| f.abs() < 1.0 / 32.0).collect();
+        let score = iou(&pred, &gt);
+        eprintln!("{method}: IoU {score:.3}");
+        assert!(score > 0.6, "{method}: IoU {score:.3} on the plane-and-box scene");
+    }
+}
+
+#[test]
+#[ignore]
+fn tmp_timing() {
+    let (scan, _, _) = plane_and_box();
+    for method in Method::ALL {
+        let mut config = BaselineConfig::for_method(method);
+        config.siren.width = 64;
+        config.digs.net.width = 64;
+        config.ff.width = 64;
+        config.ff.features = 64;
+        config.bacon.width = 64;
+        config.fit.iterations = 20;
+        config.fit.on_surface = 1024;
+        config.fit.off_surface = 1024;
+        let t = std::time::Instant::now();
+        fit_scan(&scan, &config, 1, &Device::Cpu, |_| {}).unwrap();
+        eprintln!("{method}: {:.1} ms/iter", t.elapsed().as_secs_f64() * 50.0);
+    }
+}
