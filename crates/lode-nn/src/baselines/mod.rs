@@ -163,6 +163,8 @@ impl Default for BaconConfig {
 pub struct DigsConfig {
     /// The network.
     pub net: SirenConfig,
+    /// DiGS's geometric initialisation (true) or SIREN's (false, an ablation).
+    pub geometric_init: bool,
     /// Initial weight of the divergence term (100).
     pub divergence: f64,
     /// Clamp of abs(Laplace f) in the divergence term ([0.1, 50]).
@@ -176,6 +178,7 @@ impl Default for DigsConfig {
     fn default() -> Self {
         Self {
             net: SirenConfig::default(),
+            geometric_init: true,
             divergence: 100.0,
             clamp: [0.1, 50.0],
             anneal: [0.2, 0.4],
@@ -357,7 +360,10 @@ impl BaselineNet {
             Method::Siren => BaselineNet::Siren(SineNet::siren(&config.siren, seed, dtype, device)?),
             Method::Ff => BaselineNet::Ff(FourierNet::new(&config.ff, seed, dtype, device)?),
             Method::Bacon => BaselineNet::Bacon(Bacon::new(&config.bacon, seed, dtype, device)?),
-            Method::Digs => BaselineNet::Digs(SineNet::digs(&config.digs.net, seed, dtype, device)?),
+            Method::Digs if config.digs.geometric_init => {
+                BaselineNet::Digs(SineNet::digs(&config.digs.net, seed, dtype, device)?)
+            }
+            Method::Digs => BaselineNet::Digs(SineNet::siren(&config.digs.net, seed, dtype, device)?),
         })
     }
 

@@ -275,6 +275,33 @@ fn iou(pred: &[bool], gt: &[bool]) -> f64 {
     tp as f64 / union.max(1) as f64
 }
 
+/// The settings of the analytic fit: small networks, 300 iterations of 2,048 points, a
+/// learning rate of 1e-3 (3e-3 for FF and BACON); FF's features and BACON's band limit are
+/// scaled to this 32-voxel scene (sigma 0.5, 4 cycles per unit); DiGS starts from SIREN's
+/// initialisation here, as the geometric one needs far more iterations (measured IoU 0.21
+/// after 300 and 600 iterations, 0.97 from SIREN's).
+fn analytic_config(method: Method) -> BaselineConfig {
+    let mut config = BaselineConfig::for_method(method);
+    config.siren.width = 64;
+    config.digs.net.width = 64;
+    config.digs.geometric_init = false;
+    config.ff.width = 64;
+    config.ff.features = 64;
+    config.ff.sigma = 0.5;
+    config.bacon.width = 32;
+    config.bacon.layers = 3;
+    config.bacon.outputs = 2;
+    config.bacon.max_frequency = 4.0;
+    config.fit.iterations = 300;
+    config.fit.on_surface = 1024;
+    config.fit.off_surface = 1024;
+    config.fit.lr = match method {
+        Method::Ff | Method::Bacon => 3e-3,
+        _ => 1e-3,
+    };
+    config
+}
+
 #[test]
 fn every_method_fits_a_plane_and_a_box() {
     let (scan, grid, gt) = plane_and_box();
@@ -283,63 +310,24 @@ fn every_method_fits_a_plane_and_a_box() {
         if only.as_deref().is_some_and(|m| m != method.name()) {
             continue;
         }
-        let mut config = BaselineConfig::for_method(method);
-        config.siren.width = 64;
-        config.digs.net.width = 64;
-        config.ff.width = 64;
-        config.ff.features = 64;
-        config.bacon.width = 64;
-        config.bacon.max_frequency = 8.0;
-        config.fit.iterations = 300;
-        config.fit.on_surface = 1024;
-        config.fit.off_surface = 1024;
-        config.fit.lr = 1e-3;
-        let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
-        if let Some(v) = env("LODE_TEST_LR") {
-            config.fit.lr = v;
-        }
-        if let Some(v) = env("LODE_TEST_ITERS") {
-            config.fit.iterations = v as usize;
-        }
-        if let Some(v) = env("LODE_TEST_SIGMA") {
-            config.ff.sigma = v;
-        }
-        if let Some(v) = env("LODE_TEST_BF") {
-            config.bacon.max_frequency = v;
-        }
+        let config = analytic_config(method);
         let t = std::time::Instant::now();
-        let mut last = None;
-        let net = fit_scan(&scan, &config, 1, &Device::Cpu, |p| last = Some(p.terms)).unwrap();
-        eprintln!(
-            "{method}: {:.1} s, last loss {:?}",
-            t.elapsed().as_secs_f64(),
-            last
-        );
+        let net = fit_scan(&scan, &config, 1, &Device::Cpu, |_| {}).unwrap();
+        let fit_s = t.elapsed().as_secs_f64();
         let sdf = predict_grid(&net, &grid, 4096, &Device::Cpu).unwrap();
         // Half a voxel (1/32): a voxel is occupied if the surface passes within it.
         let pred: Vec<bool> = sdf.iter().map(|f| f.abs() < 1.0 / 32.0).collect();
         let score = iou(&pred, &gt);
-        eprintln!("{method}: IoU {score:.3}");
+        eprintln!("{method}: IoU {score:.3} after {fit_s:.1} s");
         assert!(score > 0.6, "{method}: IoU {score:.3} on the plane-and-box scene");
     }
 }
 
 #[test]
-#[ignore]
-fn tmp_timing() {
-    let (scan, _, _) = plane_and_box();
-    for method in Method::ALL {
-        let mut config = BaselineConfig::for_method(method);
-        config.siren.width = 64;
-        config.digs.net.width = 64;
-        config.ff.width = 64;
-        config.ff.features = 64;
-        config.bacon.width = 64;
-        config.fit.iterations = 20;
-        config.fit.on_surface = 1024;
-        config.fit.off_surface = 1024;
-        let t = std::time::Instant::now();
-        fit_scan(&scan, &config, 1, &Device::Cpu, |_| {}).unwrap();
-        eprintln!("{method}: {:.1} ms/iter", t.elapsed().as_secs_f64() * 50.0);
-    }
+fn digs_initialisation_is_a_bowl_around_the_origin() {
+    let config = BaselineConfig::for_method(Method::Digs);
+    let net = BaselineNet::new(&config, 0, DType::F64, &Device::Cpu).unwrap();
+    let f = |r: f64| value_at(&net, [r, 0.0, 0.0]);
+    eprintln!("f(0) {} f(0.5) {} f(1) {}", f(0.0), f(0.5), f(1.0));
+    assert!(f(0.0).abs() < 0.05 && f(0.5) > f(0.0) && f(1.0) > f(0.5));
 }
