@@ -65,6 +65,9 @@ fn check_cache_config(out: &Path, config: &BaselineConfig) -> Result<()> {
     }
 }
 
+/// A frame's SDF kept for its prediction file: (sequence directory, frame, SDF).
+pub type KeptSdf = (PathBuf, u32, Vec<f32>);
+
 /// Fits (or loads) every frame and accumulates one confusion matrix per threshold. Returns the
 /// report, the kept SDFs (with `keep`) and how many frames were fitted (not cached).
 pub fn evaluate(
@@ -72,7 +75,7 @@ pub fn evaluate(
     frames: &[(PathBuf, u32)],
     map: &lode_data::LabelMap,
     bar: &ProgressBar,
-) -> Result<(EvalReport, Vec<(PathBuf, u32, Vec<f32>)>, usize)> {
+) -> Result<(EvalReport, Vec<KeptSdf>, usize)> {
     std::fs::create_dir_all(&e.out).with_context(|| format!("creating {}", e.out.display()))?;
     check_cache_config(&e.out, &e.config)?;
     let grid = VoxelGrid::SEMANTIC_KITTI;
