@@ -331,3 +331,19 @@ fn digs_initialisation_is_a_bowl_around_the_origin() {
     eprintln!("f(0) {} f(0.5) {} f(1) {}", f(0.0), f(0.5), f(1.0));
     assert!(f(0.0).abs() < 0.05 && f(0.5) > f(0.0) && f(1.0) > f(0.5));
 }
+
+#[test]
+fn a_fit_is_deterministic_for_a_seed() {
+    let (scan, grid, _) = plane_and_box();
+    let mut config = small_config(Method::Digs);
+    config.fit.iterations = 12;
+    config.fit.on_surface = 64;
+    config.fit.off_surface = 64;
+    let run = |seed| {
+        let net = fit_scan(&scan, &config, seed, &Device::Cpu, |_| {}).unwrap();
+        predict_grid(&net, &grid, 1000, &Device::Cpu).unwrap()
+    };
+    let a = run(5);
+    assert_eq!(a, run(5), "same seed, same field");
+    assert_ne!(a, run(6), "another seed, another field");
+}
