@@ -47,11 +47,11 @@ fn read_cached(path: &Path) -> Option<Vec<f32>> {
     )
 }
 
-/// The configuration a cache was made with must be this one: a cache of other
+/// The configuration (and seed) a cache was made with must be this one: a cache of other
 /// hyperparameters would silently mix two experiments.
-fn check_cache_config(out: &Path, config: &BaselineConfig) -> Result<()> {
+fn check_cache_config(out: &Path, config: &BaselineConfig, seed: u64) -> Result<()> {
     let path = out.join("config.toml");
-    let text = toml::to_string(config)?;
+    let text = format!("# the seed of every fit: {seed}\n{}", toml::to_string(config)?);
     match std::fs::read_to_string(&path) {
         Ok(old) if old == text => Ok(()),
         Ok(_) => bail!(
@@ -77,7 +77,7 @@ pub fn evaluate(
     bar: &ProgressBar,
 ) -> Result<(EvalReport, Vec<KeptSdf>, usize)> {
     std::fs::create_dir_all(&e.out).with_context(|| format!("creating {}", e.out.display()))?;
-    check_cache_config(&e.out, &e.config)?;
+    check_cache_config(&e.out, &e.config, e.seed)?;
     let grid = VoxelGrid::SEMANTIC_KITTI;
     let evaluator = Mutex::new(ThresholdEvaluator::new(e.thresholds, map));
     let kept: Mutex<Vec<Option<Vec<f32>>>> = Mutex::new(vec![None; frames.len()]);

@@ -52,7 +52,8 @@ pub struct Args {
     /// Baselines: frames fitted in parallel.
     #[arg(long, default_value_t = 1)]
     jobs: usize,
-    /// Baselines: configuration file (default the built-in values of `configs/baselines/`).
+    /// Baselines: configuration file (default the papers' values; `configs/baselines/`
+    /// holds the values chosen on the synthetic training split).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Baselines: iterations per frame (overrides the configuration).

@@ -28,8 +28,8 @@ pub struct Args {
     /// Iterations (overrides the configuration's `fit.iterations`).
     #[arg(long)]
     iters: Option<usize>,
-    /// Baseline configuration (TOML, like `configs/baselines/siren.toml`); default the
-    /// built-in values, which are those files.
+    /// Baseline configuration (TOML); default the papers' values. `configs/baselines/` holds
+    /// the values chosen on the synthetic training split.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Seed of the initialisation and the sampling.
