@@ -201,7 +201,9 @@ impl DigsConfig {
     }
 }
 
-/// The optimisation shared by all methods.
+/// The optimisation shared by all methods. The default budget (400 iterations of 2,048 +
+/// 2,048 points) is set by time: a whole SIREN fit of one scan, prediction included, in about
+/// 50 s on the 2-core development machine (release build, measured 13 Dec 2026).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FitConfig {
@@ -224,9 +226,9 @@ pub struct FitConfig {
 impl Default for FitConfig {
     fn default() -> Self {
         Self {
-            iterations: 500,
-            on_surface: 4096,
-            off_surface: 4096,
+            iterations: 400,
+            on_surface: 2048,
+            off_surface: 2048,
             lr: 1e-4,
             loss: SdfLossWeights::default(),
             normal_neighbours: 30,
