@@ -109,8 +109,9 @@ fn frame_of(input: &Path) -> Option<(PathBuf, u32)> {
     Some((seq, frame))
 }
 
-/// The points of an input file, and whether it was a voxel volume.
-pub(crate) fn read_points(path: &Path, config: &BaselineConfig) -> Result<(ScanPoints, bool)> {
+/// The points of an input file: the occupied voxel centres of a `voxels/*.bin` volume, or the
+/// points of a raw scan inside the completion grid.
+pub(crate) fn read_points(path: &Path, config: &BaselineConfig) -> Result<ScanPoints> {
     let size = std::fs::metadata(path)
         .with_context(|| format!("{}: cannot read the input", path.display()))?
         .len();
@@ -131,7 +132,7 @@ pub(crate) fn read_points(path: &Path, config: &BaselineConfig) -> Result<(ScanP
             path.display()
         );
     }
-    Ok((scan, is_volume))
+    Ok(scan)
 }
 
 /// The scores of a report as JSON (the format of `lode eval --json`).
@@ -171,7 +172,7 @@ pub(crate) fn print_report_table(report: &EvalReport) {
 
 pub fn run(a: Args) -> Result<()> {
     let config = load_config(a.method, a.config.as_deref(), a.iters)?;
-    let (scan, _) = read_points(&a.input, &config)?;
+    let scan = read_points(&a.input, &config)?;
     let stem = a
         .input
         .file_stem()

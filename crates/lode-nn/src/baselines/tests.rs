@@ -302,6 +302,7 @@ fn analytic_config(method: Method) -> BaselineConfig {
     config
 }
 
+/// `LODE_TEST_METHOD=digs` (say) fits one method only, for tuning.
 #[test]
 fn every_method_fits_a_plane_and_a_box() {
     let (scan, grid, gt) = plane_and_box();
