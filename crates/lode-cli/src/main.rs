@@ -6,10 +6,12 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod background;
+mod baseline_eval;
 mod compare;
 mod complete;
 mod demo;
 mod eval;
+mod fit;
 mod inspect;
 mod plot;
 mod render;
@@ -38,6 +40,9 @@ enum Command {
     Train(train::Args),
     /// Evaluate a checkpoint with the official protocol, one IoU per threshold.
     Eval(eval::Args),
+    /// Fit a per-scene Eikonal baseline (SIREN, Fourier Features, BACON, DiGS) to one scan:
+    /// the predicted volume, a mesh, a picture and, with ground truth, the scores.
+    Fit(fit::Args),
     /// Complete one scan: the predicted volume, a mesh and bird's-eye pictures.
     Complete(complete::Args),
     /// Several `lode eval --json` results side by side: a Markdown table and one
@@ -113,6 +118,7 @@ fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Fit(a) => fit::run(a),
         Command::Complete(a) => complete::run(a),
         Command::Compare(a) => compare::run(a),
         Command::Render(a) => render::run(a),

@@ -1,0 +1,350 @@
+//! Derivatives of every baseline network against finite differences (f64), the fast paths
+//! against the jets, parameter gradients of every method's loss against finite differences,
+//! and a fit of an analytic scene per method.
+
+use super::*;
+
+fn small_config(method: Method) -> BaselineConfig {
+    let mut c = BaselineConfig::for_method(method);
+    c.siren = SirenConfig {
+        width: 12,
+        hidden_layers: 3,
+        omega: 30.0,
+    };
+    c.digs.net = c.siren.clone();
+    c.ff = FourierConfig {
+        features: 6,
+        sigma: 2.0,
+        width: 10,
+        hidden_layers: 2,
+    };
+    c.bacon = BaconConfig {
+        width: 10,
+        layers: 3,
+        outputs: 2,
+        max_frequency: 6.0,
+    };
+    c
+}
+
+fn points(n: usize, seed: u64) -> Vec<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..3 * n).map(|_| rng.random_range(-0.9..0.9)).collect()
+}
+
+fn value_at(net: &BaselineNet, p: [f64; 3]) -> f64 {
+    let x = Tensor::from_vec(p.to_vec(), (1, 3), &Device::Cpu).unwrap();
+    net.value(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap()[0]
+}
+
+/// The finest output's f, grad and Laplacian by jets.
+fn finest(net: &BaselineNet, x: &Tensor) -> FieldDerivatives {
+    net.jet_fields(x, true).unwrap().pop().unwrap()
+}
+
+fn rows(t: &Tensor) -> Vec<Vec<f64>> {
+    t.to_dtype(DType::F64).unwrap().to_vec2::<f64>().unwrap()
+}
+
+#[test]
+fn network_derivatives_match_finite_differences() {
+    for method in Method::ALL {
+        let net = BaselineNet::new(&small_config(method), 3, DType::F64, &Device::Cpu).unwrap();
+        let n = 6;
+        let p = points(n, 11);
+        let x = Tensor::from_vec(p.clone(), (n, 3), &Device::Cpu).unwrap();
+        let field = finest(&net, &x);
+        let f = rows(&field.f);
+        let g = rows(&field.grad_x);
+        let l = rows(field.laplacian.as_ref().unwrap());
+        let h = 1e-4;
+        for i in 0..n {
+            let c = [p[3 * i], p[3 * i + 1], p[3 * i + 2]];
+            let f0 = value_at(&net, c);
+            assert!(
+                (f0 - f[i][0]).abs() < 1e-10,
+                "{method}: jet value {} vs {f0}",
+                f[i][0]
+            );
+            let mut lap = 0.0;
+            for k in 0..3 {
+                let (mut a, mut b) = (c, c);
+                a[k] += h;
+                b[k] -= h;
+                let (fa, fb) = (value_at(&net, a), value_at(&net, b));
+                let d = (fa - fb) / (2.0 * h);
+                lap += (fa - 2.0 * f0 + fb) / (h * h);
+                let tol = 1e-5 * (1.0 + d.abs());
+                assert!(
+                    (d - g[i][k]).abs() < tol,
+                    "{method}: df/dx{k} {} vs fd {d}",
+                    g[i][k]
+                );
+            }
+            let tol = 1e-3 * (1.0 + lap.abs());
+            assert!(
+                (lap - l[i][0]).abs() < tol,
+                "{method}: Laplacian {} vs fd {lap}",
+                l[i][0]
+            );
+        }
+    }
+}
+
+#[test]
+fn fast_paths_match_jets() {
+    for method in [Method::Siren, Method::Ff, Method::Digs] {
+        let net = BaselineNet::new(&small_config(method), 5, DType::F64, &Device::Cpu).unwrap();
+        let n = 9;
+        let x = Tensor::from_vec(points(n, 2), (n, 3), &Device::Cpu).unwrap();
+        let fast = net.fields(&x, false).unwrap().pop().unwrap();
+        let jet = net.jet_fields(&x, false).unwrap().pop().unwrap();
+        for (a, b) in [(&fast.f, &jet.f), (&fast.grad_x, &jet.grad_x)] {
+            let d = (a - b)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap();
+            assert!(d < 1e-9, "{method}: fast path differs from the jet by {d}");
+        }
+    }
+}
+
+fn loss_value(net: &BaselineNet, batch: &FitBatch, config: &BaselineConfig, w: f64) -> f64 {
+    baseline_loss(net, batch, config, w)
+        .unwrap()
+        .total
+        .to_scalar::<f64>()
+        .unwrap()
+}
+
+#[test]
+fn loss_parameter_gradients_match_finite_differences() {
+    for method in Method::ALL {
+        let mut config = small_config(method);
+        config.fit.on_surface = 7;
+        config.fit.off_surface = 9;
+        // A milder inter term keeps the finite differences well conditioned.
+        config.fit.loss.inter_alpha = 5.0;
+        if method == Method::Digs {
+            // Keep abs(Laplace f) inside the clamp, where the term is differentiable.
+            config.digs.clamp = [0.0, 1e9];
+        }
+        let net = BaselineNet::new(&config, 7, DType::F64, &Device::Cpu).unwrap();
+        let scan = ScanPoints {
+            points: (0..20).map(|i| [0.05 * i as f32 - 0.5, 0.3, -0.8]).collect(),
+            normals: (0..20).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+            lower: [-1.0, -1.0, -1.0],
+            upper: [1.0, 1.0, -0.5],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F64, &Device::Cpu).unwrap();
+        let w = 100.0;
+        let loss = baseline_loss(&net, &batch, &config, w).unwrap();
+        if method == Method::Digs {
+            assert!(loss.divergence.is_some(), "DiGS's loss has its divergence term");
+        }
+        let grads = loss.total.backward().unwrap();
+        let mut checked = 0;
+        for var in net.vars() {
+            let g = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{method}: a parameter without gradient"))
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f64>()
+                .unwrap();
+            let orig = var.as_tensor().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let shape = var.as_tensor().shape().clone();
+            for idx in [0, orig.len() / 2, orig.len() - 1] {
+                let eps = 1e-6;
+                let set = |delta: f64| {
+                    let mut v = orig.clone();
+                    v[idx] += delta;
+                    var.set(&Tensor::from_vec(v, shape.clone(), &Device::Cpu).unwrap())
+                        .unwrap();
+                };
+                set(eps);
+                let lp = loss_value(&net, &batch, &config, w);
+                set(-eps);
+                let lm = loss_value(&net, &batch, &config, w);
+                set(0.0);
+                let fd = (lp - lm) / (2.0 * eps);
+                let tol = 1e-4 * (1.0 + fd.abs().max(g[idx].abs()));
+                assert!(
+                    (fd - g[idx]).abs() < tol,
+                    "{method}: parameter gradient {} vs finite difference {fd}",
+                    g[idx]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= 9, "{method}: checked {checked} entries");
+    }
+}
+
+#[test]
+fn divergence_weight_anneals_linearly() {
+    let d = DigsConfig::default();
+    assert_eq!(d.weight_at(0, 100), 100.0);
+    assert_eq!(d.weight_at(20, 100), 100.0);
+    assert!((d.weight_at(30, 100) - 50.0).abs() < 1e-9);
+    assert_eq!(d.weight_at(40, 100), 0.0);
+    assert_eq!(d.weight_at(99, 100), 0.0);
+}
+
+#[test]
+fn config_rejects_unknown_keys_and_parses_methods() {
+    let err = BaselineConfig::from_toml("[fit]\niterations = 3\nlearning_rate = 1.0\n").unwrap_err();
+    assert!(err.to_string().contains("learning_rate"), "{err}");
+    let c = BaselineConfig::from_toml("method = \"digs\"\n[digs]\ndivergence = 10.0\n").unwrap();
+    assert_eq!(c.method, Method::Digs);
+    assert_eq!(c.digs.divergence, 10.0);
+    assert_eq!("bacon".parse::<Method>().unwrap(), Method::Bacon);
+    assert!("nerf".parse::<Method>().is_err());
+}
+
+/// A ground plane with a box on it, on a 32 x 32 x 8 grid of unit voxels (normalised box
+/// [-1, 1]^2 x [-1, -0.5], one voxel = 1/16): surface samples with exact normals and the
+/// ground-truth occupancy (voxels that contain surface samples).
+fn plane_and_box() -> (ScanPoints, VoxelGrid, Vec<bool>) {
+    let grid = VoxelGrid {
+        origin: [0.0; 3],
+        voxel_size: 1.0,
+        dims: [32, 32, 8],
+    };
+    let (ground, top, b) = (-0.9f32, -0.65f32, 0.3f32);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut points = Vec::new();
+    let mut normals = Vec::new();
+    while points.len() < 12_000 {
+        let (u, v) = (rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0));
+        let w = rng.random_range(ground..top);
+        match rng.random_range(0..6) {
+            0 | 1 if u.abs() > b || v.abs() > b => {
+                points.push([u, v, ground]);
+                normals.push([0.0, 0.0, 1.0]);
+            }
+            2 => {
+                points.push([b * u, b * v, top]);
+                normals.push([0.0, 0.0, 1.0]);
+            }
+            3 => {
+                let s = if u > 0.0 { 1.0 } else { -1.0 };
+                points.push([s * b, b * v, w]);
+                normals.push([s, 0.0, 0.0]);
+            }
+            4 => {
+                let s = if u > 0.0 { 1.0 } else { -1.0 };
+                points.push([b * v, s * b, w]);
+                normals.push([0.0, s, 0.0]);
+            }
+            _ => {}
+        }
+    }
+    let mut occ = vec![false; grid.len()];
+    for p in &points {
+        let v: [usize; 3] =
+            std::array::from_fn(|a| (((p[a] + 1.0) * 16.0).floor() as usize).min(grid.dims[a] - 1));
+        occ[grid.linear(v)] = true;
+    }
+    let (lower, upper) = grid_box(&grid);
+    (
+        ScanPoints {
+            points,
+            normals,
+            lower,
+            upper,
+        },
+        grid,
+        occ,
+    )
+}
+
+fn iou(pred: &[bool], gt: &[bool]) -> f64 {
+    let tp = pred.iter().zip(gt).filter(|(p, g)| **p && **g).count();
+    let union = pred.iter().zip(gt).filter(|(p, g)| **p || **g).count();
+    tp as f64 / union.max(1) as f64
+}
+
+/// The settings of the analytic fit: small networks, 300 iterations of 2,048 points, a
+/// learning rate of 1e-3 (3e-3 for FF and BACON); FF's features and BACON's band limit are
+/// scaled to this 32-voxel scene (sigma 0.5, 4 cycles per unit); DiGS starts from SIREN's
+/// initialisation here, as the geometric one needs far more iterations (measured IoU 0.21
+/// after 300 and 600 iterations, 0.97 from SIREN's).
+fn analytic_config(method: Method) -> BaselineConfig {
+    let mut config = BaselineConfig::for_method(method);
+    config.siren.width = 64;
+    config.digs.net.width = 64;
+    config.digs.geometric_init = false;
+    config.ff.width = 64;
+    config.ff.features = 64;
+    config.ff.sigma = 0.5;
+    config.bacon.width = 32;
+    config.bacon.layers = 3;
+    config.bacon.outputs = 2;
+    config.bacon.max_frequency = 4.0;
+    config.fit.iterations = 300;
+    config.fit.on_surface = 1024;
+    config.fit.off_surface = 1024;
+    config.fit.lr = match method {
+        Method::Ff | Method::Bacon => 3e-3,
+        _ => 1e-3,
+    };
+    config
+}
+
+/// `LODE_TEST_METHOD=digs` (say) fits one method only, for tuning.
+#[test]
+fn every_method_fits_a_plane_and_a_box() {
+    let (scan, grid, gt) = plane_and_box();
+    let only = std::env::var("LODE_TEST_METHOD").ok();
+    for method in Method::ALL {
+        if only.as_deref().is_some_and(|m| m != method.name()) {
+            continue;
+        }
+        let config = analytic_config(method);
+        let t = std::time::Instant::now();
+        let net = fit_scan(&scan, &config, 1, &Device::Cpu, |_| {}).unwrap();
+        let fit_s = t.elapsed().as_secs_f64();
+        let sdf = predict_grid(&net, &grid, 4096, &Device::Cpu).unwrap();
+        // Half a voxel (1/32): a voxel is occupied if the surface passes within it.
+        let pred: Vec<bool> = sdf.iter().map(|f| f.abs() < 1.0 / 32.0).collect();
+        let score = iou(&pred, &gt);
+        eprintln!("{method}: IoU {score:.3} after {fit_s:.1} s");
+        assert!(score > 0.6, "{method}: IoU {score:.3} on the plane-and-box scene");
+    }
+}
+
+#[test]
+fn digs_initialisation_is_a_bowl_around_the_origin() {
+    let config = BaselineConfig::for_method(Method::Digs);
+    let net = BaselineNet::new(&config, 0, DType::F64, &Device::Cpu).unwrap();
+    let f = |r: f64| value_at(&net, [r, 0.0, 0.0]);
+    eprintln!("f(0) {} f(0.5) {} f(1) {}", f(0.0), f(0.5), f(1.0));
+    assert!(f(0.0).abs() < 0.05 && f(0.5) > f(0.0) && f(1.0) > f(0.5));
+}
+
+#[test]
+fn a_fit_is_deterministic_for_a_seed() {
+    let (scan, grid, _) = plane_and_box();
+    let mut config = small_config(Method::Digs);
+    config.fit.iterations = 12;
+    config.fit.on_surface = 64;
+    config.fit.off_surface = 64;
+    let run = |seed| {
+        let net = fit_scan(&scan, &config, seed, &Device::Cpu, |_| {}).unwrap();
+        predict_grid(&net, &grid, 1000, &Device::Cpu).unwrap()
+    };
+    let a = run(5);
+    assert_eq!(a, run(5), "same seed, same field");
+    assert_ne!(a, run(6), "another seed, another field");
+}
