@@ -7,8 +7,6 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
-use crate::plot::{ChartLabels, Series, line_chart};
-
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// `NAME=FILE` pairs: a method's name and its `lode eval --json` output.
@@ -36,16 +34,6 @@ struct EvalJson {
     input: Scores,
     thresholds: Vec<PerThreshold>,
 }
-
-/// Distinct line colours, LODE's red first.
-const COLOURS: [[u8; 3]; 6] = [
-    [200, 40, 40],
-    [40, 80, 200],
-    [30, 150, 60],
-    [200, 130, 0],
-    [140, 50, 170],
-    [0, 150, 160],
-];
 
 pub fn run(a: Args) -> Result<()> {
     let mut methods: Vec<(String, EvalJson)> = Vec::new();
@@ -113,46 +101,18 @@ pub fn run(a: Args) -> Result<()> {
     }
     print!("{md}");
 
-    let curves: Vec<Vec<(f64, f64)>> = methods
+    let curves: Vec<(&str, Vec<(f64, f64)>)> = methods
         .iter()
-        .map(|(_, e)| {
-            e.thresholds
+        .map(|(name, e)| {
+            let c = e
+                .thresholds
                 .iter()
                 .map(|t| (t.threshold, 100.0 * t.iou))
-                .collect()
+                .collect();
+            (name.as_str(), c)
         })
         .collect();
-    let (lo, hi) = ths.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &t| {
-        (l.min(t), h.max(t))
-    });
-    let input = [(lo, 100.0 * first.input.iou), (hi, 100.0 * first.input.iou)];
-    let mut series: Vec<Series<'_>> = methods
-        .iter()
-        .zip(&curves)
-        .enumerate()
-        .map(|(i, ((name, _), c))| Series {
-            points: c,
-            colour: COLOURS[i % COLOURS.len()],
-            name,
-        })
-        .collect();
-    series.push(Series {
-        points: &input,
-        colour: [120, 120, 120],
-        name: "input",
-    });
-    line_chart(
-        &a.plot,
-        &ChartLabels {
-            title: "IoU versus threshold",
-            x: "threshold v_th",
-            y: "IoU %",
-        },
-        &series,
-        false,
-        800,
-        450,
-    )?;
+    crate::plot::iou_chart(&a.plot, &curves, 100.0 * first.input.iou, 800, 450)?;
     eprintln!("IoU-versus-threshold chart: {}", a.plot.display());
     Ok(())
 }

@@ -13,8 +13,6 @@ use lode_data::{DatasetIndex, Split, VoxelFrame};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{REFERENCE_THRESHOLDS, evaluate_frames, input_coords, load_model, prediction_volume};
 
-use crate::plot::{ChartLabels, Series, line_chart};
-
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Output directory (dataset, pictures, mesh, report.md).
@@ -139,30 +137,10 @@ pub fn run(a: Args) -> Result<()> {
         .iter()
         .map(|t| (t.threshold as f64, 100.0 * t.scores.iou))
         .collect();
-    let flat = [
-        (0.002, 100.0 * report.input.iou),
-        (0.015, 100.0 * report.input.iou),
-    ];
-    line_chart(
+    crate::plot::iou_chart(
         &pictures.join("iou_vs_threshold.png"),
-        &ChartLabels {
-            title: "IoU versus threshold",
-            x: "threshold v_th",
-            y: "IoU %",
-        },
-        &[
-            Series {
-                points: &pts,
-                colour: [200, 40, 40],
-                name: "LODE",
-            },
-            Series {
-                points: &flat,
-                colour: [120, 120, 120],
-                name: "input",
-            },
-        ],
-        false,
+        &[("LODE", pts)],
+        100.0 * report.input.iou,
         600,
         400,
     )?;

@@ -7,8 +7,6 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{DatasetIndex, Split, prediction_path, write_voxel_labels};
 use lode_nn::{Method, REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume};
 
-use crate::plot::{ChartLabels, Series, line_chart};
-
 /// What `lode eval` evaluates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum EvalMethod {
@@ -189,33 +187,8 @@ pub fn run(a: Args) -> Result<()> {
         .iter()
         .map(|t| (t.threshold as f64, 100.0 * t.scores.iou))
         .collect();
-    let input = [
-        (pts.first().map_or(0.0, |p| p.0), 100.0 * report.input.iou),
-        (pts.last().map_or(1.0, |p| p.0), 100.0 * report.input.iou),
-    ];
-    line_chart(
-        &a.plot,
-        &ChartLabels {
-            title: "IoU versus threshold",
-            x: "threshold v_th",
-            y: "IoU %",
-        },
-        &[
-            Series {
-                points: &pts,
-                colour: [200, 40, 40],
-                name: a.method.baseline().map_or("LODE", |m| m.label()),
-            },
-            Series {
-                points: &input,
-                colour: [120, 120, 120],
-                name: "input",
-            },
-        ],
-        false,
-        600,
-        400,
-    )?;
+    let name = a.method.baseline().map_or("LODE", |m| m.label());
+    crate::plot::iou_chart(&a.plot, &[(name, pts)], 100.0 * report.input.iou, 600, 400)?;
     if a.json {
         let v = serde_json::json!({
             "frames": report.frames,

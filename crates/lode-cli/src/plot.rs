@@ -30,6 +30,63 @@ pub struct ChartLabels<'a> {
     pub y: &'a str,
 }
 
+/// Line colours of [`iou_chart`]'s curves, LODE's red first.
+pub const CURVE_COLOURS: [[u8; 3]; 6] = [
+    [200, 40, 40],
+    [40, 80, 200],
+    [30, 150, 60],
+    [200, 130, 0],
+    [140, 50, 170],
+    [0, 150, 160],
+];
+
+/// The IoU-versus-threshold chart of `lode eval`, `lode demo` and `lode compare`: one curve
+/// `(name, [(v_th, IoU %)])` per method in [`CURVE_COLOURS`], and the input's own IoU % as a
+/// grey line across the thresholds.
+pub fn iou_chart(
+    path: &Path,
+    curves: &[(&str, Vec<(f64, f64)>)],
+    input_iou: f64,
+    w: u32,
+    h: u32,
+) -> Result<()> {
+    let (lo, hi) = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.0))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), t| {
+            (l.min(t), h.max(t))
+        });
+    let (lo, hi) = if lo <= hi { (lo, hi) } else { (0.0, 1.0) };
+    let input = [(lo, input_iou), (hi, input_iou)];
+    let mut series: Vec<Series<'_>> = curves
+        .iter()
+        .enumerate()
+        .map(|(i, (name, c))| Series {
+            points: c,
+            colour: CURVE_COLOURS[i % CURVE_COLOURS.len()],
+            name,
+        })
+        .collect();
+    series.push(Series {
+        points: &input,
+        colour: [120, 120, 120],
+        name: "input",
+    });
+    line_chart(
+        path,
+        &ChartLabels {
+            title: "IoU versus threshold",
+            x: "threshold v_th",
+            y: "IoU %",
+        },
+        &series,
+        false,
+        w,
+        h,
+    )?;
+    Ok(())
+}
+
 const TEXT: image::Rgb<u8> = image::Rgb([40, 40, 40]);
 const FRAME: image::Rgb<u8> = image::Rgb([120, 120, 120]);
 const GRID: image::Rgb<u8> = image::Rgb([225, 225, 225]);
