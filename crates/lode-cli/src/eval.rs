@@ -190,14 +190,7 @@ pub fn run(a: Args) -> Result<()> {
     let name = a.method.baseline().map_or("LODE", |m| m.label());
     crate::plot::iou_chart(&a.plot, &[(name, pts)], 100.0 * report.input.iou, 600, 400)?;
     if a.json {
-        let v = serde_json::json!({
-            "frames": report.frames,
-            "input": { "iou": report.input.iou, "precision": report.input.precision, "recall": report.input.recall },
-            "best_threshold": best.threshold,
-            "thresholds": report.thresholds.iter().map(|t| serde_json::json!({
-                "threshold": t.threshold, "iou": t.scores.iou, "precision": t.scores.precision, "recall": t.scores.recall,
-            })).collect::<Vec<_>>(),
-        });
+        let v = crate::fit::report_json(&report);
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
@@ -208,27 +201,7 @@ pub fn run(a: Args) -> Result<()> {
         a.data.display()
     );
     println!();
-    println!("  v_th      IoU %   precision %   recall %");
-    for t in &report.thresholds {
-        println!(
-            "  {:<7} {:7.2}   {:11.2}   {:8.2}{}",
-            t.threshold,
-            100.0 * t.scores.iou,
-            100.0 * t.scores.precision,
-            100.0 * t.scores.recall,
-            if t.threshold == best.threshold {
-                "   <- best"
-            } else {
-                ""
-            }
-        );
-    }
-    println!(
-        "  input   {:7.2}   {:11.2}   {:8.2}",
-        100.0 * report.input.iou,
-        100.0 * report.input.precision,
-        100.0 * report.input.recall
-    );
+    crate::fit::print_report_table(&report);
     println!();
     println!(
         "IoU versus threshold: {} (red: {}, grey: input)",
