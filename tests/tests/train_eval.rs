@@ -33,12 +33,21 @@ fn write_frame(seq: &Path, frame: u32, shift: usize) {
     write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
 }
 
+/// The `threshold` entry of a safetensors checkpoint's metadata (JSON header).
+fn checkpoint_threshold(ckpt: &Path) -> Option<f64> {
+    let bytes = std::fs::read(ckpt).ok()?;
+    let n = u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?) as usize;
+    let header: Value = serde_json::from_slice(bytes.get(8..8 + n)?).ok()?;
+    header["__metadata__"]["lode.threshold"].as_str()?.parse().ok()
+}
+
 const CONFIG: &str = r#"
 epochs = 2
 batch_size = 2
 checkpoint_every = 2
 validate_every = 0
 validation_frames = 1
+thresholds = [0.004, 0.002]
 [model.unet]
 channels = [4, 8]
 res_blocks = 1
@@ -141,6 +150,44 @@ fn train_eval_score_agree() {
         sc["iou"]
     );
 
+    // --per-layer: the z-layers' counts add up to the best threshold's confusion matrix.
+    let v: Value = serde_json::from_str(&lode_ok(&[
+        "eval",
+        "--checkpoint",
+        &s(&run.join("model.safetensors")),
+        "--data",
+        &s(&data),
+        "--json",
+        "--per-layer",
+        "--plot",
+        &s(&plot),
+    ]))
+    .unwrap();
+    let layers = v["per_layer"]["layers"].as_array().unwrap();
+    assert_eq!(layers.len(), 32);
+    assert_eq!(v["per_layer"]["threshold"].as_f64().unwrap(), best);
+    let sum = |k: &str| layers.iter().map(|l| l[k].as_u64().unwrap()).sum::<u64>();
+    let (tp, fp, fn_) = (sum("true_positive"), sum("false_positive"), sum("false_negative"));
+    assert!(tp > 0);
+    assert!((tp as f64 / (tp + fp + fn_) as f64 - best_iou).abs() < 1e-12);
+    // The tiny ground truth lies in layers 5..11 only: nothing of it is missed elsewhere.
+    assert!(
+        layers
+            .iter()
+            .all(|l| (5..12).contains(&l["z"].as_u64().unwrap()) || l["false_negative"] == 0)
+    );
+    let table = lode_ok(&[
+        "eval",
+        "--checkpoint",
+        &s(&run.join("model.safetensors")),
+        "--data",
+        &s(&data),
+        "--per-layer",
+        "--plot",
+        &s(&plot),
+    ]);
+    assert!(table.contains("per z-layer at v_th"), "{table}");
+
     // Complete a voxel input and a raw scan: prediction, mesh at resolution 2, pictures.
     let out_dir = d.path().join("complete");
     let model = run.join("model.safetensors");
@@ -162,6 +209,44 @@ fn train_eval_score_agree() {
     for f in ["000000_input.png", "000000_completed.png"] {
         assert!(out_dir.join(f).exists(), "{f}");
     }
+    // Without --threshold, `lode complete` uses the threshold the selecting validation chose
+    // (the configuration sweeps only 0.004 and 0.002, so it is not the fallback 0.015).
+    let selected = checkpoint_threshold(&model).expect("the selected threshold in model.safetensors");
+    assert!(selected == 0.004 || selected == 0.002, "{selected}");
+    let explicit = d.path().join("complete-explicit");
+    lode_ok(&[
+        "complete",
+        &s(&vox),
+        "--checkpoint",
+        &s(&model),
+        "--out",
+        &s(&explicit),
+        "--threshold",
+        &format!("{selected}"),
+    ]);
+    let fallback = d.path().join("complete-fallback");
+    lode_ok(&[
+        "complete",
+        &s(&vox),
+        "--checkpoint",
+        &s(&model),
+        "--out",
+        &s(&fallback),
+        "--threshold",
+        "0.015",
+    ]);
+    let default_run = d.path().join("complete-default");
+    lode_ok(&[
+        "complete",
+        &s(&vox),
+        "--checkpoint",
+        &s(&model),
+        "--out",
+        &s(&default_run),
+    ]);
+    let read = |p: &Path| std::fs::read(p.join("000000.label")).unwrap();
+    assert_eq!(read(&default_run), read(&explicit));
+    assert_ne!(read(&default_run), read(&fallback));
     if let Some(real) = lode_e2e::kitti_mini() {
         let scan = real.join("sequences/00/velodyne/000000.bin");
         let out_real = d.path().join("complete-real");

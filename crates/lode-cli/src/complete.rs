@@ -21,9 +21,10 @@ pub struct Args {
     /// Mesh lattice resolution: samples per voxel edge (1: 256x256x32, 2: 512x512x64, ...).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=4))]
     resolution: u32,
-    /// Occupancy threshold v_th on abs(f) (normalised units; 0.015 is about 0.38 m).
-    #[arg(long, default_value_t = 0.015)]
-    threshold: f32,
+    /// Occupancy threshold v_th on abs(f) (normalised units; 0.015 is about 0.38 m); default
+    /// the checkpoint's own (the best threshold of the validation that selected it), else 0.015.
+    #[arg(long)]
+    threshold: Option<f32>,
     /// Raw label id written for occupied voxels.
     #[arg(long, default_value_t = 40)]
     occupied_label: u16,
@@ -47,6 +48,19 @@ pub fn shipped_model() -> Result<PathBuf> {
         .find(|p| p.exists())
         .cloned()
         .with_context(|| format!("no --checkpoint given and the shipped model {name} is not there"))
+}
+
+/// The operating threshold a checkpoint records (`threshold` in its metadata: the best
+/// threshold of the validation that selected it), if any.
+pub fn checkpoint_threshold(ckpt: &Path) -> Result<Option<f32>> {
+    let ck = lode_nn::Checkpoint::read(ckpt)?;
+    match ck.extra("threshold") {
+        None => Ok(None),
+        Some(t) => t
+            .parse::<f32>()
+            .map(Some)
+            .with_context(|| format!("{}: metadata threshold {t:?} is not a number", ckpt.display())),
+    }
 }
 
 /// The input occupancy of a voxel `.bin` or a velodyne scan.
@@ -85,6 +99,10 @@ pub fn run(a: Args) -> Result<()> {
         None => shipped_model()?,
     };
     let model = load_model(&ckpt, &device)?;
+    let threshold = match a.threshold {
+        Some(t) => t,
+        None => checkpoint_threshold(&ckpt)?.unwrap_or(0.015),
+    };
     let input = read_input(&a.input)?;
     let stem = a
         .input
@@ -103,7 +121,7 @@ pub fn run(a: Args) -> Result<()> {
     let t = std::time::Instant::now();
     let encoded = model.encode(&input_coords(&frame)?)?;
     let sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
-    let pred = prediction_volume(&sdf, a.threshold, a.occupied_label);
+    let pred = prediction_volume(&sdf, threshold, a.occupied_label);
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
     write_voxel_labels(&label_path, &pred)?;
@@ -124,7 +142,7 @@ pub fn run(a: Args) -> Result<()> {
     let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
     let g = VoxelGrid::SEMANTIC_KITTI;
     let dims = g.dims.map(|d| d * r);
-    let mesh = marching_cubes(&abs, dims, a.threshold, Lattice::voxel_centres(&g, r))?;
+    let mesh = marching_cubes(&abs, dims, threshold, Lattice::voxel_centres(&g, r))?;
     let ply = a.out.join(format!("{stem}.ply"));
     mesh.write_ply(&ply)?;
     eprintln!(

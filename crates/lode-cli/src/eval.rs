@@ -39,8 +39,8 @@ pub struct Args {
     /// What to evaluate: a LODE checkpoint, or a per-scene baseline fitted to every frame.
     #[arg(long, value_enum, default_value = "lode")]
     method: EvalMethod,
-    /// Model checkpoint (`run/model.safetensors` or any training checkpoint); needed for
-    /// `--method lode`.
+    /// Model checkpoint (`run/model.safetensors` or any training checkpoint) for `--method
+    /// lode`; default the shipped model (models/).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Baselines: where each frame's fitted SDF is cached (a rerun skips cached frames);
@@ -91,6 +91,11 @@ pub struct Args {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
+    /// Also print, per z-layer of the grid at the best threshold, the true and false
+    /// positives and false negatives (in `--json`: `per_layer`): where in height a model
+    /// adds or misses voxels.
+    #[arg(long)]
+    per_layer: bool,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -126,9 +131,11 @@ pub fn run(a: Args) -> Result<()> {
     let mut kept: Vec<(PathBuf, u32, Vec<f32>)> = Vec::new();
     let report = match a.method.baseline() {
         None => {
-            let Some(checkpoint) = &a.checkpoint else {
-                bail!("--method lode needs --checkpoint (or pass --method siren|ff|bacon|digs)");
+            let checkpoint = match &a.checkpoint {
+                Some(c) => c.clone(),
+                None => crate::complete::shipped_model()?,
             };
+            let checkpoint = &checkpoint;
             let device = crate::device(a.device)?;
             let model = load_model(checkpoint, &device)?;
             let region = a.region.region();
@@ -190,7 +197,10 @@ pub fn run(a: Args) -> Result<()> {
     let name = a.method.baseline().map_or("LODE", |m| m.label());
     crate::plot::iou_chart(&a.plot, &[(name, pts)], 100.0 * report.input.iou, 600, 400)?;
     if a.json {
-        let v = crate::fit::report_json(&report);
+        let mut v = crate::fit::report_json(&report);
+        if a.per_layer {
+            v["per_layer"] = crate::fit::layers_json(&report);
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
@@ -203,6 +213,10 @@ pub fn run(a: Args) -> Result<()> {
     println!();
     crate::fit::print_report_table(&report);
     println!();
+    if a.per_layer {
+        crate::fit::print_layer_table(&report);
+        println!();
+    }
     println!(
         "IoU versus threshold: {} (red: {}, grey: input)",
         a.plot.display(),

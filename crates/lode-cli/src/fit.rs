@@ -170,6 +170,49 @@ pub(crate) fn print_report_table(report: &EvalReport) {
     );
 }
 
+/// The per-layer table of a report (`lode eval --per-layer`): per z-layer at the best
+/// threshold, the scored voxels, true and false positives, false negatives and IoU, beside
+/// the input's IoU of the layer. Layers with nothing scored are left out.
+pub(crate) fn print_layer_table(report: &EvalReport) {
+    let best = report.thresholds[report.best].threshold;
+    let (fp, fn_): (u64, u64) = report
+        .per_layer
+        .iter()
+        .fold((0, 0), |(a, b), l| (a + l.false_positive, b + l.false_negative));
+    println!("per z-layer at v_th {best} (z 0 = bottom of the grid, 0.2 m a layer):");
+    println!("   z    scored   true pos   false pos (share)   false neg (share)   IoU %   input IoU %");
+    let share = |x: u64, t: u64| if t == 0 { 0.0 } else { 100.0 * x as f64 / t as f64 };
+    for (l, i) in report.per_layer.iter().zip(&report.input_per_layer) {
+        if l.voxels == 0 {
+            continue;
+        }
+        println!(
+            "  {:2}  {:8}   {:8}   {:9} ({:5.1} %)   {:9} ({:5.1} %)   {:5.1}   {:11.1}",
+            l.z,
+            l.voxels,
+            l.true_positive,
+            l.false_positive,
+            share(l.false_positive, fp),
+            l.false_negative,
+            share(l.false_negative, fn_),
+            100.0 * l.iou(),
+            100.0 * i.iou()
+        );
+    }
+}
+
+/// The per-layer counts as JSON.
+pub(crate) fn layers_json(report: &EvalReport) -> serde_json::Value {
+    serde_json::json!({
+        "threshold": report.thresholds[report.best].threshold,
+        "layers": report.per_layer.iter().zip(&report.input_per_layer).map(|(l, i)| serde_json::json!({
+            "z": l.z, "voxels": l.voxels, "true_positive": l.true_positive,
+            "false_positive": l.false_positive, "false_negative": l.false_negative,
+            "iou": l.iou(), "input_iou": i.iou(),
+        })).collect::<Vec<_>>(),
+    })
+}
+
 pub fn run(a: Args) -> Result<()> {
     let config = load_config(a.method, a.config.as_deref(), a.iters)?;
     let scan = read_points(&a.input, &config)?;

@@ -102,6 +102,47 @@ pub fn line_chart(
     w: u32,
     h: u32,
 ) -> Result<([f64; 2], [f64; 2])> {
+    let (img, xr, yr) = draw_line_chart(labels, series, log_y, w, h);
+    save_png(path, &img)?;
+    Ok((xr, yr))
+}
+
+/// Several charts drawn by [`draw_line_chart`] stacked top to bottom into one PNG.
+pub fn stacked_png(path: &Path, panels: &[image::RgbImage]) -> Result<()> {
+    let w = panels.iter().map(|p| p.width()).max().unwrap_or(1);
+    let h = panels.iter().map(|p| p.height()).sum::<u32>().max(1);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let mut y = 0;
+    for p in panels {
+        image::imageops::replace(&mut img, p, 0, y as i64);
+        y += p.height();
+    }
+    save_png(path, &img)
+}
+
+/// Writes a PNG through a temporary file in the same folder and a rename, so that a reader
+/// never sees a half-written picture.
+fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    if let Some(dir) = path.parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .with_context(|| format!("encoding {}", path.display()))?;
+    lode_data::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// [`line_chart`]'s picture, not written: the image and the data's (x, y) ranges.
+pub fn draw_line_chart(
+    labels: &ChartLabels<'_>,
+    series: &[Series<'_>],
+    log_y: bool,
+    w: u32,
+    h: u32,
+) -> (image::RgbImage, [f64; 2], [f64; 2]) {
     let ty = |y: f64| {
         if log_y {
             (y > 0.0).then(|| y.log10())
@@ -278,12 +319,7 @@ pub fn line_chart(
             }
         }
     }
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    img.save(path)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok((xr, yr))
+    (img, xr, yr)
 }
 
 /// The drawn axis range: the data range widened to the outermost ticks that enclose it.

@@ -28,6 +28,10 @@ pub struct Args {
     /// voxels and its ground truth, invalid columns grey) to `OUT/preview/XX_000000.png`.
     #[arg(long)]
     preview: bool,
+    /// Write only what training and evaluation read (`voxels/`, poses, calibration), not
+    /// the scans and their point labels: a seventh of the bytes (`write_scans = false`).
+    #[arg(long)]
+    voxels_only: bool,
     /// Print the summary as one JSON object.
     #[arg(long)]
     json: bool,
@@ -41,6 +45,9 @@ pub fn run(a: Args) -> Result<()> {
     cfg.sequences = a.sequences.unwrap_or(cfg.sequences);
     cfg.frames = a.frames.unwrap_or(cfg.frames);
     cfg.seed = a.seed.unwrap_or(cfg.seed);
+    if a.voxels_only {
+        cfg.write_scans = false;
+    }
     anyhow::ensure!(
         cfg.sequences > 0 && cfg.frames > 0,
         "--sequences and --frames must be positive"
@@ -88,6 +95,18 @@ pub fn run(a: Args) -> Result<()> {
         summary.sequences.join(", "),
         summary.sequences.last().map_or("-", |s| s.as_str())
     );
+    if summary.styles.iter().any(|s| !s.is_empty()) {
+        let mut counts: std::collections::BTreeMap<&str, usize> = Default::default();
+        for s in &summary.styles {
+            *counts.entry(s.as_str()).or_default() += 1;
+        }
+        let list: Vec<String> = counts.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        println!(
+            "  styles           {} (validation: {})",
+            list.join(", "),
+            summary.styles.last().map_or("-", |s| s.as_str())
+        );
+    }
     println!("  scans            {}", summary.scans);
     println!(
         "  points per scan  {:.0} (mean)",

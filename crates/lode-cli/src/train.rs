@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_nn::{StepMetrics, TrainConfig, TrainEvent, train};
 
-use crate::plot::{ChartLabels, Series, line_chart};
+use crate::plot::{ChartLabels, Series, draw_line_chart, stacked_png};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -25,12 +25,18 @@ pub struct Args {
     /// Continue from the run's last checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Stop after global step N with a checkpoint, as Ctrl-C does (a budgeted session;
+    /// `--resume` continues exactly from there).
+    #[arg(long, value_name = "N")]
+    until: Option<usize>,
     /// Device to train on.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
 }
 
-/// Writes `loss.png` (total loss per step, log scale) from `metrics.jsonl`.
+/// Writes `loss.png` from `metrics.jsonl`: the total loss per step (log scale) and, below it
+/// when the run validated, the validation IoU per step on the synthetic set and on the real
+/// set (`real_validation`).
 pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     let text = std::fs::read_to_string(run.join("metrics.jsonl"))?;
     let m: Vec<StepMetrics> = text
@@ -40,8 +46,7 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     let total: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.loss)).collect();
     let sdf: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.sdf.total)).collect();
     let png = run.join("loss.png");
-    let (xr, yr) = line_chart(
-        &png,
+    let (loss, xr, yr) = draw_line_chart(
         &ChartLabels {
             title: "training loss",
             x: "step",
@@ -62,14 +67,54 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
         true,
         800,
         400,
-    )?;
+    );
+    let synthetic: Vec<(f64, f64)> = m
+        .iter()
+        .filter_map(|m| Some((m.step as f64, 100.0 * m.val_iou?)))
+        .collect();
+    let real: Vec<(f64, f64)> = m
+        .iter()
+        .filter_map(|m| Some((m.step as f64, 100.0 * m.real_val_iou?)))
+        .collect();
+    let mut panels = vec![loss];
+    if !synthetic.is_empty() || !real.is_empty() {
+        let (val, _, _) = draw_line_chart(
+            &ChartLabels {
+                title: "validation IoU (best threshold)",
+                x: "step",
+                y: "IoU %",
+            },
+            &[
+                Series {
+                    points: &synthetic,
+                    colour: [30, 150, 60],
+                    name: if synthetic.is_empty() { "" } else { "synthetic" },
+                },
+                Series {
+                    points: &real,
+                    colour: [200, 130, 0],
+                    name: if real.is_empty() { "" } else { "real frames" },
+                },
+            ],
+            false,
+            800,
+            300,
+        );
+        panels.push(val);
+    }
+    stacked_png(&png, &panels)?;
     eprintln!(
-        "loss curve {}: red total, blue SDF terms; steps {:.0}..{:.0}, loss 10^{:.2}..10^{:.2}",
+        "loss curve {}: red total, blue SDF terms; steps {:.0}..{:.0}, loss 10^{:.2}..10^{:.2}{}",
         png.display(),
         xr[0],
         xr[1],
         yr[0],
-        yr[1]
+        yr[1],
+        if panels.len() > 1 {
+            "; below: validation IoU (green synthetic, orange real)"
+        } else {
+            ""
+        }
     );
     Ok(png)
 }
@@ -103,6 +148,9 @@ pub fn run(a: Args) -> Result<()> {
     let mut last_validation = None;
     let summary = train(&config, &a.data, &run, a.resume, &device, &stop, |e| match e {
         TrainEvent::Start { step, total, frames } => {
+            if a.until.is_some_and(|n| n <= *step) {
+                stop.store(true, Ordering::Relaxed);
+            }
             eprintln!(
                 "training on {frames} frames of {}, {total} steps{}; run directory {}",
                 a.data.display(),
@@ -123,22 +171,27 @@ pub fn run(a: Args) -> Result<()> {
             bar.reset_eta();
         }
         TrainEvent::Step(m) => {
+            if a.until.is_some_and(|n| m.step >= n) {
+                stop.store(true, Ordering::Relaxed);
+            }
             bar.set_position(m.step as u64);
             bar.set_message(format!(
                 "loss {:.3} (prune {:.3}, sdf {:.4}, inter {:.4}, normal {:.3}, eik {:.3}) lr {:.1e}",
                 m.loss, m.prune, m.sdf.sdf, m.sdf.inter, m.sdf.normal, m.sdf.eikonal, m.lr
             ));
         }
-        TrainEvent::Validation { step, report } => {
+        TrainEvent::Validation { step, set, report } => {
             let best = &report.thresholds[report.best];
             bar.println(format!(
-                "step {step}: validation IoU {:.1} % at v_th {} (input {:.1} %) on {} frames",
+                "step {step}: {set} validation IoU {:.1} % (precision {:.1} %) at v_th {} (input {:.1} %, {:.2}x) on {} frames",
                 100.0 * best.scores.iou,
+                100.0 * best.scores.precision,
                 best.threshold,
                 100.0 * report.input.iou,
+                best.scores.iou / report.input.iou.max(1e-9),
                 report.frames
             ));
-            last_validation = Some(best.scores.iou);
+            last_validation = Some((*set, best.scores.iou));
         }
         TrainEvent::Checkpoint { step, path } => {
             bar.println(format!("step {step}: checkpoint {}", path.display()));
@@ -148,14 +201,35 @@ pub fn run(a: Args) -> Result<()> {
     write_loss_curve(&run)?;
     // The last checkpoint holds the optimiser moments for --resume; model.safetensors holds
     // the weights only, for eval / complete / shipping.
-    let model = lode_nn::load_model(&summary.checkpoint, &device)?;
+    // model.safetensors: the selected checkpoint (best validation IoU, on the real set when
+    // the configuration has one) with its threshold, else the last one.
+    let (source, mut meta) = match &summary.best {
+        Some(b) => (
+            b.path.clone(),
+            vec![
+                ("steps", b.step.to_string()),
+                ("threshold", b.threshold.to_string()),
+                ("selected_by", format!("{} validation IoU {:.4}", b.set, b.iou)),
+            ],
+        ),
+        None => (
+            summary.checkpoint.clone(),
+            vec![("steps", summary.steps.to_string())],
+        ),
+    };
+    meta.push(("train_steps", summary.steps.to_string()));
+    let model = lode_nn::load_model(&source, &device)?;
     let out = run.join("model.safetensors");
-    lode_nn::save_checkpoint(
-        &out,
-        model.params(),
-        &model.config_json(),
-        &[("steps", summary.steps.to_string())],
-    )?;
+    lode_nn::save_checkpoint(&out, model.params(), &model.config_json(), &meta)?;
+    if let Some(b) = &summary.best {
+        eprintln!(
+            "selected step {} by its {} validation IoU {:.1} % at v_th {}",
+            b.step,
+            b.set,
+            100.0 * b.iou,
+            b.threshold
+        );
+    }
     println!(
         "{} after {} steps: {} (weights only: {}){}",
         if summary.interrupted {
@@ -167,7 +241,7 @@ pub fn run(a: Args) -> Result<()> {
         summary.checkpoint.display(),
         out.display(),
         last_validation
-            .map(|v| format!("; last validation IoU {:.1} %", 100.0 * v))
+            .map(|(set, v)| format!("; last {set} validation IoU {:.1} %", 100.0 * v))
             .unwrap_or_default()
     );
     Ok(())

@@ -28,23 +28,81 @@ pub struct ThresholdScores {
     pub scores: CompletionScores,
 }
 
-/// Accumulates the per-threshold confusion matrices over frames.
+/// The scored voxels of one z-layer of the grid (`lode eval --per-layer`): where a model's
+/// false positives and negatives lie in height.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct LayerCounts {
+    /// The layer, 0 at the bottom of the grid.
+    pub z: usize,
+    /// Scored voxels of the layer (valid, not ignored).
+    pub voxels: u64,
+    /// Occupied in both the prediction and the ground truth.
+    pub true_positive: u64,
+    /// Predicted occupied, empty in the ground truth.
+    pub false_positive: u64,
+    /// Occupied in the ground truth, predicted empty.
+    pub false_negative: u64,
+}
+
+impl LayerCounts {
+    /// IoU of the layer (0 where it has neither a prediction nor a target).
+    pub fn iou(&self) -> f64 {
+        let d = self.true_positive + self.false_positive + self.false_negative;
+        if d == 0 {
+            0.0
+        } else {
+            self.true_positive as f64 / d as f64
+        }
+    }
+}
+
+/// Accumulates the per-threshold confusion matrices over frames, and per threshold the
+/// counts of every z-layer.
 #[derive(Debug, Clone)]
 pub struct ThresholdEvaluator {
     thresholds: Vec<f32>,
     evaluators: Vec<CompletionEvaluator>,
     input: CompletionEvaluator,
+    layers: Vec<Vec<LayerCounts>>,
+    input_layers: Vec<LayerCounts>,
     lut: CompletionLut,
+}
+
+/// Adds a frame's binary prediction to per-layer counts (`z` fastest in the volume).
+fn add_layers(layers: &mut [LayerCounts], pred: impl Iterator<Item = bool>, target: &[u8], invalid: &[bool]) {
+    let nz = layers.len();
+    for (k, ((p, &t), &inv)) in pred.zip(target).zip(invalid).enumerate() {
+        if t == lode_data::IGNORED || inv {
+            continue;
+        }
+        let l = &mut layers[k % nz];
+        l.voxels += 1;
+        match (p, t != 0) {
+            (true, true) => l.true_positive += 1,
+            (true, false) => l.false_positive += 1,
+            (false, true) => l.false_negative += 1,
+            (false, false) => {}
+        }
+    }
 }
 
 impl ThresholdEvaluator {
     /// For `thresholds` and a dataset's label map (its number of classes and LUT).
     pub fn new(thresholds: &[f32], map: &lode_data::LabelMap) -> Self {
         let n = map.num_classes();
+        let nz = VoxelGrid::SEMANTIC_KITTI.dims[2];
+        let layers: Vec<LayerCounts> = (0..nz)
+            .map(|z| LayerCounts {
+                z,
+                ..Default::default()
+            })
+            .collect();
         Self {
             thresholds: thresholds.to_vec(),
             evaluators: thresholds.iter().map(|_| CompletionEvaluator::new(n)).collect(),
             input: CompletionEvaluator::new(n),
+            layers: thresholds.iter().map(|_| layers.clone()).collect(),
+            input_layers: layers,
             lut: map.completion_lut(),
         }
     }
@@ -60,13 +118,34 @@ impl ThresholdEvaluator {
         // Without semantics, every occupied voxel is predicted as class 1: the completion
         // scores only look at occupied vs empty.
         let occ = |b: bool| if b { 1u8 } else { 0 };
+        if sdf.len() != target.len() {
+            candle_core::bail!(
+                "evaluation: {} SDF values for a grid of {} voxels",
+                sdf.len(),
+                target.len()
+            );
+        }
+        // Every check first, then the updates: a frame is added whole or not at all.
         let input: Vec<u8> = frame.input.iter().map(|&b| occ(b)).collect();
-        self.input
+        let mut input_ev = self.input.clone();
+        input_ev
             .add_mapped(&input, &target, &frame.invalid)
             .map_err(err)?;
-        for (th, e) in self.thresholds.iter().zip(&mut self.evaluators) {
+        let mut evs = self.evaluators.clone();
+        for (th, e) in self.thresholds.iter().zip(&mut evs) {
             let pred: Vec<u8> = sdf.iter().map(|f| occ(f.abs() < *th)).collect();
             e.add_mapped(&pred, &target, &frame.invalid).map_err(err)?;
+        }
+        self.input = input_ev;
+        self.evaluators = evs;
+        add_layers(
+            &mut self.input_layers,
+            frame.input.iter().copied(),
+            &target,
+            &frame.invalid,
+        );
+        for (th, l) in self.thresholds.iter().zip(&mut self.layers) {
+            add_layers(l, sdf.iter().map(|f| f.abs() < *th), &target, &frame.invalid);
         }
         Ok(())
     }
@@ -93,6 +172,8 @@ impl ThresholdEvaluator {
             input: self.input.scores(),
             thresholds: per,
             best,
+            per_layer: self.layers.get(best).cloned().unwrap_or_default(),
+            input_per_layer: self.input_layers.clone(),
         }
     }
 }
@@ -108,6 +189,10 @@ pub struct EvalReport {
     pub thresholds: Vec<ThresholdScores>,
     /// Index of the threshold with the highest IoU.
     pub best: usize,
+    /// Counts of every z-layer at the best threshold.
+    pub per_layer: Vec<LayerCounts>,
+    /// Counts of every z-layer of the input scored as a prediction.
+    pub input_per_layer: Vec<LayerCounts>,
 }
 
 /// The input voxels of a frame as a stride-1 coordinate set of batch 0.

@@ -28,8 +28,8 @@ pub use baselines::{
 };
 pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint};
 pub use eval::{
-    EvalReport, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores, evaluate_frames, input_coords,
-    prediction_volume,
+    EvalReport, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores, evaluate_frames,
+    input_coords, prediction_volume,
 };
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
@@ -38,7 +38,8 @@ pub use lode::{Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegio
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
 pub use train::{
-    OptimConfig, StepMetrics, TrainConfig, TrainEvent, TrainSummary, last_checkpoint, load_model, train,
+    BestCheckpoint, OptimConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, TrainSummary,
+    best_checkpoint, last_checkpoint, load_model, train,
 };
 pub use unet::{PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_targets};
 

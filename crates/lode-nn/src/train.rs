@@ -76,6 +76,42 @@ pub struct TrainConfig {
     pub validation_frames: usize,
     /// Thresholds of the validation sweep.
     pub thresholds: Vec<f32>,
+    /// A second validation set, judged beside the first (the real-frame proxy
+    /// `../shared/data/semantickitti-proxy`); when present, it selects the best checkpoint.
+    pub real_validation: Option<RealValidation>,
+}
+
+/// A second validation set judged during training, logged beside the first
+/// (`real_val_*` in `metrics.jsonl`) and used for checkpoint selection: training on synthetic
+/// streets is judged on real scans.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealValidation {
+    /// Dataset root (with `sequences/` and `lode-dataset.toml`), relative to the working
+    /// directory.
+    pub data: PathBuf,
+    /// Its split to judge.
+    #[serde(default = "valid_split")]
+    pub split: Split,
+    /// Frames judged, spread evenly over the split (0: all of them).
+    #[serde(default)]
+    pub frames: usize,
+    /// Steps between its validations (0: `validate_every`).
+    #[serde(default)]
+    pub every: usize,
+}
+
+fn valid_split() -> Split {
+    Split::Valid
+}
+
+/// `n` of `frames` spread evenly (every frame when `n` is 0 or at least their number), so that
+/// a few frames of a split still cover all its sequences.
+fn spread<T: Clone>(frames: &[T], n: usize) -> Vec<T> {
+    if n == 0 || n >= frames.len() {
+        return frames.to_vec();
+    }
+    (0..n).map(|i| frames[i * frames.len() / n].clone()).collect()
 }
 
 impl Default for TrainConfig {
@@ -91,6 +127,7 @@ impl Default for TrainConfig {
             validate_every: 2000,
             validation_frames: 4,
             thresholds: REFERENCE_THRESHOLDS.to_vec(),
+            real_validation: None,
         }
     }
 }
@@ -138,6 +175,15 @@ pub struct StepMetrics {
     /// Best validation IoU, on steps that validated.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub val_iou: Option<f64>,
+    /// Best IoU on the second (real) validation set, on steps that judged it.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub real_val_iou: Option<f64>,
+    /// Precision at that best threshold.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub real_val_precision: Option<f64>,
+    /// That best threshold.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub real_val_threshold: Option<f32>,
 }
 
 /// What the trainer reports as it goes.
@@ -158,6 +204,8 @@ pub enum TrainEvent {
     Validation {
         /// After this step.
         step: usize,
+        /// Which set: `"synthetic"` (the training data's validation split) or `"real"`.
+        set: &'static str,
         /// The report.
         report: EvalReport,
     },
@@ -181,6 +229,29 @@ pub struct TrainSummary {
     pub checkpoint: PathBuf,
     /// The last validation, if any.
     pub validation: Option<EvalReport>,
+    /// The selected checkpoint (best validation IoU, on the real set when there is one), if
+    /// any validation ran.
+    pub best: Option<BestCheckpoint>,
+}
+
+/// The checkpoint with the best validation IoU so far (`checkpoints/best.safetensors`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BestCheckpoint {
+    /// Its path.
+    pub path: PathBuf,
+    /// Its step.
+    pub step: usize,
+    /// Its IoU (0..1) on the selecting set.
+    pub iou: f64,
+    /// The threshold of that IoU: the model's operating point.
+    pub threshold: f32,
+    /// The selecting set (`"real"` or `"synthetic"`).
+    pub set: String,
+}
+
+/// The best checkpoint of a run directory.
+pub fn best_checkpoint(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints").join("best.safetensors")
 }
 
 fn err(e: impl std::fmt::Display) -> candle_core::Error {
@@ -244,6 +315,31 @@ pub fn train(
                 .collect()
         })
         .unwrap_or_default();
+    let real = match &config.real_validation {
+        None => None,
+        Some(rv) => {
+            let idx = DatasetIndex::open(&rv.data).map_err(|e| err(format!("real_validation.data: {e}")))?;
+            let all: Vec<(PathBuf, u32)> = idx
+                .split_sequences(rv.split)
+                .map_err(|e| err(format!("real_validation: {e}")))?
+                .iter()
+                .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+                .collect();
+            if all.is_empty() {
+                return Err(err(format!(
+                    "real_validation: {} has no frames with voxels/*.label in its {:?} split",
+                    rv.data.display(),
+                    rv.split
+                )));
+            }
+            let every = if rv.every == 0 {
+                config.validate_every
+            } else {
+                rv.every
+            };
+            Some((spread(&all, rv.frames), every, idx.config.kind.label_map()))
+        }
+    };
     std::fs::create_dir_all(run_dir.join("checkpoints"))
         .map_err(|e| err(format!("{}: {e}", run_dir.display())))?;
     let model = Lode::new(config.model.clone(), device)?;
@@ -254,6 +350,7 @@ pub fn train(
     let steps_per_epoch = frames.len().div_ceil(config.batch_size.max(1));
     let total = steps_per_epoch * config.epochs;
     let mut start = 0;
+    let mut best: Option<BestCheckpoint> = None;
     let metrics_path = run_dir.join("metrics.jsonl");
     if resume {
         let ck_path = last_checkpoint(run_dir);
@@ -267,6 +364,7 @@ pub fn train(
         ck.load_into(model.params(), &model_json, device).map_err(err)?;
         opt.load_state(&ck, device)?;
         start = ck.extra("step").and_then(|s| s.parse().ok()).unwrap_or(0);
+        best = best_from(&ck, run_dir);
         // Keep the metrics of the steps the checkpoint covers; later lines are redone.
         if let Ok(text) = std::fs::read_to_string(&metrics_path) {
             let kept: String = text
@@ -345,8 +443,11 @@ pub fn train(
     let mut last_val = None;
     let mut step = start;
     let mut interrupted = false;
-    let save = |step: usize, model: &Lode, opt: &Adam| -> Result<PathBuf> {
+    let save = |step: usize, model: &Lode, opt: &Adam, best: &Option<BestCheckpoint>| -> Result<PathBuf> {
         let mut extra = vec![("step", step.to_string()), ("train_config", config_json.clone())];
+        if let Some(b) = best {
+            extra.extend(best_metadata(b));
+        }
         extra.extend(opt.state_metadata());
         let last = last_checkpoint(run_dir);
         let mut params = model.params().clone();
@@ -383,9 +484,21 @@ pub fn train(
             grad_norm,
             seconds: t.elapsed().as_secs_f64(),
             val_iou: None,
+            real_val_iou: None,
+            real_val_precision: None,
+            real_val_threshold: None,
         };
-        let validate = !valid.is_empty()
-            && ((config.validate_every > 0 && step % config.validate_every == 0) || step == total);
+        let due = |every: usize| (every > 0 && step % every == 0) || step == total;
+        let validate = !valid.is_empty() && due(config.validate_every);
+        let validate_real = real.as_ref().is_some_and(|r| due(r.1));
+        if validate || validate_real {
+            // The parameters changed since the last validation: recompute the background
+            // field once, then query the MLP only where an embedding is read (the same SDF
+            // as the full grid, several times faster).
+            model.forget_background();
+        }
+        let mut selected: Option<(&'static str, &EvalReport)> = None;
+        let synthetic_report;
         if validate {
             let map = index.config.kind.label_map();
             let report = evaluate_frames(
@@ -393,21 +506,66 @@ pub fn train(
                 &valid,
                 &config.thresholds,
                 map,
-                // The parameters change between validations: no cached background field.
-                QueryRegion::FullGrid,
+                QueryRegion::Support,
                 |_, _, _, _| Ok(()),
             )?;
             m.val_iou = Some(report.thresholds[report.best].scores.iou);
             on_event(&TrainEvent::Validation {
                 step,
+                set: "synthetic",
                 report: report.clone(),
             });
-            last_val = Some(report);
+            synthetic_report = report;
+            if real.is_none() {
+                selected = Some(("synthetic", &synthetic_report));
+            }
+            last_val = Some(synthetic_report.clone());
+        }
+        let real_report;
+        if let (true, Some((frames, _, map))) = (validate_real, &real) {
+            let report = evaluate_frames(
+                &model,
+                frames,
+                &config.thresholds,
+                map,
+                QueryRegion::Support,
+                |_, _, _, _| Ok(()),
+            )?;
+            let b = &report.thresholds[report.best];
+            m.real_val_iou = Some(b.scores.iou);
+            m.real_val_precision = Some(b.scores.precision);
+            m.real_val_threshold = Some(b.threshold);
+            on_event(&TrainEvent::Validation {
+                step,
+                set: "real",
+                report: report.clone(),
+            });
+            real_report = report;
+            selected = Some(("real", &real_report));
+        }
+        if validate || validate_real {
+            model.forget_background();
+        }
+        if let Some((set, report)) = selected {
+            let b = &report.thresholds[report.best];
+            if best.as_ref().is_none_or(|x| b.scores.iou > x.iou) {
+                let candidate = BestCheckpoint {
+                    path: best_checkpoint(run_dir),
+                    step,
+                    iou: b.scores.iou,
+                    threshold: b.threshold,
+                    set: set.to_string(),
+                };
+                let mut extra = vec![("step", step.to_string())];
+                extra.extend(best_metadata(&candidate));
+                save_checkpoint(&candidate.path, model.params(), &model_json, &extra).map_err(err)?;
+                best = Some(candidate);
+            }
         }
         writeln!(metrics, "{}", serde_json::to_string(&m).map_err(err)?).map_err(err)?;
         on_event(&TrainEvent::Step(m));
         if step % config.checkpoint_every.max(1) == 0 || step == total {
-            let p = save(step, &model, &opt)?;
+            let p = save(step, &model, &opt, &best)?;
             on_event(&TrainEvent::Checkpoint { step, path: p });
         }
     }
@@ -415,7 +573,7 @@ pub fn train(
     drop(rx);
     let _ = producer.0.join();
     let checkpoint = if interrupted || step % config.checkpoint_every.max(1) != 0 && step != total {
-        let p = save(step, &model, &opt)?;
+        let p = save(step, &model, &opt, &best)?;
         on_event(&TrainEvent::Checkpoint {
             step,
             path: p.clone(),
@@ -429,6 +587,29 @@ pub fn train(
         interrupted,
         checkpoint,
         validation: last_val,
+        best,
+    })
+}
+
+/// The metadata that records a best checkpoint (in it and in `last.safetensors`).
+fn best_metadata(b: &BestCheckpoint) -> Vec<(&'static str, String)> {
+    vec![
+        ("best_step", b.step.to_string()),
+        ("best_iou", format!("{:e}", b.iou)),
+        ("threshold", b.threshold.to_string()),
+        ("best_set", b.set.clone()),
+    ]
+}
+
+/// The best checkpoint as of the resumed checkpoint `ck` (the best file may be newer when a
+/// run was killed after a validation: then it is redone, identically, and rewritten).
+fn best_from(ck: &Checkpoint, run_dir: &Path) -> Option<BestCheckpoint> {
+    Some(BestCheckpoint {
+        path: best_checkpoint(run_dir),
+        step: ck.extra("best_step")?.parse().ok()?,
+        iou: ck.extra("best_iou")?.parse().ok()?,
+        threshold: ck.extra("threshold")?.parse().ok()?,
+        set: ck.extra("best_set")?.to_string(),
     })
 }
 

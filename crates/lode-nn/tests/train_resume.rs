@@ -6,12 +6,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::Device;
 use lode_data::{
-    DatasetConfig, DatasetKind, SampleConfig, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels,
+    DatasetConfig, DatasetKind, SampleConfig, Split, Splits, VOLUME_VOXELS, write_voxel_bits,
+    write_voxel_labels,
 };
 use lode_geom::VoxelGrid;
 use lode_nn::{
-    LodeConfig, MlpConfig, StepMetrics, TrainConfig, TrainEvent, UNetConfig, last_checkpoint, load_model,
-    train,
+    Checkpoint, LodeConfig, MlpConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, UNetConfig,
+    best_checkpoint, last_checkpoint, load_model, train,
 };
 
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
@@ -162,4 +163,109 @@ fn train_validate_checkpoint_and_resume_exactly() {
     other.seed = 5;
     let e = train(&other, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap_err();
     assert!(e.to_string().contains("another training configuration"), "{e}");
+}
+
+/// A second (real) validation set: judged on its own schedule, logged as `real_val_*`, and the
+/// best checkpoint is the step with the highest IoU on it; an interrupted and resumed run
+/// selects the same step with the same weights.
+#[test]
+fn real_validation_selects_the_best_checkpoint_and_resumes() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    dataset(&data);
+    let mut cfg = config();
+    cfg.real_validation = Some(RealValidation {
+        data: data.clone(),
+        split: Split::Valid,
+        frames: 0,
+        every: 2,
+    });
+    let never = AtomicBool::new(false);
+    let run_a = d.path().join("a");
+    let mut sets = Vec::new();
+    let a = train(&cfg, &data, &run_a, false, &Device::Cpu, &never, |e| {
+        if let TrainEvent::Validation { step, set, .. } = e {
+            sets.push((*step, *set));
+        }
+    })
+    .unwrap();
+    assert_eq!(
+        sets,
+        vec![
+            (2, "real"),
+            (3, "synthetic"),
+            (4, "real"),
+            (6, "synthetic"),
+            (6, "real")
+        ]
+    );
+    let lines: Vec<StepMetrics> = std::fs::read_to_string(run_a.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let real: Vec<(usize, f64)> = lines
+        .iter()
+        .filter_map(|m| Some((m.step, m.real_val_iou?)))
+        .collect();
+    assert_eq!(real.iter().map(|r| r.0).collect::<Vec<_>>(), vec![2, 4, 6]);
+    assert!(
+        lines
+            .iter()
+            .all(|m| m.real_val_iou.is_some() == m.real_val_threshold.is_some())
+    );
+    // The first step with the highest real IoU.
+    let top = real.iter().map(|r| r.1).fold(f64::NEG_INFINITY, f64::max);
+    let want = real.iter().find(|r| r.1 == top).unwrap().0;
+    let best = a.best.clone().expect("a best checkpoint");
+    assert_eq!(best.set, "real");
+    assert_eq!(best.step, want);
+    assert_eq!(best.iou, top);
+    assert_eq!(best.path, best_checkpoint(&run_a));
+    let th = lines
+        .iter()
+        .find(|m| m.step == want)
+        .unwrap()
+        .real_val_threshold
+        .unwrap();
+    assert_eq!(best.threshold, th);
+    let ck = Checkpoint::read(&best.path).unwrap();
+    assert_eq!(ck.extra("best_step"), Some(want.to_string().as_str()));
+    assert_eq!(ck.extra("threshold"), Some(th.to_string().as_str()));
+
+    // Interrupted after step 3 (one real validation done), then resumed: the same selection.
+    let run_b = d.path().join("b");
+    let stop = AtomicBool::new(false);
+    train(&cfg, &data, &run_b, false, &Device::Cpu, &stop, |e| {
+        if let TrainEvent::Step(m) = e
+            && m.step == 3
+        {
+            stop.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    let b = train(&cfg, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
+    let best_b = b.best.expect("a best checkpoint after resuming");
+    assert_eq!(
+        (best_b.step, best_b.iou, best_b.threshold),
+        (best.step, best.iou, best.threshold)
+    );
+    assert_eq!(
+        params_of(&best_checkpoint(&run_a)),
+        params_of(&best_checkpoint(&run_b))
+    );
+
+    // A missing real set is an error naming the key.
+    cfg.real_validation.as_mut().unwrap().data = d.path().join("nowhere");
+    let e = train(
+        &cfg,
+        &data,
+        &d.path().join("c"),
+        false,
+        &Device::Cpu,
+        &never,
+        |_| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("real_validation.data"), "{e}");
 }

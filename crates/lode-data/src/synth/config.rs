@@ -25,6 +25,61 @@ pub struct SynthConfig {
     pub sensor: SensorConfig,
     /// Completion ground truth (the SemanticKITTI voxelizer's procedure).
     pub truth: TruthConfig,
+    /// Whether the scans (`velodyne/`, `labels/`) are written; without them a dataset holds
+    /// only what training and evaluation read (`voxels/`, poses, calibration): about a
+    /// seventh of the bytes, for training sets of thousands of frames.
+    pub write_scans: bool,
+    /// Street styles: each sequence draws one (seeded, by `weight`) and takes its overrides
+    /// of `world`, `ego` and `sensor` keys; none: every sequence uses the keys above.
+    pub styles: Vec<Style>,
+}
+
+/// A street style (`[[styles]]`): a named set of overrides of `world`, `ego` and `sensor`
+/// keys, e.g. an open country road (`world = { building_probability = 0.1 }`) or a lower
+/// sensor mount (`sensor = { mount_height = 1.6 }`). Keys not named keep the base value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Style {
+    /// Name, written into the summary of `lode synth`.
+    pub name: String,
+    /// Relative frequency among the styles (1).
+    #[serde(default = "one")]
+    pub weight: f32,
+    /// Overrides of `[world]` keys.
+    #[serde(default)]
+    pub world: toml::Table,
+    /// Overrides of `[ego]` keys.
+    #[serde(default)]
+    pub ego: toml::Table,
+    /// Overrides of `[sensor]` keys.
+    #[serde(default)]
+    pub sensor: toml::Table,
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+/// `base` with the keys of `overrides` replaced; unknown or mistyped keys are errors.
+fn overridden<T: Clone + Serialize + serde::de::DeserializeOwned>(
+    base: &T,
+    overrides: &toml::Table,
+    section: &str,
+    style: &str,
+) -> Result<T, String> {
+    if overrides.is_empty() {
+        return Ok(base.clone());
+    }
+    let mut table = toml::Table::try_from(base).map_err(|e| e.to_string())?;
+    for (k, v) in overrides {
+        if !table.contains_key(k) {
+            return Err(format!("style {style:?}: {section} has no key {k:?}"));
+        }
+        table.insert(k.clone(), v.clone());
+    }
+    toml::Value::Table(table)
+        .try_into()
+        .map_err(|e| format!("style {style:?}: {section}: {e}"))
 }
 
 impl Default for SynthConfig {
@@ -37,14 +92,80 @@ impl Default for SynthConfig {
             ego: EgoConfig::default(),
             sensor: SensorConfig::default(),
             truth: TruthConfig::default(),
+            write_scans: true,
+            styles: Vec::new(),
         }
     }
 }
 
 impl SynthConfig {
-    /// Parses a TOML configuration (missing keys take their defaults).
+    /// Parses a TOML configuration (missing keys take their defaults); every style's
+    /// overrides are checked against the keys they replace.
     pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
-        toml::from_str(text)
+        let cfg: Self = toml::from_str(text)?;
+        for i in 0..cfg.styles.len() {
+            cfg.with_style(i)
+                .map_err(<toml::de::Error as serde::de::Error>::custom)?;
+        }
+        if !cfg.styles.is_empty()
+            && !(cfg.styles.iter().all(|s| s.weight >= 0.0) && cfg.styles.iter().any(|s| s.weight > 0.0))
+        {
+            return Err(<toml::de::Error as serde::de::Error>::custom(
+                "styles: weights must be non-negative and not all zero",
+            ));
+        }
+        Ok(cfg)
+    }
+
+    /// The configuration with style `i`'s overrides applied (and no styles).
+    pub fn with_style(&self, i: usize) -> Result<SynthConfig, String> {
+        let st = &self.styles[i];
+        Ok(SynthConfig {
+            world: overridden(&self.world, &st.world, "world", &st.name)?,
+            ego: overridden(&self.ego, &st.ego, "ego", &st.name)?,
+            sensor: overridden(&self.sensor, &st.sensor, "sensor", &st.name)?,
+            styles: Vec::new(),
+            ..self.clone()
+        })
+    }
+
+    /// The style sequence `index` draws (seeded by `seed` and `index`, by weight), if the
+    /// configuration has styles.
+    pub fn style_of(&self, index: usize) -> Option<usize> {
+        if self.styles.is_empty() {
+            return None;
+        }
+        let total: f64 = self.styles.iter().map(|s| s.weight.max(0.0) as f64).sum();
+        // A splitmix64 draw of (seed, index): independent of the world's own streams.
+        let mut z = self.seed ^ (index as u64 + 0x57_7E5).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        let mut u = (z >> 11) as f64 / (1u64 << 53) as f64 * total;
+        for (i, s) in self.styles.iter().enumerate() {
+            u -= s.weight.max(0.0) as f64;
+            if u < 0.0 {
+                return Some(i);
+            }
+        }
+        self.styles.iter().rposition(|s| s.weight > 0.0)
+    }
+
+    /// The configuration sequence `index` is made with: its style applied, if any, and the
+    /// style's name.
+    pub fn for_sequence(&self, index: usize) -> (SynthConfig, Option<String>) {
+        match self.style_of(index) {
+            None => (self.clone(), None),
+            Some(i) => (
+                // Checked when the configuration was read; a configuration built in code with
+                // a bad style falls back to the base keys rather than failing mid-dataset.
+                self.with_style(i).unwrap_or_else(|_| SynthConfig {
+                    styles: Vec::new(),
+                    ..self.clone()
+                }),
+                Some(self.styles[i].name.clone()),
+            ),
+        }
     }
 
     /// The configuration as TOML, every key written out.

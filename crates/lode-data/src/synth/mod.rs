@@ -276,6 +276,8 @@ impl FrameStats {
 pub struct SynthSummary {
     /// Sequence directory names.
     pub sequences: Vec<String>,
+    /// The style of each sequence (empty: no styles).
+    pub styles: Vec<String>,
     /// Scans written.
     pub scans: usize,
     /// Points written, all scans together.
@@ -314,7 +316,9 @@ pub fn generate(
     for seq in 0..cfg.sequences {
         let name = sequence_name(seq);
         let dir = out.join("sequences").join(&name);
-        let sim = SequenceSim::new(cfg, seq);
+        let (seq_cfg, style) = cfg.for_sequence(seq);
+        let sim = SequenceSim::new(&seq_cfg, seq);
+        summary.styles.push(style.unwrap_or_default());
         write_sequence(&sim, seq, &dir, &mut summary, &mut |frame, done_in_seq| {
             progress(Progress {
                 sequence: seq,
@@ -376,22 +380,27 @@ fn write_sequence(
                 .voxel_frames
                 .push(FrameStats::of(seq, f, &cache[&f], &truth));
         }
-        ensure(&mut cache, f..=f);
-        let scan = &cache[&f];
-        write_scan(
-            dir.join("velodyne").join(format!("{f:06}.bin")),
-            &scan.points,
-            &scan.remission,
-        )?;
-        write_point_labels(
-            dir.join("labels").join(format!("{f:06}.label")),
-            &PointLabels {
-                semantic: scan.semantic.clone(),
-                instance: scan.instance.clone(),
-            },
-        )?;
-        summary.scans += 1;
-        summary.points += scan.points.len();
+        if cfg.write_scans {
+            ensure(&mut cache, f..=f);
+            let scan = &cache[&f];
+            write_scan(
+                dir.join("velodyne").join(format!("{f:06}.bin")),
+                &scan.points,
+                &scan.remission,
+            )?;
+            write_point_labels(
+                dir.join("labels").join(format!("{f:06}.label")),
+                &PointLabels {
+                    semantic: scan.semantic.clone(),
+                    instance: scan.instance.clone(),
+                },
+            )?;
+        }
+        // Without scans written, a scan no window needed is never simulated.
+        if let Some(scan) = cache.get(&f) {
+            summary.scans += 1;
+            summary.points += scan.points.len();
+        }
         // Drop scans that no later window reaches.
         let next_gt = (f / every + 1) * every;
         let keep_from = next_gt.saturating_sub(cfg.truth.window_past).min(f + 1);

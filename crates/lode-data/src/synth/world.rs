@@ -1086,7 +1086,8 @@ fn add_traffic(b: &mut Builder<'_>, sides: &[Side], lanes: u32, road_half: f64, 
     for _ in 0..np {
         let side = &sides[rng.random_range(0..sides.len())];
         let lc = road_half + cfg.parking_width as f64;
-        let l = side.sign * (lc + rng.random_range(0.4..side.sidewalk_width.max(0.5) - 0.3));
+        // A sidewalk narrower than 0.7 m still takes a pedestrian 0.4-0.5 m from the curb.
+        let l = side.sign * (lc + rng.random_range(0.4..(side.sidewalk_width - 0.3).max(0.5)));
         let s = rng.random_range(0.0..len);
         if b.in_crossing(s, 0.5) {
             continue;
