@@ -99,9 +99,12 @@ pub fn run(a: Args) -> Result<()> {
         None => shipped_model()?,
     };
     let model = load_model(&ckpt, &device)?;
-    let threshold = match a.threshold {
-        Some(t) => t,
-        None => checkpoint_threshold(&ckpt)?.unwrap_or(0.015),
+    let (threshold, origin) = match a.threshold {
+        Some(t) => (t, "--threshold"),
+        None => match checkpoint_threshold(&ckpt)? {
+            Some(t) => (t, "the checkpoint's"),
+            None => (0.015, "the reference's"),
+        },
     };
     let input = read_input(&a.input)?;
     let stem = a
@@ -126,7 +129,7 @@ pub fn run(a: Args) -> Result<()> {
     let label_path = a.out.join(format!("{stem}.label"));
     write_voxel_labels(&label_path, &pred)?;
     eprintln!(
-        "completed {} input voxels to {occupied} voxels in {:.1} s: {}",
+        "completed {} input voxels to {occupied} voxels at v_th {threshold} ({origin}) in {:.1} s: {}",
         frame.input.iter().filter(|&&b| b).count(),
         t.elapsed().as_secs_f64(),
         label_path.display()

@@ -349,3 +349,77 @@ fn results_do_not_depend_on_thread_count() {
     assert!(count(&strict.invalid) > count(&t.invalid));
     assert!(strict.labels == t.labels && strict.input == t.input && strict.occluded == t.occluded);
 }
+
+/// Styles: a sequence takes its style's overrides and keeps every other key; the draw is
+/// seeded and follows the weights; a style naming an unknown or mistyped key is refused at
+/// load time; a dataset written without scans has voxels but no velodyne/.
+#[test]
+fn styles_override_keys_and_are_checked() {
+    let text = r#"
+        seed = 3
+        [[styles]]
+        name = "open"
+        world = { building_probability = 0.1, lanes_per_direction = [2, 3] }
+        sensor = { mount_height = 1.6 }
+        [[styles]]
+        name = "never"
+        weight = 0.0
+    "#;
+    let cfg = SynthConfig::from_toml(text).unwrap();
+    let (open, name) = cfg.for_sequence(0);
+    assert_eq!(name.as_deref(), Some("open"));
+    assert_eq!(open.world.building_probability, 0.1);
+    assert_eq!(open.world.lanes_per_direction, [2, 3]);
+    assert_eq!(open.sensor.mount_height, 1.6);
+    assert!(open.styles.is_empty());
+    // Everything else is the base configuration.
+    let mut back = open.clone();
+    back.world.building_probability = cfg.world.building_probability;
+    back.world.lanes_per_direction = cfg.world.lanes_per_direction;
+    back.sensor.mount_height = cfg.sensor.mount_height;
+    assert_eq!(
+        back,
+        SynthConfig {
+            styles: Vec::new(),
+            ..cfg.clone()
+        }
+    );
+    // Weight 0 is never drawn; the draw is the same every time.
+    assert!((0..200).all(|i| cfg.style_of(i) == Some(0)));
+    let two =
+        SynthConfig::from_toml("[[styles]]\nname = \"a\"\n[[styles]]\nname = \"b\"\nweight = 3.0\n").unwrap();
+    let b = (0..1000).filter(|&i| two.style_of(i) == Some(1)).count();
+    assert!((650..850).contains(&b), "{b} of 1000 draws of weight 3 against 1");
+    assert_eq!(
+        (0..50).map(|i| two.style_of(i)).collect::<Vec<_>>(),
+        (0..50).map(|i| two.style_of(i)).collect::<Vec<_>>()
+    );
+    // Bad styles are errors that name the style and the key.
+    let e = SynthConfig::from_toml("[[styles]]\nname = \"x\"\nworld = { buildng_probability = 0.1 }\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("\"x\"") && e.contains("buildng_probability"), "{e}");
+    let e = SynthConfig::from_toml("[[styles]]\nname = \"y\"\nsensor = { mount_height = \"high\" }\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("\"y\"") && e.contains("sensor"), "{e}");
+    assert!(SynthConfig::from_toml("[[styles]]\nname = \"z\"\nweight = 0.0\n").is_err());
+    // The shipped variety configuration loads.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/synth-variety.toml");
+    let v = SynthConfig::load(&path).unwrap();
+    assert!(v.styles.len() >= 3 && !v.write_scans);
+
+    // Without scans: voxels/ and poses, no velodyne/ or labels/.
+    let d = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig {
+        write_scans: false,
+        sequences: 1,
+        ..small_config(4)
+    };
+    let summary = generate(&cfg, d.path(), &mut |_| {}).unwrap();
+    let seq = d.path().join("sequences/00");
+    assert!(!seq.join("velodyne").exists() && !seq.join("labels").exists());
+    assert!(seq.join("poses.txt").exists());
+    assert_eq!(summary.voxel_frames.len(), 2);
+    assert!(VoxelFrame::read(&seq, 5).unwrap().labels.is_some());
+}
