@@ -106,6 +106,22 @@ fn train_eval_score_agree() {
         assert!(run.join(f).exists(), "{f} missing");
     }
 
+    // lode curves: the run's validation IoU against the step; no real set in this run.
+    let curve = d.path().join("curves.png");
+    let table = lode_ok(&[
+        "curves",
+        &format!("tiny={}", s(&run)),
+        "--set",
+        "synthetic",
+        "--plot",
+        &s(&curve),
+    ]);
+    assert!(table.contains("| tiny | 2 |"), "{table}");
+    assert!(curve.exists());
+    let out = lode(&["curves", &format!("tiny={}", s(&run)), "--plot", &s(&curve)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no real"));
+
     let pred = d.path().join("pred");
     let plot = d.path().join("iou.png");
     let v: Value = serde_json::from_str(&lode_ok(&[

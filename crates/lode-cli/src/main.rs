@@ -9,6 +9,7 @@ mod background;
 mod baseline_eval;
 mod compare;
 mod complete;
+mod curves;
 mod demo;
 mod eval;
 mod fit;
@@ -48,6 +49,9 @@ enum Command {
     /// Several `lode eval --json` results side by side: a Markdown table and one
     /// IoU-versus-threshold chart (the paper's Table I and its figure).
     Compare(compare::Args),
+    /// Several training runs side by side: validation IoU against the step (real or
+    /// synthetic set) as one chart, and a Markdown table of each run's best step.
+    Curves(curves::Args),
     /// A bird's-eye PNG of a scan, voxel frame or prediction, in the class colours.
     Render(render::Args),
     /// The whole pipeline on built-in defaults: synthetic data, the shipped model, scores,
@@ -121,6 +125,7 @@ fn main() -> ExitCode {
         Command::Fit(a) => fit::run(a),
         Command::Complete(a) => complete::run(a),
         Command::Compare(a) => compare::run(a),
+        Command::Curves(a) => curves::run(a),
         Command::Render(a) => render::run(a),
         Command::Demo(a) => demo::run(a),
     };
