@@ -79,6 +79,17 @@ pub struct TrainConfig {
     /// A second validation set, judged beside the first (the real-frame proxy
     /// `../shared/data/semantickitti-proxy`); when present, it selects the best checkpoint.
     pub real_validation: Option<RealValidation>,
+    /// Training frames kept in memory with their geometry (about 18 MB each; 400, about
+    /// 7 GB); beyond it the oldest is dropped and read again when drawn. It does not change
+    /// what is trained, so it is not part of the configuration a resumed run must match.
+    #[serde(skip_serializing_if = "is_default_cache")]
+    pub cache_frames: usize,
+}
+
+const DEFAULT_CACHE_FRAMES: usize = 400;
+
+fn is_default_cache(n: &usize) -> bool {
+    *n == DEFAULT_CACHE_FRAMES
 }
 
 /// A second validation set judged during training, logged beside the first
@@ -128,6 +139,7 @@ impl Default for TrainConfig {
             validation_frames: 4,
             thresholds: REFERENCE_THRESHOLDS.to_vec(),
             real_validation: None,
+            cache_frames: DEFAULT_CACHE_FRAMES,
         }
     }
 }
@@ -345,7 +357,12 @@ pub fn train(
     let model = Lode::new(config.model.clone(), device)?;
     let vars: Vec<_> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
     let mut opt = Adam::new(vars.clone(), &config.optim.adam)?;
-    let config_json = serde_json::to_string(config).map_err(err)?;
+    // The configuration a resumed run must match: everything that decides what is trained.
+    let config_json = serde_json::to_string(&TrainConfig {
+        cache_frames: DEFAULT_CACHE_FRAMES,
+        ..config.clone()
+    })
+    .map_err(err)?;
     let model_json = model.config_json();
     let steps_per_epoch = frames.len().div_ceil(config.batch_size.max(1));
     let total = steps_per_epoch * config.epochs;
@@ -397,8 +414,10 @@ pub fn train(
         let (seed, batch) = (config.seed, config.batch_size.max(1));
         let stop_early = Arc::new(AtomicBool::new(false));
         let stop_flag = stop_early.clone();
+        let cache_frames = config.cache_frames.max(1);
         let handle = std::thread::spawn(move || {
             let mut cache: HashMap<usize, (Arc<VoxelFrame>, Arc<FrameGeometry>)> = HashMap::new();
+            let mut cached_order: std::collections::VecDeque<usize> = Default::default();
             for step in start..total {
                 if stop_flag.load(Ordering::Relaxed) {
                     break;
@@ -424,7 +443,13 @@ pub fn train(
                             };
                             let g = FrameGeometry::new(labels, &samples);
                             let e = (Arc::new(frame), Arc::new(g));
+                            if cache.len() >= cache_frames
+                                && let Some(old) = cached_order.pop_front()
+                            {
+                                cache.remove(&old);
+                            }
                             cache.insert(fi, e.clone());
+                            cached_order.push_back(fi);
                             e
                         }
                     };

@@ -158,6 +158,20 @@ fn train_validate_checkpoint_and_resume_exactly() {
         params_of(&last_checkpoint(&run_b))
     );
 
+    // A frame cache of one frame (every draw of another frame reads it again) trains exactly
+    // the same, and is no reason to refuse a resume.
+    let run_c = d.path().join("c");
+    let tiny_cache = TrainConfig {
+        cache_frames: 1,
+        ..cfg.clone()
+    };
+    train(&tiny_cache, &data, &run_c, false, &Device::Cpu, &never, |_| {}).unwrap();
+    assert_eq!(
+        params_of(&last_checkpoint(&run_a)),
+        params_of(&last_checkpoint(&run_c))
+    );
+    train(&tiny_cache, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
+
     // Resuming with another configuration is refused.
     let mut other = cfg.clone();
     other.seed = 5;
