@@ -3,15 +3,21 @@
 //! - `ci`: exactly what CI runs (`.ci/run`: fmt check, clippy, the README test command).
 //! - `bench`: every criterion bench of the workspace.
 //! - `demo`: `lode demo` in a release build.
-//! - `train`: the shipped model: the synthetic demo dataset (`data/synth`, made if absent),
-//!   `lode train --config configs/cpu-small.toml`, then the weights copied to
-//!   `models/lode-cpu-small.safetensors`. Extra arguments go to `lode train` (`--resume`).
-//! - `eval`: `lode eval` of the shipped model on the synthetic validation split.
+//! - `train`: the shipped model: its training data (`data/variety-400`: `lode synth --config
+//!   configs/synth-variety.toml`, made if absent), `lode train --config configs/cpu-small.toml`
+//!   (judged on the real frames of `../shared/data/semantickitti-proxy`, which select the
+//!   checkpoint), then the selected weights copied to `the shipped model (`SHIPPED`)`. Extra arguments go to
+//!   `lode train` (`--resume`, `--until N`).
+//! - `eval`: `lode eval` of the shipped model on the real-frame proxy and on the synthetic
+//!   validation split (`data/synth`, made if absent).
 
 use std::path::PathBuf;
 use std::process::Command;
 
 use anyhow::{Context, Result, bail};
+
+/// The shipped model.
+const SHIPPED: &str = "models/lode-cpu-small.safetensors";
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -47,42 +53,50 @@ fn main() -> Result<()> {
             .args(&rest)),
         Some("demo") => run(&mut lode(&[&["demo"], rest.as_slice()].concat())),
         Some("train") => {
-            if !root().join("data/synth/sequences").is_dir() {
-                run(&mut lode(&["synth", "--out", "data/synth"]))?;
+            if !root().join("data/variety-400/lode-dataset.toml").is_file() {
+                run(&mut lode(&[
+                    "synth",
+                    "--config",
+                    "configs/synth-variety.toml",
+                    "--out",
+                    "data/variety-400",
+                ]))?;
             }
             let base = [
                 "train",
                 "--config",
                 "configs/cpu-small.toml",
                 "--data",
-                "data/synth",
+                "data/variety-400",
                 "--run",
                 "runs/cpu-small",
             ];
             run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
+            let done = root().join("runs/cpu-small/model.safetensors");
+            if rest.contains(&"--until") {
+                eprintln!("xtask: stopped with --until; `cargo xtask train --resume` continues, models/ unchanged");
+                return Ok(());
+            }
             std::fs::create_dir_all(root().join("models"))?;
-            std::fs::copy(
-                root().join("runs/cpu-small/model.safetensors"),
-                root().join("models/lode-cpu-small.safetensors"),
-            )
-            .context("copying the trained weights to models/")?;
-            eprintln!("xtask: models/lode-cpu-small.safetensors updated");
+            std::fs::copy(&done, root().join(SHIPPED)).context("copying the trained weights to models/")?;
+            eprintln!("xtask: {SHIPPED} updated");
             Ok(())
         }
-        Some("eval") => run(&mut lode(
-            &[
-                [
-                    "eval",
-                    "--checkpoint",
-                    "models/lode-cpu-small.safetensors",
-                    "--data",
-                    "data/synth",
-                ]
-                .as_slice(),
-                rest.as_slice(),
-            ]
-            .concat(),
-        )),
+        Some("eval") => {
+            if !root().join("data/synth/lode-dataset.toml").is_file() {
+                run(&mut lode(&["synth", "--out", "data/synth"]))?;
+            }
+            for data in ["../shared/data/semantickitti-proxy", "data/synth"] {
+                run(&mut lode(
+                    &[
+                        ["eval", "--checkpoint", SHIPPED, "--data", data].as_slice(),
+                        rest.as_slice(),
+                    ]
+                    .concat(),
+                ))?;
+            }
+            Ok(())
+        }
         Some(other) => {
             bail!("unknown xtask command {other:?}; expected one of: ci, bench, demo, train, eval")
         }
