@@ -31,6 +31,7 @@ mod samples;
 mod scan;
 mod score;
 pub mod synth;
+pub mod voxelize;
 mod voxels;
 
 pub use error::{DataError, Result};
@@ -51,7 +52,7 @@ pub use samples::{
     FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,
 };
 pub use scan::{
-    PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan,
+    PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan, read_scan_xyz,
     write_point_labels, write_scan,
 };
 pub use score::score_predictions;

@@ -8,8 +8,15 @@ use lode_geom::Transform;
 use crate::error::{DataError, Result};
 use crate::fsutil::{read_text, write_atomic};
 
-fn parse_12(path: &Path, line_no: usize, text: &str) -> Result<Transform> {
-    let mut v = [0.0f64; 12];
+/// Parses one row of 12 numbers (a 3x4 row-major matrix) as `T`, straight from the text
+/// (an f32 row is rounded once, like a C++ reader that parses floats).
+fn parse_row<T: std::str::FromStr + Copy + Default>(
+    path: &Path,
+    line_no: usize,
+    text: &str,
+    is_finite: fn(T) -> bool,
+) -> Result<[T; 12]> {
+    let mut v = [T::default(); 12];
     let mut n = 0;
     for tok in text.split_whitespace() {
         if n == 12 {
@@ -22,12 +29,12 @@ fn parse_12(path: &Path, line_no: usize, text: &str) -> Result<Transform> {
                 ),
             });
         }
-        let x: f64 = tok.parse().map_err(|_| DataError::Parse {
+        let x: T = tok.parse().map_err(|_| DataError::Parse {
             path: path.to_path_buf(),
             line: line_no,
             message: format!("expected a number, found {tok:?}"),
         })?;
-        if !x.is_finite() {
+        if !is_finite(x) {
             return Err(DataError::Parse {
                 path: path.to_path_buf(),
                 line: line_no,
@@ -44,7 +51,7 @@ fn parse_12(path: &Path, line_no: usize, text: &str) -> Result<Transform> {
             message: format!("expected 12 numbers (a 3x4 row-major matrix), found {n}"),
         });
     }
-    Ok(Transform::from_row_major(v))
+    Ok(v)
 }
 
 fn format_12(out: &mut String, t: &Transform) {
@@ -62,7 +69,16 @@ fn format_12(out: &mut String, t: &Transform) {
 /// Reads `poses.txt`: one 3x4 row-major camera-frame pose per scan. Blank lines are errors
 /// (they would shift every later pose onto the wrong scan), except trailing ones.
 pub fn read_poses(path: impl AsRef<Path>) -> Result<Vec<Transform>> {
-    let path = path.as_ref();
+    let rows = read_pose_rows::<f64>(path.as_ref(), f64::is_finite)?;
+    Ok(rows.into_iter().map(Transform::from_row_major).collect())
+}
+
+/// `poses.txt` as rows of 12 `T`, parsed straight from the text (the voxelizer reads f32
+/// rows, as the original tool does, so that no f64 rounding step comes between).
+pub(crate) fn read_pose_rows<T: std::str::FromStr + Copy + Default>(
+    path: &Path,
+    is_finite: fn(T) -> bool,
+) -> Result<Vec<[T; 12]>> {
     let text = read_text(path, "poses")?;
     let body = text.trim_end();
     if body.is_empty() {
@@ -70,7 +86,7 @@ pub fn read_poses(path: impl AsRef<Path>) -> Result<Vec<Transform>> {
     }
     body.lines()
         .enumerate()
-        .map(|(i, line)| parse_12(path, i + 1, line))
+        .map(|(i, line)| parse_row(path, i + 1, line, is_finite))
         .collect()
 }
 
@@ -131,6 +147,30 @@ impl Calib {
 /// invertible.
 pub fn read_calib(path: impl AsRef<Path>) -> Result<Calib> {
     let path = path.as_ref();
+    let entries = read_calib_rows::<f64>(path, f64::is_finite)?;
+    let calib = Calib {
+        entries: entries
+            .into_iter()
+            .map(|(n, v)| (n, Transform::from_row_major(v)))
+            .collect(),
+    };
+    match calib.get("Tr") {
+        None => Err(missing_tr(path)),
+        Some(tr) if tr.try_inverse().is_none() => Err(DataError::invalid(path, "`Tr` is singular")),
+        Some(_) => Ok(calib),
+    }
+}
+
+/// The error of a `calib.txt` without a `Tr` line.
+pub(crate) fn missing_tr(path: &Path) -> DataError {
+    DataError::invalid(path, "no `Tr:` line (the lidar-to-camera transform)")
+}
+
+/// The `(name, 12 numbers)` lines of `calib.txt`, in file order, parsed as `T`.
+pub(crate) fn read_calib_rows<T: std::str::FromStr + Copy + Default>(
+    path: &Path,
+    is_finite: fn(T) -> bool,
+) -> Result<Vec<(String, [T; 12])>> {
     let text = read_text(path, "calibration")?;
     let mut entries = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -144,17 +184,9 @@ pub fn read_calib(path: impl AsRef<Path>) -> Result<Calib> {
                 message: format!("expected `NAME: 12 numbers`, found {:?}", line.trim()),
             });
         };
-        entries.push((name.trim().to_string(), parse_12(path, i + 1, rest)?));
+        entries.push((name.trim().to_string(), parse_row(path, i + 1, rest, is_finite)?));
     }
-    let calib = Calib { entries };
-    match calib.get("Tr") {
-        None => Err(DataError::invalid(
-            path,
-            "no `Tr:` line (the lidar-to-camera transform)",
-        )),
-        Some(tr) if tr.try_inverse().is_none() => Err(DataError::invalid(path, "`Tr` is singular")),
-        Some(_) => Ok(calib),
-    }
+    Ok(entries)
 }
 
 /// Writes `calib.txt` atomically.

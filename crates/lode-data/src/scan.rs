@@ -75,6 +75,26 @@ pub fn read_scan(path: impl AsRef<Path>) -> Result<Scan> {
     Ok(scan)
 }
 
+/// Reads a velodyne scan's coordinates exactly as stored: every record, non-finite ones
+/// included, and an empty file is an empty scan. The voxelizer needs the file as it is:
+/// SemanticKITTI's tool keeps every record (its range test is what drops non-finite points)
+/// and counts every label. Errors on a missing file or a size that is not a multiple of 16.
+pub fn read_scan_xyz(path: impl AsRef<Path>) -> Result<Vec<[f32; 3]>> {
+    let path = path.as_ref();
+    let bytes = read_all(path, "velodyne scan")?;
+    expect_multiple(
+        path,
+        "a velodyne scan",
+        &bytes,
+        SCAN_POINT_BYTES,
+        "f32 x, y, z, remission per point",
+    )?;
+    Ok(bytes
+        .chunks_exact(SCAN_POINT_BYTES)
+        .map(|rec| std::array::from_fn(|k| f32::from_le_bytes(rec[k * 4..k * 4 + 4].try_into().unwrap())))
+        .collect())
+}
+
 /// Writes a velodyne scan atomically. `remission` must have one value per point, and every
 /// value must be finite (a writer never produces a file our reader would have to repair).
 pub fn write_scan(path: impl AsRef<Path>, points: &[[f32; 3]], remission: &[f32]) -> Result<()> {

@@ -1,4 +1,6 @@
-//! Locating `../shared/data/semantickitti-mini` with the project's skip rule.
+//! Locating `../shared/data/*` with the project's skip rule.
+
+#![allow(dead_code)]
 
 use std::path::PathBuf;
 
@@ -6,19 +8,26 @@ use std::path::PathBuf;
 /// `LODE_REQUIRE_SHARED_DATA` is not `1`. With `LODE_REQUIRE_SHARED_DATA=1` (CI) a missing
 /// directory fails the test.
 pub fn kitti_mini() -> Option<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/semantickitti-mini");
-    if dir.join("sequences/00").is_dir() {
+    shared_data("semantickitti-mini", "sequences/00")
+}
+
+/// `../shared/data/NAME` when it holds `inner`, under the same skip rule as [`kitti_mini`].
+pub fn shared_data(name: &str, inner: &str) -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data")
+        .join(name);
+    if dir.join(inner).exists() {
         return Some(dir);
     }
     if std::env::var("LODE_REQUIRE_SHARED_DATA").as_deref() == Ok("1") {
         panic!(
             "LODE_REQUIRE_SHARED_DATA=1 but {} is missing: the real-data tests cannot run",
-            dir.display()
+            dir.join(inner).display()
         );
     }
     eprintln!(
         "skipping: {} not found (set LODE_REQUIRE_SHARED_DATA=1 to fail instead)",
-        dir.display()
+        dir.join(inner).display()
     );
     None
 }
