@@ -18,9 +18,6 @@ pub(crate) const VISIBLE: i8 = -1;
 /// The walk that crossed the voxel last met an occupied voxel (an index >= 0).
 pub(crate) const OCCLUDED: i8 = 0;
 
-/// Axis to step for `bits = (t0 < t1) << 2 | (t0 < t2) << 1 | (t1 < t2)`.
-const AXIS_OF_BITS: [usize; 8] = [2, 1, 2, 1, 2, 2, 0, 0];
-
 /// The geometry of a grid and the visiting order of its occlusion passes.
 #[derive(Debug, Clone)]
 pub(crate) struct Geometry {
@@ -93,8 +90,12 @@ impl Geometry {
 struct Walks {
     next: [Vec<f32>; 3],
     delta: [Vec<f32>; 3],
-    step: [Vec<i32>; 3],
-    out: [Vec<i32>; 3],
+    /// Index change of one step (+-stride).
+    index_step: [Vec<isize>; 3],
+    /// Steps along the axis until the walk ends there: at "out" (index 0 for a walk towards
+    /// -axis, where it stops without testing; the size for +axis), or at -1 for a walk
+    /// towards -axis that starts at index 0 (the original's bounds test).
+    steps_left: [Vec<u32>; 3],
     /// The viewpoint's voxel (truncated towards zero, as the original's `position2voxel`),
     /// as an index when it lies in the grid: a walk stops on reaching it.
     end: Option<usize>,
@@ -107,24 +108,25 @@ impl Walks {
         let mut w = Walks {
             next: Default::default(),
             delta: Default::default(),
-            step: Default::default(),
-            out: Default::default(),
+            index_step: Default::default(),
+            steps_left: Default::default(),
             end: None,
         };
         for a in 0..3 {
-            for &c in &g.centres[a] {
+            let stride = g.strides[a];
+            for (i, &c) in g.centres[a].iter().enumerate() {
                 let dir = endpoint[a] - c;
                 // `dir < 0` is false for -0.0 and NaN, as in the original.
                 if dir < 0.0 {
                     w.next[a].push((-half / dir as f64) as f32);
                     w.delta[a].push(-res / dir);
-                    w.step[a].push(-1);
-                    w.out[a].push(0);
+                    w.index_step[a].push(-stride);
+                    w.steps_left[a].push(i.max(1) as u32);
                 } else {
                     w.next[a].push((half / dir as f64) as f32);
                     w.delta[a].push(res / dir);
-                    w.step[a].push(1);
-                    w.out[a].push(g.spec.size[a] as i32);
+                    w.index_step[a].push(stride);
+                    w.steps_left[a].push((g.spec.size[a] - i) as u32);
                 }
             }
         }
@@ -133,6 +135,28 @@ impl Walks {
             w.end = Some(g.index(e[0] as usize, e[1] as usize, e[2] as usize));
         }
         w
+    }
+}
+
+/// Occupancy as one bit a voxel (256 KiB for SemanticKITTI's grid: it stays in the CPU's
+/// cache while the walks jump across the grid).
+#[derive(Debug, Clone)]
+pub(crate) struct Occupancy {
+    words: Vec<u64>,
+}
+
+impl Occupancy {
+    pub fn from_bools(occupied: &[bool]) -> Self {
+        let mut words = vec![0u64; occupied.len().div_ceil(64)];
+        for (i, _) in occupied.iter().enumerate().filter(|(_, o)| **o) {
+            words[i >> 6] |= 1 << (i & 63);
+        }
+        Occupancy { words }
+    }
+
+    #[inline(always)]
+    fn get(&self, idx: usize) -> bool {
+        (self.words[idx >> 6] >> (idx & 63)) & 1 != 0
     }
 }
 
@@ -156,7 +180,7 @@ impl<'g> Occlusion<'g> {
 
     /// `updateOcclusions()`: the walks towards the frame's own origin. Returns the occlusion
     /// state of every voxel ([`VISIBLE`] or [`OCCLUDED`]; an occupied voxel occludes itself).
-    pub fn occlusions(&mut self, occupied: &[bool]) -> Vec<i8> {
+    pub fn occlusions(&mut self, occupied: &Occupancy) -> Vec<i8> {
         let walks = Walks::new(self.g, [0.0; 3]);
         self.cache.fill(UNSET);
         let mut occl = vec![VISIBLE; self.g.len()];
@@ -178,7 +202,7 @@ impl<'g> Occlusion<'g> {
 
     /// `updateInvalid(viewpoint)`: voxels still occluded in `invalid` that the walk towards
     /// `viewpoint` finds visible become [`VISIBLE`].
-    pub fn update_invalid(&mut self, occupied: &[bool], invalid: &mut [i8], viewpoint: [f32; 3]) {
+    pub fn update_invalid(&mut self, occupied: &Occupancy, invalid: &mut [i8], viewpoint: [f32; 3]) {
         let walks = Walks::new(self.g, viewpoint);
         self.cache.fill(UNSET);
         let nz = self.g.spec.size[2];
@@ -204,35 +228,44 @@ impl<'g> Occlusion<'g> {
     /// `occludedBy(voxel, viewpoint)`: an Amanatides-Woo walk from the voxel's centre; every
     /// voxel it crosses takes its result in the cache.
     #[inline]
-    fn walk(&mut self, occupied: &[bool], w: &Walks, start: [usize; 3], start_idx: usize) -> i8 {
-        let mut pos = [start[0] as i32, start[1] as i32, start[2] as i32];
-        let mut next = [w.next[0][start[0]], w.next[1][start[1]], w.next[2][start[2]]];
-        let delta = [w.delta[0][start[0]], w.delta[1][start[1]], w.delta[2][start[2]]];
-        let step = [w.step[0][start[0]], w.step[1][start[1]], w.step[2][start[2]]];
-        let out = [w.out[0][start[0]], w.out[1][start[1]], w.out[2][start[2]]];
-        let dstep: [isize; 3] = std::array::from_fn(|a| step[a] as isize * self.g.strides[a]);
-        let end = w.end.map_or(usize::MAX, |e| e);
+    fn walk(&mut self, occupied: &Occupancy, w: &Walks, start: [usize; 3], start_idx: usize) -> i8 {
+        let [x, y, z] = start;
+        let (mut n0, mut n1, mut n2) = (w.next[0][x], w.next[1][y], w.next[2][z]);
+        let (d0, d1, d2) = (w.delta[0][x], w.delta[1][y], w.delta[2][z]);
+        let (s0, s1, s2) = (w.index_step[0][x], w.index_step[1][y], w.index_step[2][z]);
+        let (mut l0, mut l1, mut l2) = (w.steps_left[0][x], w.steps_left[1][y], w.steps_left[2][z]);
+        let end = w.end.unwrap_or(usize::MAX);
         let mut idx = start_idx;
         self.traversed.clear();
+        // Three named axes instead of arrays indexed by the chosen axis: the crossing
+        // parameters stay in registers (measured 2x faster than the array form).
         let result = loop {
-            // The position is inside the grid here: the start is a voxel, and a step ends
-            // the walk below when it reaches "out" or leaves the grid (a walk towards -x
-            // from x = 0 steps to -1, where the original's bounds test stops it).
-            if occupied[idx] {
+            if occupied.get(idx) {
                 break OCCLUDED;
             }
             self.traversed.push(idx as u32);
-            let bits = ((next[0] < next[1]) as usize) << 2
-                | ((next[0] < next[2]) as usize) << 1
-                | (next[1] < next[2]) as usize;
-            let a = AXIS_OF_BITS[bits];
-            pos[a] += step[a];
-            next[a] += delta[a];
-            if pos[a] == out[a] || pos[a] < 0 {
-                break VISIBLE;
-            }
-            idx = (idx as isize + dstep[a]) as usize;
-            if idx == end {
+            // The original's table {2, 1, 2, 1, 2, 2, 0, 0} on
+            // bits = (t0 < t1) << 2 | (t0 < t2) << 1 | (t1 < t2), spelled out.
+            let (lt01, lt02, lt12) = (n0 < n1, n0 < n2, n1 < n2);
+            let left = if lt01 & lt02 {
+                n0 += d0;
+                idx = idx.wrapping_add_signed(s0);
+                l0 -= 1;
+                l0
+            } else if !lt01 & lt12 {
+                n1 += d1;
+                idx = idx.wrapping_add_signed(s1);
+                l1 -= 1;
+                l1
+            } else {
+                n2 += d2;
+                idx = idx.wrapping_add_signed(s2);
+                l2 -= 1;
+                l2
+            };
+            // Out of the grid, or "out" reached (index 0 of a walk towards -axis, which is
+            // not tested), or the viewpoint's voxel.
+            if left == 0 || idx == end {
                 break VISIBLE;
             }
         };

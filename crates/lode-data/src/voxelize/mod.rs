@@ -40,7 +40,7 @@ use crate::poses::{missing_tr, read_calib_rows, read_pose_rows};
 use crate::scan::{read_point_labels, read_scan_xyz};
 use crate::voxels::pack_bits;
 use float::Mat4;
-use grid::{Geometry, Histogram, OCCLUDED, Occlusion};
+use grid::{Geometry, Histogram, OCCLUDED, Occlusion, Occupancy};
 
 /// The scans of a sequence directory as the voxelizer reads them.
 #[derive(Debug, Clone)]
@@ -330,11 +330,12 @@ fn frame_volumes(
     let (_, input_labels) = input_hist.finish(g.len());
     let (occupied, labels) = target_hist.finish(g.len());
 
+    let occupancy = Occupancy::from_bools(&occupied);
     let mut occlusion = Occlusion::new(g);
-    let occl = occlusion.occlusions(&occupied);
+    let occl = occlusion.occlusions(&occupancy);
     let mut invalid = occl.clone();
     for &s in &past {
-        occlusion.update_invalid(&occupied, &mut invalid, float::translation(&relative(s)));
+        occlusion.update_invalid(&occupancy, &mut invalid, float::translation(&relative(s)));
     }
     let voxels = FrameVoxels {
         input: input_labels.iter().map(|&l| l > 0).collect(),
