@@ -18,6 +18,7 @@ mod render;
 mod score;
 mod synth;
 mod train;
+mod voxelize;
 
 /// LODE-rs: locally conditioned Eikonal implicit scene completion from sparse LiDAR.
 #[derive(Debug, Parser)]
@@ -36,6 +37,9 @@ enum Command {
     /// Write a synthetic SemanticKITTI dataset: procedural streets, a simulated HDL-64E,
     /// completion ground truth made like SemanticKITTI's.
     Synth(synth::Args),
+    /// SemanticKITTI's completion ground truth (`voxels/*.bin|label|invalid|occluded`) from a
+    /// labelled sequence: an exact port of the original voxelizer, multithreaded.
+    Voxelize(voxelize::Args),
     /// Train LODE on a dataset with a configuration file (checkpoints, metrics, --resume).
     Train(train::Args),
     /// Evaluate a checkpoint with the official protocol, one IoU per threshold.
@@ -116,6 +120,7 @@ fn main() -> ExitCode {
         Command::Inspect(a) => inspect::run(a),
         Command::Score(a) => score::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Voxelize(a) => voxelize::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Fit(a) => fit::run(a),

@@ -109,6 +109,11 @@ impl VoxelizeConfig {
         }
     }
 
+    /// Number of voxels of the grid (0 for an invalid configuration).
+    pub fn grid_voxels(&self) -> usize {
+        self.grid().map_or(0, |g| g.len())
+    }
+
     /// Reads and validates a TOML configuration; missing keys take the SemanticKITTI values.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();

@@ -1,0 +1,107 @@
+//! `lode voxelize`: SemanticKITTI's completion ground truth from a labelled sequence (an
+//! exact port of the original tool; see `lode_data::voxelize`).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use lode_data::voxelize::{VoxelizeConfig, voxelize_sequence};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Sequence directory: `velodyne/`, `labels/`, `poses.txt`, `calib.txt` (with `Tr`).
+    sequence: PathBuf,
+    /// Output sequence directory: the files go to `OUT/voxels/NNNNNN.{bin,label,invalid,
+    /// occluded}`. Must not be inside the input sequence.
+    #[arg(long)]
+    out: PathBuf,
+    /// TOML configuration (see configs/voxelize-semantickitti.toml); default: the settings
+    /// of SemanticKITTI's released ground truth.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Frames voxelized at once (default: one per core). The output is the same for any N.
+    #[arg(long, value_name = "N")]
+    jobs: Option<usize>,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    let cfg = match &a.config {
+        Some(p) => VoxelizeConfig::load(p)?,
+        None => VoxelizeConfig::default(),
+    };
+    anyhow::ensure!(a.jobs != Some(0), "--jobs must be at least 1");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.jobs.unwrap_or(0))
+        .build()
+        .context("starting the worker threads")?;
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} frames  ETA {eta}")
+            .expect("valid progress template"),
+    );
+    if a.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let t0 = Instant::now();
+    let summary = pool
+        .install(|| {
+            voxelize_sequence(&a.sequence, &a.out, &cfg, &|done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })
+        })
+        .with_context(|| format!("voxelizing {}", a.sequence.display()))?;
+    bar.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    if a.json {
+        let v = serde_json::json!({
+            "sequence": a.sequence,
+            "out": a.out,
+            "config": cfg,
+            "threads": pool.current_num_threads(),
+            "summary": summary,
+            "seconds": secs,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    let n = summary.frames.len();
+    println!("wrote {n} frames to {}", summary.voxels_dir.display());
+    println!("  scans            {}", summary.scans);
+    if summary.missing_labels > 0 {
+        println!(
+            "  without labels   {} (counted as unlabelled)",
+            summary.missing_labels
+        );
+    }
+    if !summary.skipped.is_empty() {
+        let list: Vec<String> = summary.skipped.iter().map(|f| format!("{f:06}")).collect();
+        println!("  skipped          {} (no labelled point ahead)", list.join(", "));
+    }
+    if n > 0 {
+        let mean = |f: &dyn Fn(&lode_data::voxelize::FrameStats) -> usize| {
+            summary.frames.iter().map(f).sum::<usize>() as f64 / n as f64
+        };
+        let grid = cfg.grid_voxels() as f64;
+        println!("  scans per frame  {:.1} (mean)", mean(&|s| s.scans));
+        println!("  input voxels     {:.0} (mean)", mean(&|s| s.input_voxels));
+        println!("  label voxels     {:.0} (mean)", mean(&|s| s.label_voxels));
+        println!(
+            "  invalid          {:.1}% of the grid (mean)",
+            100.0 * mean(&|s| s.invalid_voxels) / grid
+        );
+        println!(
+            "  occluded         {:.1}% of the grid (mean)",
+            100.0 * mean(&|s| s.occluded_voxels) / grid
+        );
+    }
+    println!(
+        "  time             {secs:.1} s ({:.2} s per frame, {} threads)",
+        secs / n.max(1) as f64,
+        pool.current_num_threads()
+    );
+    Ok(())
+}
