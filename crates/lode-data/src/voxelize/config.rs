@@ -277,6 +277,18 @@ mod tests {
         assert_eq!((ok.past_scans, ok.ignore, ok.voxel_size), (10, vec![0], 0.2));
     }
 
+    /// `configs/voxelize-semantickitti.toml` documents the defaults: it must parse to exactly
+    /// them, and name every key (a key missing from it would silently take its default).
+    #[test]
+    fn shipped_config_is_the_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/voxelize-semantickitti.toml");
+        assert_eq!(VoxelizeConfig::load(&path).unwrap(), VoxelizeConfig::default());
+        let file: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let all = toml::Table::try_from(VoxelizeConfig::default()).unwrap();
+        let missing: Vec<&String> = all.keys().filter(|k| !file.contains_key(*k)).collect();
+        assert!(missing.is_empty(), "keys missing from {}: {missing:?}", path.display());
+    }
+
     #[test]
     fn join_goes_to_the_largest_target() {
         let cfg = VoxelizeConfig {
