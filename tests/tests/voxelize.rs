@@ -45,7 +45,11 @@ fn voxelize_real_sequence_like_the_original() {
         let name = e.unwrap().file_name();
         let want = std::fs::read(oracle.join(&name)).unwrap();
         let got = std::fs::read(out.path().join("voxels").join(&name)).unwrap();
-        assert!(got == want, "{} differs from the original's", name.to_string_lossy());
+        assert!(
+            got == want,
+            "{} differs from the original's",
+            name.to_string_lossy()
+        );
         compared += 1;
     }
     assert_eq!(compared, 8);
@@ -58,7 +62,10 @@ fn voxelize_real_sequence_like_the_original() {
         "--out",
         out.path().to_str().unwrap(),
     ]);
-    assert!(text.contains("wrote 2 frames") && text.contains("invalid"), "{text}");
+    assert!(
+        text.contains("wrote 2 frames") && text.contains("invalid"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -87,4 +94,37 @@ fn voxelize_errors_are_clear() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("velodyne"), "{err}");
+}
+
+/// `lode inspect` tells a real `.invalid` of the current layout from the same file written
+/// as SemanticKITTI's first release did (every voxel at k + 1).
+#[test]
+fn inspect_tells_the_first_release_layout() {
+    let Some(mini) = kitti_mini() else { return };
+    let real = mini.join("sequences/00/voxels/000000.invalid");
+    let inspect = |p: &std::path::Path| -> Value {
+        serde_json::from_str(&lode_ok(&["inspect", "--json", p.to_str().unwrap()])).unwrap()
+    };
+    let v = inspect(&real);
+    assert_eq!(v["first_release_layout"], false, "{v}");
+    assert!(v["layer_fractions"][0].as_f64().unwrap() > 0.5);
+
+    // Shift the whole bit stream by one voxel: what the first release's writer did.
+    let bytes = std::fs::read(&real).unwrap();
+    let mut shifted = vec![0u8; bytes.len()];
+    for k in 0..bytes.len() * 8 - 1 {
+        if bytes[k / 8] >> (7 - k % 8) & 1 == 1 {
+            let j = k + 1;
+            shifted[j / 8] |= 1 << (7 - j % 8);
+        }
+    }
+    let d = tempfile::tempdir().unwrap();
+    let old = d.path().join("000000.invalid");
+    std::fs::write(&old, shifted).unwrap();
+    assert_eq!(inspect(&old)["first_release_layout"], true);
+    let text = lode_ok(&["inspect", old.to_str().unwrap()]);
+    assert!(text.contains("FIRST release"), "{text}");
+    // Other masks make no claim.
+    let v = inspect(&mini.join("sequences/00/voxels/000000.bin"));
+    assert!(v["first_release_layout"].is_null(), "{v}");
 }

@@ -97,6 +97,25 @@ pub fn run(a: Args) -> Result<()> {
                 s.occupied,
                 100.0 * s.fraction
             );
+            let pct = |z: usize| s.layer_fractions.get(z).map_or(0.0, |f| 100.0 * f);
+            println!(
+                "  bottom layers z=0,1,2 {:.1} %, {:.1} %, {:.1} %",
+                pct(0),
+                pct(1),
+                pct(2)
+            );
+            match s.first_release_layout {
+                Some(true) => println!(
+                    "  layout                looks like SemanticKITTI's FIRST release (before \
+                     August 2020): every voxel one place up in z, the bottom layer almost \
+                     never invalid; the current release and `lode voxelize` write it one \
+                     place down"
+                ),
+                Some(false) => {
+                    println!("  layout                current release (bottom layer invalid under the road)")
+                }
+                None => {}
+            }
         }
         Inspection::VoxelLabels { path, stats: s } => {
             println!("voxel labels {}", path.display());

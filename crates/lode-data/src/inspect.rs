@@ -135,6 +135,26 @@ pub struct VoxelBitsStats {
     pub occupied: usize,
     /// Set voxels / all voxels.
     pub fraction: f64,
+    /// Set voxels of each z layer (z = 0 the bottom, 2 m below the sensor), as a fraction of
+    /// the layer's 65,536 voxels.
+    pub layer_fractions: Vec<f64>,
+    /// For an `.invalid` mask: whether it looks like SemanticKITTI's first release (before
+    /// August 2020), whose writer stored every voxel one place up in z. The bottom layer,
+    /// under the road, is the most often invalid one in the current layout; in the first
+    /// release it holds the top layer of the neighbouring column, open sky, almost never
+    /// invalid. `None` for other masks, or an `.invalid` too empty to tell.
+    pub first_release_layout: Option<bool>,
+}
+
+/// Whether an `.invalid` mask looks like the first release's layout (see
+/// [`VoxelBitsStats::first_release_layout`]), from its layer fractions and its first bit (the
+/// first release never sets voxel 0: nothing was written there).
+fn first_release_layout(layers: &[f64], first_bit: bool) -> Option<bool> {
+    // Too few invalid voxels just above the bottom to tell where the bottom went.
+    if layers.len() < 2 || layers[1] < 0.1 {
+        return None;
+    }
+    Some(!first_bit && layers[0] < 0.01)
 }
 
 /// Statistics of a voxel label volume (ground truth or prediction).
@@ -292,10 +312,25 @@ pub fn point_label_stats(path: impl AsRef<Path>, map: &LabelMap) -> Result<Point
 pub fn voxel_bits_stats(path: impl AsRef<Path>, mask: &str) -> Result<VoxelBitsStats> {
     let bits = read_voxel_bits(path)?;
     let occupied = bits.iter().filter(|&&b| b).count();
+    let nz = VoxelGrid::SEMANTIC_KITTI.dims[2];
+    let mut layers = vec![0usize; nz];
+    for (k, _) in bits.iter().enumerate().filter(|(_, b)| **b) {
+        layers[k % nz] += 1;
+    }
+    let layer_fractions: Vec<f64> = layers
+        .iter()
+        .map(|&n| n as f64 / (VOLUME_VOXELS / nz) as f64)
+        .collect();
     Ok(VoxelBitsStats {
         mask: mask.to_string(),
         occupied,
         fraction: occupied as f64 / VOLUME_VOXELS as f64,
+        first_release_layout: if mask == "invalid" {
+            first_release_layout(&layer_fractions, bits[0])
+        } else {
+            None
+        },
+        layer_fractions,
     })
 }
 
