@@ -181,7 +181,7 @@ fn lanes_div(a: Lanes, b: Lanes) -> Lanes {
 /// and `i32::MIN` for NaN and for values out of range (where Rust's `as` would saturate).
 #[inline(always)]
 pub(crate) fn trunc_to_i32(x: f32) -> i32 {
-    if x >= -2147483648.0 && x < 2147483648.0 {
+    if (-2147483648.0..2147483648.0).contains(&x) {
         x as i32
     } else {
         i32::MIN
