@@ -333,7 +333,15 @@ fn frame_volumes(
     let occupancy = Occupancy::from_bools(&occupied);
     let mut occlusion = Occlusion::new(g);
     let occl = occlusion.occlusions(&occupancy);
-    let mut invalid = occl.clone();
+    // An occupied voxel is its own occluder in every pass, and its walk crosses nothing: its
+    // visits change nothing but its own state, which `.invalid` ignores (an occupied voxel is
+    // never invalid). Marking it visible skips those walks; every other voxel's passes are
+    // unchanged.
+    let mut invalid: Vec<i8> = occl
+        .iter()
+        .zip(&occupied)
+        .map(|(&s, &o)| if o { grid::VISIBLE } else { s })
+        .collect();
     for &s in &past {
         occlusion.update_invalid(&occupancy, &mut invalid, float::translation(&relative(s)));
     }
