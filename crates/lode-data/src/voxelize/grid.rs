@@ -88,17 +88,27 @@ impl Geometry {
 /// The per-pass constants of walks towards one viewpoint: per axis and per voxel coordinate,
 /// the first crossing parameter and its increment, with the step and the "out" index.
 struct Walks {
-    next: [Vec<f32>; 3],
-    delta: [Vec<f32>; 3],
-    /// Index change of one step (+-stride).
-    index_step: [Vec<isize>; 3],
-    /// Steps along the axis until the walk ends there: at "out" (index 0 for a walk towards
-    /// -axis, where it stops without testing; the size for +axis), or at -1 for a walk
-    /// towards -axis that starts at index 0 (the original's bounds test).
-    steps_left: [Vec<u32>; 3],
+    /// Per axis and voxel coordinate, what a walk from there needs along that axis (one load
+    /// per axis at the start of a walk).
+    axes: [Vec<AxisWalk>; 3],
     /// The viewpoint's voxel (truncated towards zero, as the original's `position2voxel`),
     /// as an index when it lies in the grid: a walk stops on reaching it.
     end: Option<usize>,
+}
+
+/// A walk's constants along one axis.
+#[derive(Debug, Clone, Copy)]
+struct AxisWalk {
+    /// Parameter of the first boundary crossing.
+    next: f32,
+    /// Parameter increment per crossing.
+    delta: f32,
+    /// Index change of one step (+-stride).
+    index_step: isize,
+    /// Steps along the axis until the walk ends there: at "out" (index 0 for a walk towards
+    /// -axis, where it stops without testing; the size for +axis), or at -1 for a walk
+    /// towards -axis that starts at index 0 (the original's bounds test).
+    steps_left: u32,
 }
 
 impl Walks {
@@ -106,10 +116,7 @@ impl Walks {
         let res = g.spec.resolution;
         let half = 0.5 * res as f64;
         let mut w = Walks {
-            next: Default::default(),
-            delta: Default::default(),
-            index_step: Default::default(),
-            steps_left: Default::default(),
+            axes: Default::default(),
             end: None,
         };
         for a in 0..3 {
@@ -117,17 +124,21 @@ impl Walks {
             for (i, &c) in g.centres[a].iter().enumerate() {
                 let dir = endpoint[a] - c;
                 // `dir < 0` is false for -0.0 and NaN, as in the original.
-                if dir < 0.0 {
-                    w.next[a].push((-half / dir as f64) as f32);
-                    w.delta[a].push(-res / dir);
-                    w.index_step[a].push(-stride);
-                    w.steps_left[a].push(i.max(1) as u32);
+                w.axes[a].push(if dir < 0.0 {
+                    AxisWalk {
+                        next: (-half / dir as f64) as f32,
+                        delta: -res / dir,
+                        index_step: -stride,
+                        steps_left: i.max(1) as u32,
+                    }
                 } else {
-                    w.next[a].push((half / dir as f64) as f32);
-                    w.delta[a].push(res / dir);
-                    w.index_step[a].push(stride);
-                    w.steps_left[a].push((g.spec.size[a] - i) as u32);
-                }
+                    AxisWalk {
+                        next: (half / dir as f64) as f32,
+                        delta: res / dir,
+                        index_step: stride,
+                        steps_left: (g.spec.size[a] - i) as u32,
+                    }
+                });
             }
         }
         let e: [i32; 3] = std::array::from_fn(|a| trunc_to_i32((endpoint[a] - g.spec.offset[a]) / res));
@@ -230,10 +241,11 @@ impl<'g> Occlusion<'g> {
     #[inline]
     fn walk(&mut self, occupied: &Occupancy, w: &Walks, start: [usize; 3], start_idx: usize) -> i8 {
         let [x, y, z] = start;
-        let (mut n0, mut n1, mut n2) = (w.next[0][x], w.next[1][y], w.next[2][z]);
-        let (d0, d1, d2) = (w.delta[0][x], w.delta[1][y], w.delta[2][z]);
-        let (s0, s1, s2) = (w.index_step[0][x], w.index_step[1][y], w.index_step[2][z]);
-        let (mut l0, mut l1, mut l2) = (w.steps_left[0][x], w.steps_left[1][y], w.steps_left[2][z]);
+        let (a0, a1, a2) = (w.axes[0][x], w.axes[1][y], w.axes[2][z]);
+        let (mut n0, mut n1, mut n2) = (a0.next, a1.next, a2.next);
+        let (d0, d1, d2) = (a0.delta, a1.delta, a2.delta);
+        let (s0, s1, s2) = (a0.index_step, a1.index_step, a2.index_step);
+        let (mut l0, mut l1, mut l2) = (a0.steps_left, a1.steps_left, a2.steps_left);
         let end = w.end.unwrap_or(usize::MAX);
         let mut idx = start_idx;
         self.traversed.clear();
