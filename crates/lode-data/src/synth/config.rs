@@ -107,9 +107,9 @@ impl SynthConfig {
             cfg.with_style(i)
                 .map_err(<toml::de::Error as serde::de::Error>::custom)?;
         }
-        if !cfg.styles.is_empty()
-            && !(cfg.styles.iter().all(|s| s.weight >= 0.0) && cfg.styles.iter().any(|s| s.weight > 0.0))
-        {
+        let negative = cfg.styles.iter().any(|s| s.weight.is_nan() || s.weight < 0.0);
+        let all_zero = cfg.styles.iter().all(|s| s.weight <= 0.0);
+        if !cfg.styles.is_empty() && (negative || all_zero) {
             return Err(<toml::de::Error as serde::de::Error>::custom(
                 "styles: weights must be non-negative and not all zero",
             ));
