@@ -74,7 +74,9 @@ fn main() -> Result<()> {
             run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
             let done = root().join("runs/cpu-small/model.safetensors");
             if rest.contains(&"--until") {
-                eprintln!("xtask: stopped with --until; `cargo xtask train --resume` continues, models/ unchanged");
+                eprintln!(
+                    "xtask: stopped with --until; `cargo xtask train --resume` continues, models/ unchanged"
+                );
                 return Ok(());
             }
             std::fs::create_dir_all(root().join("models"))?;

@@ -31,8 +31,11 @@ pub struct Args {
     plot: PathBuf,
 }
 
+/// A run's name, its validation IoU % per step, and its metrics lines.
+type Curve = (String, Vec<(f64, f64)>, Vec<StepMetrics>);
+
 pub fn run(a: Args) -> Result<()> {
-    let mut curves: Vec<(String, Vec<(f64, f64)>, Vec<StepMetrics>)> = Vec::new();
+    let mut curves: Vec<Curve> = Vec::new();
     for r in &a.runs {
         let Some((name, dir)) = r.split_once('=') else {
             bail!("{r:?}: expected NAME=RUN_DIR (a run's name and its directory)")
