@@ -3,11 +3,9 @@
 //! - `ci`: exactly what CI runs (`.ci/run`: fmt check, clippy, the README test command).
 //! - `bench`: every criterion bench of the workspace.
 //! - `demo`: `lode demo` in a release build.
-//! - `train`: the shipped model: its training data (`data/variety-400`: `lode synth --config
-//!   configs/synth-variety.toml`, made if absent), `lode train --config configs/cpu-small.toml`
-//!   (judged on the real frames of `../shared/data/semantickitti-proxy`, which select the
-//!   checkpoint), then the selected weights copied to `the shipped model (`SHIPPED`)`. Extra arguments go to
-//!   `lode train` (`--resume`, `--until N`).
+//! - `train`: the shipped model: the synthetic demo dataset (`data/synth`, made if absent),
+//!   `lode train --config configs/cpu-small.toml`, then the weights copied to the shipped
+//!   model (`SHIPPED`). Extra arguments go to `lode train` (`--resume`, `--until N`).
 //! - `eval`: `lode eval` of the shipped model on the real-frame proxy and on the synthetic
 //!   validation split (`data/synth`, made if absent).
 
@@ -53,21 +51,15 @@ fn main() -> Result<()> {
             .args(&rest)),
         Some("demo") => run(&mut lode(&[&["demo"], rest.as_slice()].concat())),
         Some("train") => {
-            if !root().join("data/variety-400/lode-dataset.toml").is_file() {
-                run(&mut lode(&[
-                    "synth",
-                    "--config",
-                    "configs/synth-variety.toml",
-                    "--out",
-                    "data/variety-400",
-                ]))?;
+            if !root().join("data/synth/lode-dataset.toml").is_file() {
+                run(&mut lode(&["synth", "--out", "data/synth"]))?;
             }
             let base = [
                 "train",
                 "--config",
                 "configs/cpu-small.toml",
                 "--data",
-                "data/variety-400",
+                "data/synth",
                 "--run",
                 "runs/cpu-small",
             ];

@@ -17,8 +17,20 @@ fn semantickitti_config_is_the_reference() {
 
 #[test]
 fn every_config_parses_and_builds_a_model() {
-    for name in ["semantickitti.toml", "semanticposs.toml", "cpu-small.toml"] {
+    for name in [
+        "semantickitti.toml",
+        "semanticposs.toml",
+        "cpu-small.toml",
+        "cpu-small-400.toml",
+    ] {
         let c = TrainConfig::load(configs().join(name)).unwrap_or_else(|e| panic!("{e}"));
+        if name == "cpu-small-400.toml" {
+            // The study recipe: the shipped architecture, judged on the real-frame proxy.
+            let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();
+            assert_eq!(c.model, shipped.model);
+            let rv = c.real_validation.as_ref().expect("[real_validation]");
+            assert!(rv.data.ends_with("semantickitti-proxy") && rv.frames == 12);
+        }
         if name == "cpu-small.toml" {
             let m = Lode::new(c.model.clone(), &candle_core::Device::Cpu).unwrap();
             let n = m.params().count();
