@@ -408,6 +408,11 @@ fn styles_override_keys_and_are_checked() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/synth-variety.toml");
     let v = SynthConfig::load(&path).unwrap();
     assert!(v.styles.len() >= 3 && !v.write_scans);
+    let level = SynthConfig::load(path.with_file_name("synth-variety-level.toml")).unwrap();
+    assert_eq!(level.styles.len(), v.styles.len());
+    assert!((0..level.styles.len()).all(|i| level.with_style(i).unwrap().sensor.mount_tilt_deg == 0.0));
+    let kitti = SynthConfig::load(path.with_file_name("synth-kitti-400.toml")).unwrap();
+    assert!(kitti.styles.is_empty() && kitti.sequences == 20 && !kitti.write_scans);
 
     // Without scans: voxels/ and poses, no velodyne/ or labels/.
     let d = tempfile::tempdir().unwrap();
