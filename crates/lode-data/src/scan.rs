@@ -35,10 +35,9 @@ impl Scan {
     }
 }
 
-/// Reads a velodyne scan. Errors on a missing file, a size that is not a multiple of 16 bytes
-/// (a truncated file), or a scan with no finite point; drops non-finite points with a count.
-pub fn read_scan(path: impl AsRef<Path>) -> Result<Scan> {
-    let path = path.as_ref();
+/// Every (x, y, z, remission) record of a velodyne scan, as stored. Errors on a missing file
+/// or a size that is not a multiple of 16 bytes (a truncated file).
+fn read_scan_records(path: &Path) -> Result<Vec<[f32; 4]>> {
     let bytes = read_all(path, "velodyne scan")?;
     expect_multiple(
         path,
@@ -47,7 +46,18 @@ pub fn read_scan(path: impl AsRef<Path>) -> Result<Scan> {
         SCAN_POINT_BYTES,
         "f32 x, y, z, remission per point",
     )?;
-    let n = bytes.len() / SCAN_POINT_BYTES;
+    Ok(bytes
+        .chunks_exact(SCAN_POINT_BYTES)
+        .map(|rec| std::array::from_fn(|k| f32::from_le_bytes(rec[k * 4..k * 4 + 4].try_into().unwrap())))
+        .collect())
+}
+
+/// Reads a velodyne scan. Errors on a missing file, a size that is not a multiple of 16 bytes
+/// (a truncated file), or a scan with no finite point; drops non-finite points with a count.
+pub fn read_scan(path: impl AsRef<Path>) -> Result<Scan> {
+    let path = path.as_ref();
+    let records = read_scan_records(path)?;
+    let n = records.len();
     if n == 0 {
         return Err(DataError::invalid(path, "empty scan: the file holds no points"));
     }
@@ -56,9 +66,7 @@ pub fn read_scan(path: impl AsRef<Path>) -> Result<Scan> {
         remission: Vec::with_capacity(n),
         dropped_non_finite: Vec::new(),
     };
-    for (i, rec) in bytes.chunks_exact(SCAN_POINT_BYTES).enumerate() {
-        let v: [f32; 4] =
-            std::array::from_fn(|k| f32::from_le_bytes(rec[k * 4..k * 4 + 4].try_into().unwrap()));
+    for (i, v) in records.into_iter().enumerate() {
         if v.iter().all(|x| x.is_finite()) {
             scan.points.push([v[0], v[1], v[2]]);
             scan.remission.push(v[3]);
@@ -80,18 +88,9 @@ pub fn read_scan(path: impl AsRef<Path>) -> Result<Scan> {
 /// SemanticKITTI's tool keeps every record (its range test is what drops non-finite points)
 /// and counts every label. Errors on a missing file or a size that is not a multiple of 16.
 pub fn read_scan_xyz(path: impl AsRef<Path>) -> Result<Vec<[f32; 3]>> {
-    let path = path.as_ref();
-    let bytes = read_all(path, "velodyne scan")?;
-    expect_multiple(
-        path,
-        "a velodyne scan",
-        &bytes,
-        SCAN_POINT_BYTES,
-        "f32 x, y, z, remission per point",
-    )?;
-    Ok(bytes
-        .chunks_exact(SCAN_POINT_BYTES)
-        .map(|rec| std::array::from_fn(|k| f32::from_le_bytes(rec[k * 4..k * 4 + 4].try_into().unwrap())))
+    Ok(read_scan_records(path.as_ref())?
+        .into_iter()
+        .map(|[x, y, z, _]| [x, y, z])
         .collect())
 }
 

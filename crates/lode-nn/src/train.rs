@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::ResumableAdam as Adam;
 use crate::checkpoint::{Checkpoint, save_checkpoint};
-use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, evaluate_frames};
+use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, ThresholdScores, evaluate_frames};
 use crate::lode::{Lode, LodeBatch, LodeConfig, QueryRegion};
 use crate::loss::SdfLossValues;
 use crate::optim::{AdamConfig, StepLr, clip_grad_norm};
@@ -522,8 +522,9 @@ pub fn train(
             // as the full grid, several times faster).
             model.forget_background();
         }
-        let mut selected: Option<(&'static str, &EvalReport)> = None;
-        let synthetic_report;
+        // The best threshold's scores of the set that selects checkpoints: the real one when
+        // the configuration has it, else the synthetic one.
+        let mut selected: Option<(&'static str, ThresholdScores)> = None;
         if validate {
             let map = index.config.kind.label_map();
             let report = evaluate_frames(
@@ -534,19 +535,18 @@ pub fn train(
                 QueryRegion::Support,
                 |_, _, _, _| Ok(()),
             )?;
-            m.val_iou = Some(report.thresholds[report.best].scores.iou);
+            let b = &report.thresholds[report.best];
+            m.val_iou = Some(b.scores.iou);
+            if real.is_none() {
+                selected = Some(("synthetic", b.clone()));
+            }
             on_event(&TrainEvent::Validation {
                 step,
                 set: "synthetic",
                 report: report.clone(),
             });
-            synthetic_report = report;
-            if real.is_none() {
-                selected = Some(("synthetic", &synthetic_report));
-            }
-            last_val = Some(synthetic_report.clone());
+            last_val = Some(report);
         }
-        let real_report;
         if let (true, Some((frames, _, map))) = (validate_real, &real) {
             let report = evaluate_frames(
                 &model,
@@ -560,32 +560,30 @@ pub fn train(
             m.real_val_iou = Some(b.scores.iou);
             m.real_val_precision = Some(b.scores.precision);
             m.real_val_threshold = Some(b.threshold);
+            selected = Some(("real", b.clone()));
             on_event(&TrainEvent::Validation {
                 step,
                 set: "real",
-                report: report.clone(),
+                report,
             });
-            real_report = report;
-            selected = Some(("real", &real_report));
         }
         if validate || validate_real {
             model.forget_background();
         }
-        if let Some((set, report)) = selected {
-            let b = &report.thresholds[report.best];
-            if best.as_ref().is_none_or(|x| b.scores.iou > x.iou) {
-                let candidate = BestCheckpoint {
-                    path: best_checkpoint(run_dir),
-                    step,
-                    iou: b.scores.iou,
-                    threshold: b.threshold,
-                    set: set.to_string(),
-                };
-                let mut extra = vec![("step", step.to_string())];
-                extra.extend(best_metadata(&candidate));
-                save_checkpoint(&candidate.path, model.params(), &model_json, &extra).map_err(err)?;
-                best = Some(candidate);
-            }
+        if let Some((set, b)) = selected
+            && best.as_ref().is_none_or(|x| b.scores.iou > x.iou)
+        {
+            let candidate = BestCheckpoint {
+                path: best_checkpoint(run_dir),
+                step,
+                iou: b.scores.iou,
+                threshold: b.threshold,
+                set: set.to_string(),
+            };
+            let mut extra = vec![("step", step.to_string())];
+            extra.extend(best_metadata(&candidate));
+            save_checkpoint(&candidate.path, model.params(), &model_json, &extra).map_err(err)?;
+            best = Some(candidate);
         }
         writeln!(metrics, "{}", serde_json::to_string(&m).map_err(err)?).map_err(err)?;
         on_event(&TrainEvent::Step(m));
