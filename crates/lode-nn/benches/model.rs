@@ -4,6 +4,12 @@
 //! one on the same grid: the input dilated by one voxel in x and y (about 6x the input's
 //! voxels, like real ground truth, which has 5-10x), with the reference's 32,000 points per
 //! frame drawn from it. Skips with a message when the shared data is absent.
+//!
+//! `train_step/cpu_small`: one training step of the shipped CPU model
+//! (`configs/cpu-small.toml`: its U-Net, MLP, losses and 4,000 points a frame) on the same
+//! frame, exactly what `lode train` times per step (forward, one backward, clipping, Adam; the
+//! sample is drawn on another thread there, so it is not timed here). With
+//! `LODE_TRAIN_PROFILE=1` it first prints the time of each phase (median of 9 steps).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -13,7 +19,7 @@ use candle_core::Device;
 use criterion::{Criterion, criterion_group, criterion_main};
 use lode_data::{FrameGeometry, SampleConfig, VOLUME_VOXELS, VoxelFrame, draw_sample, read_voxel_bits};
 use lode_geom::VoxelGrid;
-use lode_nn::{Adam, AdamConfig, Lode, LodeBatch, LodeConfig, clip_grad_norm};
+use lode_nn::{Adam, AdamConfig, Lode, LodeBatch, LodeConfig, TrainConfig, clip_grad_norm};
 use lode_sparse::CoordSet;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -49,8 +55,62 @@ fn frame() -> Option<VoxelFrame> {
     })
 }
 
+/// One `lode train` step of the shipped CPU model, timed per phase: (U-Net forward and
+/// losses, backward, clipping and Adam).
+fn cpu_small_step(model: &Lode, opt: &mut Adam, vars: &[candle_core::Var], batch: &LodeBatch) -> [f64; 3] {
+    let t0 = std::time::Instant::now();
+    let losses = model.losses(batch, true).unwrap();
+    let t1 = std::time::Instant::now();
+    let mut grads = losses.total.backward().unwrap();
+    let t2 = std::time::Instant::now();
+    clip_grad_norm(&mut grads, vars, 1.0).unwrap();
+    opt.step(&grads).unwrap();
+    let t3 = std::time::Instant::now();
+    [
+        (t1 - t0).as_secs_f64(),
+        (t2 - t1).as_secs_f64(),
+        (t3 - t2).as_secs_f64(),
+    ]
+}
+
+fn train_step(c: &mut Criterion, frame: &VoxelFrame) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/cpu-small.toml");
+    let config = TrainConfig::load(&path).unwrap();
+    let geometry = FrameGeometry::new(frame.labels.as_ref().unwrap(), &config.samples);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let sample = draw_sample(frame, &geometry, &config.samples, &mut rng);
+    let batch = LodeBatch::from_samples(std::slice::from_ref(&sample)).unwrap();
+    let model = Lode::new(config.model.clone(), &Device::Cpu).unwrap();
+    let vars: Vec<_> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
+    let mut opt = Adam::new(vars.clone(), &config.optim.adam).unwrap();
+    if std::env::var("LODE_TRAIN_PROFILE").as_deref() == Ok("1") {
+        cpu_small_step(&model, &mut opt, &vars, &batch);
+        let mut runs: Vec<[f64; 3]> = (0..9)
+            .map(|_| cpu_small_step(&model, &mut opt, &vars, &batch))
+            .collect();
+        runs.sort_by(|a, b| a.iter().sum::<f64>().total_cmp(&b.iter().sum::<f64>()));
+        let m = runs[4];
+        println!(
+            "cpu_small step: forward+losses {:.3} s, backward {:.3} s, clip+adam {:.3} s, total {:.3} s",
+            m[0],
+            m[1],
+            m[2],
+            m.iter().sum::<f64>()
+        );
+    }
+    let mut g = c.benchmark_group("train_step");
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(15))
+        .warm_up_time(Duration::from_secs(2));
+    g.bench_function("cpu_small", |b| {
+        b.iter(|| cpu_small_step(&model, &mut opt, &vars, &batch))
+    });
+    g.finish();
+}
+
 fn benches(c: &mut Criterion) {
     let Some(frame) = frame() else { return };
+    train_step(c, &frame);
     let cfg = SampleConfig::default();
     let geometry = FrameGeometry::new(frame.labels.as_ref().unwrap(), &cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(0);

@@ -189,34 +189,46 @@ impl BatchNorm {
 
     /// Normalises `(N, C)` features.
     pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.forward_act(x, train, None)
+    }
+
+    /// `act(norm(x))` of `(N, C)` features in one fused pass on the CPU (module `bn`), with
+    /// the batch statistics in training (and the running averages updated), the running ones
+    /// otherwise.
+    pub fn forward_act(&self, x: &Tensor, train: bool, act: Option<Activation>) -> Result<Tensor> {
+        self.forward_with(x, train, act, crate::bn::bn_act)
+    }
+
+    /// [`BatchNorm::forward_act`] from stock candle ops only (any device; the reference the
+    /// fused kernel is tested against).
+    pub fn forward_act_plain(&self, x: &Tensor, train: bool, act: Option<Activation>) -> Result<Tensor> {
+        self.forward_with(x, train, act, crate::bn::bn_act_plain)
+    }
+
+    fn forward_with(
+        &self,
+        x: &Tensor,
+        train: bool,
+        act: Option<Activation>,
+        kernel: crate::bn::BnKernel,
+    ) -> Result<Tensor> {
         let (n, _) = x.dims2()?;
-        let (mean, var) = if train && n > 0 {
-            let mean = x.mean_keepdim(0)?;
-            let centred = x.broadcast_sub(&mean)?;
-            let var = centred.sqr()?.mean_keepdim(0)?;
-            {
-                let m = self.momentum;
-                let unbiased = if n > 1 { (n as f64) / (n as f64 - 1.0) } else { 1.0 };
-                let mut rm = self.running_mean.lock().expect("running mean lock");
-                *rm = ((&*rm * (1.0 - m))? + (mean.detach().squeeze(0)? * m)?)?;
-                let mut rv = self.running_var.lock().expect("running var lock");
-                *rv = ((&*rv * (1.0 - m))? + (var.detach().squeeze(0)? * (m * unbiased))?)?;
-            }
-            (mean, var)
+        let (w, b) = (self.weight.as_tensor(), self.bias.as_tensor());
+        if train && n > 0 {
+            let (y, stats) = kernel(x, None, w, b, self.eps, act)?;
+            let (mean, var) = stats.expect("batch statistics in training");
+            let m = self.momentum;
+            let unbiased = if n > 1 { (n as f64) / (n as f64 - 1.0) } else { 1.0 };
+            let mut rm = self.running_mean.lock().expect("running mean lock");
+            *rm = ((&*rm * (1.0 - m))? + (mean * m)?)?;
+            let mut rv = self.running_var.lock().expect("running var lock");
+            *rv = ((&*rv * (1.0 - m))? + (var * (m * unbiased))?)?;
+            Ok(y)
         } else {
-            let rm = self
-                .running_mean
-                .lock()
-                .expect("running mean lock")
-                .unsqueeze(0)?;
-            let rv = self.running_var.lock().expect("running var lock").unsqueeze(0)?;
-            (rm, rv)
-        };
-        let inv = (var + self.eps)?.sqrt()?.recip()?;
-        x.broadcast_sub(&mean)?
-            .broadcast_mul(&inv)?
-            .broadcast_mul(&self.weight.as_tensor().unsqueeze(0)?)?
-            .broadcast_add(&self.bias.as_tensor().unsqueeze(0)?)
+            let rm = self.running_mean.lock().expect("running mean lock").clone();
+            let rv = self.running_var.lock().expect("running var lock").clone();
+            Ok(kernel(x, Some((&rm, &rv)), w, b, self.eps, act)?.0)
+        }
     }
 }
 
@@ -281,7 +293,7 @@ impl ConvBnAct {
     /// Applies the three.
     pub fn forward(&self, x: &SparseTensor, cache: &KernelMapCache, train: bool) -> Result<SparseTensor> {
         let y = self.conv.forward(x, cache)?;
-        let f = self.act.apply(&self.bn.forward(&y.features, train)?)?;
+        let f = self.bn.forward_act(&y.features, train, Some(self.act))?;
         y.with_features(f)
     }
 }

@@ -5,8 +5,12 @@
 //! head, trilinear sampling of the embedding grid, and (with the MLP modules) the SIREN
 //! generative model with explicitly built input gradients and the Eikonal losses.
 
+#[macro_use]
+mod simd;
+
 mod adam;
 mod baselines;
+mod bn;
 mod checkpoint;
 mod eval;
 mod layers;

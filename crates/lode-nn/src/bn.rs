@@ -1,0 +1,611 @@
+//! Batch norm and its activation in one CPU pass, with a hand-written backward.
+//!
+//! The U-Net applies `act(gamma (x - mean) / sqrt(var + eps) + beta)` to the (N, C) features of
+//! every convolution. Built from stock candle ops that is about eight elementwise passes over
+//! the features forward (two of them reductions over rows, which candle runs column-strided)
+//! and, in backward, a reduction for every broadcast plus a gradient accumulation per node:
+//! measured, the largest share of the shipped CPU model's training step after the sparse
+//! convolutions (`cargo bench -p lode-nn --bench model -- train_step`, docs/RESULTS.md).
+//!
+//! Here the batch statistics take two read passes (the mean, then the centred squares: no
+//! cancellation), the normalised and activated output one pass, and the backward two: the
+//! column sums `sum g` and `sum g xhat`, then `dx = gamma / sigma (g - sum g / N - xhat
+//! sum(g xhat) / N)` with `g = dy act'(z)`. Column sums are accumulated in f64 per fixed block
+//! of rows and added in block order, so the result does not depend on the thread count.
+//!
+//! [`bn_act`] is used on the CPU for f32; [`bn_act_plain`] is the same function from stock
+//! candle ops (any device), and the tests hold the two against each other and against finite
+//! differences.
+
+use candle_core::{CpuStorage, DType, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+use crate::layers::Activation;
+
+/// Rows per parallel block; fixed so that column sums are added in the same order everywhere.
+const BLOCK_ROWS: usize = 2048;
+
+/// The activation after the norm, as the fused kernels see it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Act {
+    Identity,
+    Elu,
+    Leaky(f32),
+}
+
+impl Act {
+    fn of(a: Option<Activation>) -> Act {
+        match a {
+            None => Act::Identity,
+            Some(Activation::Elu) => Act::Elu,
+            Some(Activation::LeakyRelu(s)) => Act::Leaky(s as f32),
+        }
+    }
+
+    /// The activation as a const code (0 identity, 1 ELU, 2 leaky) and the leaky slope.
+    fn code(self) -> (u8, f32) {
+        match self {
+            Act::Identity => (0, 0.0),
+            Act::Elu => (1, 0.0),
+            Act::Leaky(s) => (2, s),
+        }
+    }
+}
+
+/// (act(z), act'(z)) for the activation code `A` ([`Act::code`]), branch-free so that loops
+/// over it vectorise.
+#[inline(always)]
+fn value_slope<const A: u8>(z: f32, leaky: f32) -> (f32, f32) {
+    match A {
+        0 => (z, 1.0),
+        1 => {
+            let e = exp_neg(z.min(0.0));
+            if z > 0.0 { (z, 1.0) } else { (e - 1.0, e) }
+        }
+        _ => {
+            if z > 0.0 {
+                (z, 1.0)
+            } else {
+                (z * leaky, leaky)
+            }
+        }
+    }
+}
+
+/// e^x for x <= 0 (inputs below -87 give 0), branch-free: x = n ln 2 + r with |r| <= ln 2 / 2
+/// (Cody-Waite in two parts), e^r by its degree-6 Taylor polynomial (relative error below
+/// 2e-7 on that interval), 2^n from the exponent bits.
+#[inline(always)]
+pub(crate) fn exp_neg(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    const MAGIC: f32 = 12_582_912.0;
+    let x = x.max(-87.0);
+    let k = x * LOG2E + MAGIC;
+    let n = k - MAGIC;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // n is in [-126, 0]: the low bits of k hold it in two's complement.
+    let n_int = (k.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    p * f32::from_bits(((n_int + 127) as u32) << 23)
+}
+
+fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&s.as_slice::<f32>()?[a..b]),
+        None => candle_core::bail!("fused batch norm: non-contiguous input {:?}", l.shape()),
+    }
+}
+
+/// Calls `$f::<A>(.., leaky)` with the activation code `A` of `$act` as a constant.
+macro_rules! with_act {
+    ($act:expr, $f:ident($($arg:expr),*)) => {
+        match $act.code() {
+            (0, s) => $f::<0>($($arg,)* s),
+            (1, s) => $f::<1>($($arg,)* s),
+            (_, s) => $f::<2>($($arg,)* s),
+        }
+    };
+}
+
+simd_kernel! {
+    /// Column sums of rows of `x` into `acc`.
+    fn sum_rows(acc: &mut [f64], x: &[f32]) {
+        for row in x.chunks_exact(acc.len()) {
+            for (a, &v) in acc.iter_mut().zip(row) {
+                *a += v as f64;
+            }
+        }
+    }
+}
+
+simd_kernel! {
+    /// Column sums of `(x - mean)^2` into `acc`.
+    fn sq_dev_rows(acc: &mut [f64], x: &[f32], mean: &[f64]) {
+        for row in x.chunks_exact(acc.len()) {
+            for ((a, &v), &m) in acc.iter_mut().zip(row).zip(mean) {
+                let d = v as f64 - m;
+                *a += d * d;
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn fwd_impl<const A: u8>(o: &mut [f32], x: &[f32], p: &[f32], leaky: f32) {
+    let c = p.len() / 4;
+    let (mean, inv, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c], &p[3 * c..]);
+    for (o, x) in o.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+        for j in 0..c {
+            o[j] = value_slope::<A>(gamma[j] * (x[j] - mean[j]) * inv[j] + beta[j], leaky).0;
+        }
+    }
+}
+
+simd_kernel! {
+    /// Rows of `o = act(gamma (x - mean) inv + beta)`, `p` = [mean; inv; gamma; beta].
+    fn fwd_rows(o: &mut [f32], x: &[f32], p: &[f32], act: Act) {
+        with_act!(act, fwd_impl(o, x, p))
+    }
+}
+
+#[inline(always)]
+fn bwd1_impl<const A: u8>(
+    g: &mut [f32],
+    sg: &mut [f64],
+    sgx: &mut [f64],
+    x: &[f32],
+    dy: &[f32],
+    p: &[f32],
+    leaky: f32,
+) {
+    let c = p.len() / 4;
+    let (mean, inv, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c], &p[3 * c..]);
+    for ((g, x), dy) in g
+        .chunks_exact_mut(c)
+        .zip(x.chunks_exact(c))
+        .zip(dy.chunks_exact(c))
+    {
+        for j in 0..c {
+            let xh = (x[j] - mean[j]) * inv[j];
+            let gj = dy[j] * value_slope::<A>(gamma[j] * xh + beta[j], leaky).1;
+            g[j] = gj;
+            sg[j] += gj as f64;
+            sgx[j] += (gj * xh) as f64;
+        }
+    }
+}
+
+simd_kernel! {
+    /// Rows of `g = dy act'(z)`, with the column sums of `g` and `g xhat`.
+    fn bwd1_rows(g: &mut [f32], sg: &mut [f64], sgx: &mut [f64], x: &[f32], dy: &[f32], p: &[f32], act: Act) {
+        with_act!(act, bwd1_impl(g, sg, sgx, x, dy, p))
+    }
+}
+
+simd_kernel! {
+    /// Rows of `g = scale (g - mean_g - xhat mean_gx)` in place.
+    fn bwd2_rows(g: &mut [f32], x: &[f32], p: &[f32], scale: &[f32], mean_g: &[f32], mean_gx: &[f32]) {
+        let c = scale.len();
+        let (mean, inv) = (&p[..c], &p[c..2 * c]);
+        for (g, x) in g.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+            for j in 0..c {
+                let xh = (x[j] - mean[j]) * inv[j];
+                g[j] = scale[j] * (g[j] - mean_g[j] - xh * mean_gx[j]);
+            }
+        }
+    }
+}
+
+/// Adds per-block partial sums in block order.
+fn add_in_order(partial: Vec<Vec<f64>>, c: usize) -> Vec<f64> {
+    let mut total = vec![0f64; c];
+    for p in partial {
+        for (t, v) in total.iter_mut().zip(p) {
+            *t += v;
+        }
+    }
+    total
+}
+
+/// The batch statistics of (N, C) features: (2, C) = [mean; biased variance].
+struct BnStats;
+
+impl candle_core::CustomOp1 for BnStats {
+    fn name(&self) -> &'static str {
+        "lode-bn-stats"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (n, c) = l.shape().dims2()?;
+        let x = slice(s, l)?;
+        let inv_n = 1.0 / n.max(1) as f64;
+        let block = |f: &(dyn Fn(&mut [f64], &[f32]) + Sync)| -> Vec<f64> {
+            let partial = x
+                .par_chunks(BLOCK_ROWS * c)
+                .map(|x| {
+                    let mut acc = vec![0f64; c];
+                    f(&mut acc, x);
+                    acc
+                })
+                .collect();
+            add_in_order(partial, c).iter().map(|s| s * inv_n).collect()
+        };
+        let mean = block(&|acc, x| sum_rows(acc, x));
+        let var = block(&|acc, x| sq_dev_rows(acc, x, &mean));
+        let out: Vec<f32> = mean.iter().chain(&var).map(|&v| v as f32).collect();
+        Ok((CpuStorage::F32(out), Shape::from((2, c))))
+    }
+}
+
+/// `act(gamma (x - mean) inv + beta)` of x (N, C) and params (4, C) = [mean; inv; gamma; beta],
+/// where `inv = 1 / sqrt(var + eps)`. With `batch_stats`, mean and inv are x's own statistics
+/// and the backward differentiates through them (training); otherwise they are constants.
+#[derive(Clone, Copy, Debug)]
+struct BnAct {
+    act: Act,
+    batch_stats: bool,
+}
+
+impl candle_core::CustomOp2 for BnAct {
+    fn name(&self) -> &'static str {
+        "lode-bn-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (_, c) = l1.shape().dims2()?;
+        let (x, p) = (slice(s1, l1)?, slice(s2, l2)?);
+        if p.len() != 4 * c {
+            candle_core::bail!("fused batch norm: parameters {:?} for {c} channels", l2.dims());
+        }
+        let act = self.act;
+        let mut out = vec![0f32; x.len()];
+        out.par_chunks_mut(BLOCK_ROWS * c)
+            .zip(x.par_chunks(BLOCK_ROWS * c))
+            .for_each(|(o, x)| fwd_rows(o, x, p, act));
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let n = x.dim(0)?;
+        let packed = x.apply_op3_no_bwd(params, &grad.contiguous()?, &BnActBwd(*self))?;
+        let dx = packed.narrow(0, 0, n)?;
+        // (4, C): no gradient for the statistics rows (they are recomputed from x, or buffers).
+        let dparams = Tensor::cat(
+            &[&packed.narrow(0, n, 2)?.zeros_like()?, &packed.narrow(0, n, 2)?],
+            0,
+        )?;
+        Ok((Some(dx), Some(dparams)))
+    }
+}
+
+/// Backward of [`BnAct`]: (x, params, dy) -> (N + 2, C) = [dx; dgamma; dbeta].
+struct BnActBwd(BnAct);
+
+impl candle_core::CustomOp3 for BnActBwd {
+    fn name(&self) -> &'static str {
+        "lode-bn-act-bwd"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c) = l1.shape().dims2()?;
+        let (x, p, dy) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        if dy.len() != x.len() || p.len() != 4 * c {
+            candle_core::bail!("fused batch norm backward: mismatched inputs");
+        }
+        let act = self.0.act;
+        let mut out = vec![0f32; (n + 2) * c];
+        let (dx, tail) = out.split_at_mut(n * c);
+        // Pass 1: g = dy act'(z) into dx, with the column sums of g and g xhat per block.
+        let partial: Vec<(Vec<f64>, Vec<f64>)> = dx
+            .par_chunks_mut(BLOCK_ROWS * c)
+            .zip(x.par_chunks(BLOCK_ROWS * c))
+            .zip(dy.par_chunks(BLOCK_ROWS * c))
+            .map(|((g, x), dy)| {
+                let (mut sg, mut sgx) = (vec![0f64; c], vec![0f64; c]);
+                bwd1_rows(g, &mut sg, &mut sgx, x, dy, p, act);
+                (sg, sgx)
+            })
+            .collect();
+        let (sg, sgx): (Vec<_>, Vec<_>) = partial.into_iter().unzip();
+        let (sum_g, sum_gx) = (add_in_order(sg, c), add_in_order(sgx, c));
+        // Pass 2: dx = gamma inv (g - mean g - xhat mean(g xhat)) in training, gamma inv g
+        // with constant statistics.
+        let inv_n = if self.0.batch_stats {
+            1.0 / n.max(1) as f64
+        } else {
+            0.0
+        };
+        let mean_g: Vec<f32> = sum_g.iter().map(|s| (s * inv_n) as f32).collect();
+        let mean_gx: Vec<f32> = sum_gx.iter().map(|s| (s * inv_n) as f32).collect();
+        let scale: Vec<f32> = (0..c).map(|j| p[2 * c + j] * p[c + j]).collect();
+        dx.par_chunks_mut(BLOCK_ROWS * c)
+            .zip(x.par_chunks(BLOCK_ROWS * c))
+            .for_each(|(g, x)| bwd2_rows(g, x, p, &scale, &mean_g, &mean_gx));
+        for (t, v) in tail.iter_mut().zip(sum_gx.iter().chain(&sum_g)) {
+            *t = *v as f32;
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n + 2, c))))
+    }
+}
+
+/// The signature of [`bn_act`] and [`bn_act_plain`].
+pub(crate) type BnKernel = fn(
+    &Tensor,
+    Option<(&Tensor, &Tensor)>,
+    &Tensor,
+    &Tensor,
+    f64,
+    Option<Activation>,
+) -> Result<(Tensor, Option<(Tensor, Tensor)>)>;
+
+/// Whether [`bn_act`] runs fused for this input.
+fn fused(x: &Tensor) -> bool {
+    x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 2
+}
+
+/// `act(batch_norm(x))` for (N, C) features. `stats`: Some((mean, var)) (C,) constants (the
+/// running statistics, evaluation), or None for the batch's own (training; then also returns
+/// them, detached, for the running averages). `weight`, `bias`: (C,).
+pub(crate) fn bn_act(
+    x: &Tensor,
+    stats: Option<(&Tensor, &Tensor)>,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    act: Option<Activation>,
+) -> Result<(Tensor, Option<(Tensor, Tensor)>)> {
+    if !fused(x) {
+        return bn_act_plain(x, stats, weight, bias, eps, act);
+    }
+    let x = x.contiguous()?;
+    let (mean, var, batch) = match stats {
+        Some((m, v)) => (m.clone(), v.clone(), None),
+        None => {
+            let s = x.apply_op1_no_bwd(&BnStats)?;
+            let (m, v) = (s.get(0)?, s.get(1)?);
+            (m.clone(), v.clone(), Some((m, v)))
+        }
+    };
+    let inv = (var + eps)?.sqrt()?.recip()?;
+    let params = Tensor::stack(&[&mean.detach(), &inv.detach(), weight, bias], 0)?;
+    let op = BnAct {
+        act: Act::of(act),
+        batch_stats: batch.is_some(),
+    };
+    Ok((x.apply_op2(&params, op)?, batch))
+}
+
+/// [`bn_act`] from stock candle ops (any device, any float dtype).
+pub(crate) fn bn_act_plain(
+    x: &Tensor,
+    stats: Option<(&Tensor, &Tensor)>,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f64,
+    act: Option<Activation>,
+) -> Result<(Tensor, Option<(Tensor, Tensor)>)> {
+    let (mean, var, batch) = match stats {
+        Some((m, v)) => (m.unsqueeze(0)?, v.unsqueeze(0)?, None),
+        None => {
+            let mean = x.mean_keepdim(0)?;
+            let var = x.broadcast_sub(&mean)?.sqr()?.mean_keepdim(0)?;
+            let b = (mean.detach().squeeze(0)?, var.detach().squeeze(0)?);
+            (mean, var, Some(b))
+        }
+    };
+    let inv = (var + eps)?.sqrt()?.recip()?;
+    let y = x
+        .broadcast_sub(&mean)?
+        .broadcast_mul(&inv)?
+        .broadcast_mul(&weight.unsqueeze(0)?)?
+        .broadcast_add(&bias.unsqueeze(0)?)?;
+    let y = match act {
+        Some(a) => a.apply(&y)?,
+        None => y,
+    };
+    Ok((y, batch))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    fn inputs(n: usize, c: usize, seed: u64) -> (Tensor, Var, Var) {
+        let dev = Device::Cpu;
+        let x = (Tensor::randn(0.3f32, 1.7, (n, c), &dev).unwrap() * (1.0 + seed as f64)).unwrap();
+        let w = Var::from_tensor(&Tensor::randn(1f32, 0.3, c, &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&Tensor::randn(0f32, 0.5, c, &dev).unwrap()).unwrap();
+        (x, w, b)
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    /// The fused op equals the stock-op version in value, batch statistics and every gradient
+    /// (input, weight, bias), in training and evaluation, for each activation, with blocks
+    /// that do not divide N.
+    #[test]
+    fn fused_matches_plain_ops() {
+        let acts = [None, Some(Activation::Elu), Some(Activation::LeakyRelu(0.01))];
+        for (k, act) in acts.into_iter().enumerate() {
+            for train in [true, false] {
+                let (x, w, b) = inputs(BLOCK_ROWS * 2 + 37, 24, k as u64);
+                let x = Var::from_tensor(&x).unwrap();
+                let rm = Tensor::randn(0f32, 0.5, 24, &Device::Cpu).unwrap();
+                let rv = Tensor::rand(0.5f32, 2.0, 24, &Device::Cpu).unwrap();
+                let stats = (!train).then_some((&rm, &rv));
+                // A weighted sum as the loss so that the output gradient is not uniform.
+                let coef = Tensor::randn(0f32, 1.0, x.shape(), &Device::Cpu).unwrap();
+                let run = |f: &dyn Fn() -> (Tensor, Option<(Tensor, Tensor)>)| {
+                    let (y, s) = f();
+                    let g = (&y * &coef).unwrap().sum_all().unwrap().backward().unwrap();
+                    let grads =
+                        [x.as_tensor(), w.as_tensor(), b.as_tensor()].map(|v| g.get(v).unwrap().clone());
+                    (y, s, grads)
+                };
+                let (yf, sf, gf) =
+                    run(&|| bn_act(x.as_tensor(), stats, w.as_tensor(), b.as_tensor(), 1e-5, act).unwrap());
+                let (yp, sp, gp) = run(&|| {
+                    bn_act_plain(x.as_tensor(), stats, w.as_tensor(), b.as_tensor(), 1e-5, act).unwrap()
+                });
+                assert!(max_diff(&yf, &yp) < 2e-5, "{act:?} train {train}: value");
+                assert_eq!(sf.is_some(), train);
+                if let (Some(f), Some(p)) = (sf, sp) {
+                    assert!(max_diff(&f.0, &p.0) < 1e-5 && max_diff(&f.1, &p.1) < 1e-4);
+                }
+                for (i, (f, p)) in gf.iter().zip(&gp).enumerate() {
+                    let scale = p
+                        .abs()
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .max(0)
+                        .unwrap()
+                        .to_scalar::<f32>()
+                        .unwrap();
+                    let d = max_diff(f, p);
+                    assert!(
+                        d <= 1e-4 * scale.max(1.0),
+                        "{act:?} train {train}: gradient {i} off by {d} (scale {scale})"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Finite differences in f64 arithmetic on the f32 op: the training-mode input gradient
+    /// includes the dependence of the batch statistics on x.
+    #[test]
+    fn input_gradient_matches_finite_differences() {
+        let (n, c) = (40, 3);
+        let (x, w, b) = inputs(n, c, 3);
+        let coef = Tensor::randn(0f32, 1.0, (n, c), &Device::Cpu).unwrap();
+        let loss = |x: &Tensor| -> f64 {
+            let (y, _) = bn_act(x, None, w.as_tensor(), b.as_tensor(), 1e-5, Some(Activation::Elu)).unwrap();
+            (&y * &coef)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap() as f64
+        };
+        let xv = Var::from_tensor(&x).unwrap();
+        let (y, _) = bn_act(
+            xv.as_tensor(),
+            None,
+            w.as_tensor(),
+            b.as_tensor(),
+            1e-5,
+            Some(Activation::Elu),
+        )
+        .unwrap();
+        let g = (&y * &coef).unwrap().sum_all().unwrap().backward().unwrap();
+        let analytic: Vec<f32> = g
+            .get(xv.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let base: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+        let h = 1e-2f32;
+        for k in [0, 7, 31, 64, 119] {
+            let mut p = base.clone();
+            p[k] += h;
+            let mut m = base.clone();
+            m[k] -= h;
+            let t = |v: Vec<f32>| Tensor::from_vec(v, (n, c), &Device::Cpu).unwrap();
+            let fd = (loss(&t(p)) - loss(&t(m))) / (2.0 * h as f64);
+            let a = analytic[k] as f64;
+            assert!(
+                (fd - a).abs() < 2e-2 * a.abs().max(1.0),
+                "element {k}: analytic {a}, differences {fd}"
+            );
+        }
+    }
+
+    /// The vectorisable exponential against f64's over the ELU's negative range.
+    #[test]
+    fn exp_neg_is_accurate() {
+        let mut worst = 0f64;
+        for k in 0..=870_000 {
+            let x = -(k as f32) * 1e-4;
+            let exact = (x as f64).exp();
+            let rel = ((exp_neg(x) as f64) - exact).abs() / exact;
+            worst = worst.max(rel);
+        }
+        assert!(worst < 5e-7, "relative error {worst}");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert_eq!(exp_neg(-1e6), exp_neg(-87.0));
+    }
+
+    /// The same output for 1 and 2 threads (block order, not thread count, fixes the sums).
+    #[test]
+    fn deterministic_across_thread_counts() {
+        let (x, w, b) = inputs(BLOCK_ROWS * 3 + 5, 16, 1);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let xv = Var::from_tensor(&x).unwrap();
+                let (y, s) = bn_act(
+                    xv.as_tensor(),
+                    None,
+                    w.as_tensor(),
+                    b.as_tensor(),
+                    1e-5,
+                    Some(Activation::Elu),
+                )
+                .unwrap();
+                let g = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+                let gx: Vec<f32> = g
+                    .get(xv.as_tensor())
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                let yv: Vec<f32> = y.flatten_all().unwrap().to_vec1().unwrap();
+                let sv: Vec<f32> = s.unwrap().1.to_vec1().unwrap();
+                (yv, sv, gx)
+            })
+        };
+        assert_eq!(run(1), run(2));
+    }
+}
