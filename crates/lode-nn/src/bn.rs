@@ -60,14 +60,12 @@ fn value_slope<const A: u8>(z: f32, leaky: f32) -> (f32, f32) {
         0 => (z, 1.0),
         1 => {
             let e = exp_neg(z.min(0.0));
-            if z > 0.0 { (z, 1.0) } else { (e - 1.0, e) }
+            let pos = z > 0.0;
+            (if pos { z } else { e - 1.0 }, if pos { 1.0 } else { e })
         }
         _ => {
-            if z > 0.0 {
-                (z, 1.0)
-            } else {
-                (z * leaky, leaky)
-            }
+            let pos = z > 0.0;
+            (if pos { z } else { z * leaky }, if pos { 1.0 } else { leaky })
         }
     }
 }
@@ -133,13 +131,23 @@ simd_kernel! {
     }
 }
 
+/// The four parameter rows [mean; inv; gamma; beta] of a (4, C) slice.
+#[inline(always)]
+fn rows4(p: &[f32]) -> (&[f32], &[f32], &[f32], &[f32]) {
+    let c = p.len() / 4;
+    (&p[..c], &p[c..2 * c], &p[2 * c..3 * c], &p[3 * c..])
+}
+
+// The loops below zip equal-length slices (no bounds checks) so that they vectorise.
+
 #[inline(always)]
 fn fwd_impl<const A: u8>(o: &mut [f32], x: &[f32], p: &[f32], leaky: f32) {
-    let c = p.len() / 4;
-    let (mean, inv, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c], &p[3 * c..]);
-    for (o, x) in o.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
-        for j in 0..c {
-            o[j] = value_slope::<A>(gamma[j] * (x[j] - mean[j]) * inv[j] + beta[j], leaky).0;
+    let (mean, inv, gamma, beta) = rows4(p);
+    for (o, x) in o.chunks_exact_mut(mean.len()).zip(x.chunks_exact(mean.len())) {
+        for ((((o, &x), &m), &i), (&g, &b)) in
+            o.iter_mut().zip(x).zip(mean).zip(inv).zip(gamma.iter().zip(beta))
+        {
+            *o = value_slope::<A>(g * (x - m) * i + b, leaky).0;
         }
     }
 }
@@ -161,19 +169,25 @@ fn bwd1_impl<const A: u8>(
     p: &[f32],
     leaky: f32,
 ) {
-    let c = p.len() / 4;
-    let (mean, inv, gamma, beta) = (&p[..c], &p[c..2 * c], &p[2 * c..3 * c], &p[3 * c..]);
+    let (mean, inv, gamma, beta) = rows4(p);
+    let c = mean.len();
     for ((g, x), dy) in g
         .chunks_exact_mut(c)
         .zip(x.chunks_exact(c))
         .zip(dy.chunks_exact(c))
     {
-        for j in 0..c {
-            let xh = (x[j] - mean[j]) * inv[j];
-            let gj = dy[j] * value_slope::<A>(gamma[j] * xh + beta[j], leaky).1;
-            g[j] = gj;
-            sg[j] += gj as f64;
-            sgx[j] += (gj * xh) as f64;
+        for ((((g, &x), &dy), (&m, &i)), ((&ga, &b), (sg, sgx))) in g
+            .iter_mut()
+            .zip(x)
+            .zip(dy)
+            .zip(mean.iter().zip(inv))
+            .zip(gamma.iter().zip(beta).zip(sg.iter_mut().zip(sgx.iter_mut())))
+        {
+            let xh = (x - m) * i;
+            let gj = dy * value_slope::<A>(ga * xh + b, leaky).1;
+            *g = gj;
+            *sg += gj as f64;
+            *sgx += (gj * xh) as f64;
         }
     }
 }
@@ -188,12 +202,16 @@ simd_kernel! {
 simd_kernel! {
     /// Rows of `g = scale (g - mean_g - xhat mean_gx)` in place.
     fn bwd2_rows(g: &mut [f32], x: &[f32], p: &[f32], scale: &[f32], mean_g: &[f32], mean_gx: &[f32]) {
-        let c = scale.len();
-        let (mean, inv) = (&p[..c], &p[c..2 * c]);
+        let (mean, inv, _, _) = rows4(p);
+        let c = mean.len();
         for (g, x) in g.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
-            for j in 0..c {
-                let xh = (x[j] - mean[j]) * inv[j];
-                g[j] = scale[j] * (g[j] - mean_g[j] - xh * mean_gx[j]);
+            for (((g, &x), (&m, &i)), (&s, (&mg, &mgx))) in g
+                .iter_mut()
+                .zip(x)
+                .zip(mean.iter().zip(inv))
+                .zip(scale.iter().zip(mean_g.iter().zip(mean_gx)))
+            {
+                *g = s * (*g - mg - (x - m) * i * mgx);
             }
         }
     }
