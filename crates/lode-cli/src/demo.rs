@@ -49,10 +49,13 @@ pub fn run(a: Args) -> Result<()> {
         seed: a.seed,
         ..SynthConfig::default()
     };
-    let bar = ProgressBar::new((cfg.sequences * cfg.frames) as u64).with_style(
-        ProgressStyle::with_template("synthetic scans {bar:30} {pos}/{len}  ETA {eta}").expect("template"),
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template("synthetic frames {bar:30} {pos}/{len}  ETA {eta}").expect("template"),
     );
-    synth::generate(&cfg, &data, &mut |p| bar.set_position(p.done as u64))?;
+    synth::generate(&cfg, &data, &mut |p| {
+        bar.set_length(p.total as u64);
+        bar.set_position(p.done as u64)
+    })?;
     bar.finish_and_clear();
     eprintln!(
         "dataset: {} ({:.0} s)",

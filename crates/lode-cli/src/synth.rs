@@ -15,7 +15,8 @@ pub struct Args {
     /// Number of sequences (the last one is the validation split).
     #[arg(long)]
     sequences: Option<usize>,
-    /// Scans per sequence (voxel ground truth for every 5th).
+    /// Frames per sequence (voxel ground truth for every 5th; the sequence holds the 70
+    /// scans after them too, the last frames' windows).
     #[arg(long)]
     frames: Option<usize>,
     /// Seed: the same seed and configuration give the same bytes.
@@ -52,15 +53,15 @@ pub fn run(a: Args) -> Result<()> {
         cfg.sequences > 0 && cfg.frames > 0,
         "--sequences and --frames must be positive"
     );
-    let total = (cfg.sequences * cfg.frames) as u64;
-    let bar = ProgressBar::new(total).with_style(
+    let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} scans  {msg}  ETA {eta}",
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} voxel frames  {msg}  ETA {eta}",
         )
         .expect("valid progress template"),
     );
     let t0 = Instant::now();
     let summary = synth::generate(&cfg, &a.out, &mut |p| {
+        bar.set_length(p.total as u64);
         bar.set_position(p.done as u64);
         bar.set_message(format!("sequence {:02} frame {:06}", p.sequence, p.frame));
     })
@@ -136,8 +137,8 @@ pub fn run(a: Args) -> Result<()> {
         );
     }
     println!(
-        "  time             {secs:.1} s ({:.2} s per scan)",
-        secs / summary.scans.max(1) as f64
+        "  time             {secs:.1} s ({:.2} s per voxel frame)",
+        secs / vf.len().max(1) as f64
     );
     Ok(())
 }

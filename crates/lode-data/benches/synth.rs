@@ -2,20 +2,20 @@
 //!
 //! - `synth/raycast_scan`: one HDL-64E revolution (64 x 2160 rays) against the street scene
 //!   of sequence 0, frame 0; throughput in rays.
-//! - `synth/ground_truth_frame`: the completion ground truth of frame 50 from its full window
-//!   of scans (45 past, 45 future: 91 scans), already simulated: voxel votes, majority
-//!   labels, and the line-of-sight passes for `.occluded` and `.invalid`.
+//! - `synth/ground_truth_frame`: the completion ground truth of frame 0 by the voxelizer from
+//!   its full window of scans (the frame's own and the 70 following ones), already simulated
+//!   and held in memory, on the current rayon pool's one thread per frame.
 //!
 //! One 5th frame in `lode synth` costs one `ground_truth_frame` plus five `raycast_scan`s.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use lode_data::synth::{SequenceSim, SimScan, SynthConfig};
+use lode_data::synth::{SequenceSim, SimScans, SynthConfig};
 use lode_geom::Bvh;
 use rayon::prelude::*;
 
 fn synth(c: &mut Criterion) {
     let cfg = SynthConfig {
-        frames: 100,
+        frames: 30,
         ..SynthConfig::default()
     };
     let sim = SequenceSim::new(&cfg, 0);
@@ -30,12 +30,15 @@ fn synth(c: &mut Criterion) {
         b.iter(|| lode_data::synth::simulate_scan(sim.world(), &dynamic, &pose, &cfg.sensor, 1))
     });
 
-    let frames: Vec<usize> = sim.window(50).collect();
-    let first = frames[0];
-    let scans: Vec<SimScan> = frames.par_iter().map(|&f| sim.scan(f)).collect();
+    let frames: Vec<usize> = sim.window(0).collect();
+    let mut scans = SimScans::new(sim.scans());
+    for (f, scan) in frames.par_iter().map(|&f| (f, sim.scan(f))).collect::<Vec<_>>() {
+        scans.insert(f, scan);
+    }
+    let poses = sim.voxelizer_poses().unwrap();
     g.throughput(Throughput::Elements(1));
     g.bench_function("ground_truth_frame", |b| {
-        b.iter(|| sim.truth(50, |i| &scans[i - first]))
+        b.iter(|| sim.truth(&poses, &scans, 0).unwrap())
     });
     g.finish();
 }

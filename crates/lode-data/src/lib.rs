@@ -45,8 +45,8 @@ pub use inspect::{
 pub use labelmap::{CompletionLut, DatasetKind, IGNORED, LabelMap};
 pub use metric::{CompletionEvaluator, CompletionScores, MetricInputError};
 pub use poses::{
-    Calib, camera_pose_from_lidar, lidar_poses, read_calib, read_poses, read_times, write_calib, write_poses,
-    write_times,
+    Calib, calib_text, camera_pose_from_lidar, lidar_poses, poses_text, read_calib, read_poses, read_times,
+    write_calib, write_poses, write_times,
 };
 pub use samples::{
     FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,

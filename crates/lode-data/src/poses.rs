@@ -79,7 +79,15 @@ pub(crate) fn read_pose_rows<T: std::str::FromStr + Copy + Default>(
     path: &Path,
     is_finite: fn(T) -> bool,
 ) -> Result<Vec<[T; 12]>> {
-    let text = read_text(path, "poses")?;
+    parse_pose_rows(path, &read_text(path, "poses")?, is_finite)
+}
+
+/// The text of a `poses.txt` as rows of 12 `T`; `path` names it in errors.
+pub(crate) fn parse_pose_rows<T: std::str::FromStr + Copy + Default>(
+    path: &Path,
+    text: &str,
+    is_finite: fn(T) -> bool,
+) -> Result<Vec<[T; 12]>> {
     let body = text.trim_end();
     if body.is_empty() {
         return Err(DataError::invalid(path, "poses file is empty"));
@@ -90,14 +98,19 @@ pub(crate) fn read_pose_rows<T: std::str::FromStr + Copy + Default>(
         .collect()
 }
 
-/// Writes `poses.txt` atomically.
+/// Writes `poses.txt` atomically ([`poses_text`]).
 pub fn write_poses(path: impl AsRef<Path>, poses: &[Transform]) -> Result<()> {
+    write_atomic(path.as_ref(), poses_text(poses).as_bytes())
+}
+
+/// The text [`write_poses`] writes: one pose per line, 12 numbers.
+pub fn poses_text(poses: &[Transform]) -> String {
     let mut s = String::with_capacity(poses.len() * 200);
     for p in poses {
         format_12(&mut s, p);
         s.push('\n');
     }
-    write_atomic(path.as_ref(), s.as_bytes())
+    s
 }
 
 /// The calibration of a sequence: named 3x4 matrices (`P0`..`P3` camera projections, `Tr`
@@ -171,7 +184,15 @@ pub(crate) fn read_calib_rows<T: std::str::FromStr + Copy + Default>(
     path: &Path,
     is_finite: fn(T) -> bool,
 ) -> Result<Vec<(String, [T; 12])>> {
-    let text = read_text(path, "calibration")?;
+    parse_calib_rows(path, &read_text(path, "calibration")?, is_finite)
+}
+
+/// The text of a `calib.txt` as `(name, 12 numbers)` lines; `path` names it in errors.
+pub(crate) fn parse_calib_rows<T: std::str::FromStr + Copy + Default>(
+    path: &Path,
+    text: &str,
+    is_finite: fn(T) -> bool,
+) -> Result<Vec<(String, [T; 12])>> {
     let mut entries = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -189,8 +210,13 @@ pub(crate) fn read_calib_rows<T: std::str::FromStr + Copy + Default>(
     Ok(entries)
 }
 
-/// Writes `calib.txt` atomically.
+/// Writes `calib.txt` atomically ([`calib_text`]).
 pub fn write_calib(path: impl AsRef<Path>, calib: &Calib) -> Result<()> {
+    write_atomic(path.as_ref(), calib_text(calib).as_bytes())
+}
+
+/// The text [`write_calib`] writes: `NAME: 12 numbers` per matrix.
+pub fn calib_text(calib: &Calib) -> String {
     let mut s = String::new();
     for (name, t) in &calib.entries {
         s.push_str(name);
@@ -198,7 +224,7 @@ pub fn write_calib(path: impl AsRef<Path>, calib: &Calib) -> Result<()> {
         format_12(&mut s, t);
         s.push('\n');
     }
-    write_atomic(path.as_ref(), s.as_bytes())
+    s
 }
 
 /// Reads `times.txt`: one timestamp in seconds per scan, non-decreasing.

@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::voxelize::VoxelizeConfig;
+
 /// A closed interval `[min, max]` from which the generator draws uniformly.
 pub type Range = [f32; 2];
 
@@ -15,7 +17,9 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Number of sequences, named `00`, `01`, ...; the last one is the validation split.
     pub sequences: usize,
-    /// Scans per sequence (one every 0.1 s); voxel ground truth for every `truth.every`-th.
+    /// Frames per sequence that may carry voxel ground truth (one scan every 0.1 s; the
+    /// voxelizer writes every `truth.stride_num`-th). The sequence holds `truth.past_scans`
+    /// more scans after them: the following scans the last frames' ground truth accumulates.
     pub frames: usize,
     /// The procedural street scene.
     pub world: WorldConfig,
@@ -23,8 +27,10 @@ pub struct SynthConfig {
     pub ego: EgoConfig,
     /// The simulated Velodyne HDL-64E.
     pub sensor: SensorConfig,
-    /// Completion ground truth (the SemanticKITTI voxelizer's procedure).
-    pub truth: TruthConfig,
+    /// Completion ground truth: the configuration of `lode voxelize` (the port of
+    /// SemanticKITTI's voxelizer) that makes it from the simulated sequence; default
+    /// SemanticKITTI's. Its grid must be SemanticKITTI's 256 x 256 x 32.
+    pub truth: VoxelizeConfig,
     /// Whether the scans (`velodyne/`, `labels/`) are written; without them a dataset holds
     /// only what training and evaluation read (`voxels/`, poses, calibration): about a
     /// seventh of the bytes, for training sets of thousands of frames.
@@ -91,7 +97,7 @@ impl Default for SynthConfig {
             world: WorldConfig::default(),
             ego: EgoConfig::default(),
             sensor: SensorConfig::default(),
-            truth: TruthConfig::default(),
+            truth: VoxelizeConfig::default(),
             write_scans: true,
             styles: Vec::new(),
         }
@@ -103,6 +109,8 @@ impl SynthConfig {
     /// overrides are checked against the keys they replace.
     pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
         let cfg: Self = toml::from_str(text)?;
+        cfg.check_truth()
+            .map_err(<toml::de::Error as serde::de::Error>::custom)?;
         for i in 0..cfg.styles.len() {
             cfg.with_style(i)
                 .map_err(<toml::de::Error as serde::de::Error>::custom)?;
@@ -115,6 +123,21 @@ impl SynthConfig {
             ));
         }
         Ok(cfg)
+    }
+
+    /// Checks `[truth]`: a configuration the voxelizer accepts, on SemanticKITTI's grid (what
+    /// the dataset readers and the models expect).
+    pub fn check_truth(&self) -> Result<(), String> {
+        self.truth.validate().map_err(|e| format!("truth: {e}"))?;
+        let size = self.truth.grid()?.size;
+        let want = lode_geom::VoxelGrid::SEMANTIC_KITTI.dims;
+        if size != want {
+            return Err(format!(
+                "truth: the grid is {} x {} x {} voxels; synthetic ground truth must be on SemanticKITTI's {} x {} x {} (min_extent, max_extent, voxel_size)",
+                size[0], size[1], size[2], want[0], want[1], want[2]
+            ));
+        }
+        Ok(())
     }
 
     /// The configuration with style `i`'s overrides applied (and no styles).
@@ -367,52 +390,6 @@ impl Default for SensorConfig {
             dropout: 0.01,
             range_dropout: 0.5,
             remission_noise: 0.03,
-        }
-    }
-}
-
-/// How `.invalid` is decided.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum InvalidMode {
-    /// As SemanticKITTI's voxelizer: a voxel is invalid when it is empty and every line of
-    /// sight from the sensor positions of the window to it is blocked by an occupied voxel.
-    #[default]
-    LineOfSight,
-    /// Only the measured beams count: a voxel is invalid when no beam of the window's scans
-    /// ended in it or passed through it. Leaves everything above the top beam invalid.
-    SensorRays,
-}
-
-/// Completion ground truth.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TruthConfig {
-    /// Voxel ground truth for every `every`-th scan (SemanticKITTI: 5).
-    pub every: usize,
-    /// Scans before the frame whose points are accumulated.
-    pub window_past: usize,
-    /// Scans after the frame whose points are accumulated.
-    pub window_future: usize,
-    /// Every `visibility_stride`-th scan position of the window is a viewpoint for `.invalid`
-    /// (line-of-sight mode); the frame's own position always is.
-    pub visibility_stride: usize,
-    /// How `.invalid` is decided.
-    pub invalid: InvalidMode,
-}
-
-impl Default for TruthConfig {
-    fn default() -> Self {
-        Self {
-            every: 5,
-            // Scans far behind see the tops of the objects in the grid (the top beam climbs
-            // 3.5 cm per metre): with 45 past scans the accumulated occupancy, and so
-            // `.occluded`, come close to the real files' (RESULTS.md); every 10th position
-            // as a viewpoint keeps a 5th frame within its time budget.
-            window_past: 45,
-            window_future: 45,
-            visibility_stride: 10,
-            invalid: InvalidMode::LineOfSight,
         }
     }
 }

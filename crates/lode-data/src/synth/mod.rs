@@ -1,12 +1,18 @@
 //! Synthetic SemanticKITTI: procedural streets, a simulated Velodyne HDL-64E, and completion
-//! ground truth made the way SemanticKITTI's voxelizer makes it.
+//! ground truth made by SemanticKITTI's voxelizer (the port in [`crate::voxelize`]).
 //!
-//! [`generate`] writes `OUT/sequences/XX/` with `velodyne/`, `labels/`, `voxels/` (`.bin`,
-//! `.label`, `.invalid`, `.occluded` for every 5th frame), `poses.txt` (camera frame),
-//! `calib.txt` (with `Tr`), `times.txt`, and `OUT/lode-dataset.toml` with the last sequence
-//! as the validation split. The same seed and configuration give the same bytes: every
-//! random draw comes from a ChaCha stream seeded from (seed, sequence, frame, beam), and no
-//! output depends on thread scheduling or hash-map order.
+//! [`generate`] writes each sequence as a SemanticKITTI sequence, `OUT/sequences/XX/` with
+//! `velodyne/`, `labels/`, `poses.txt` (camera frame), `calib.txt` (with `Tr`: lidar pose =
+//! `inv(Tr) * P * Tr`), `times.txt`, and `voxels/` (`.bin`, `.label`, `.invalid`,
+//! `.occluded`) made from those scans by the voxelizer with `cfg.truth` (SemanticKITTI's
+//! configuration: the frame's scan and the 70 following ones); `OUT/lode-dataset.toml` names
+//! the last sequence the validation split. A sequence holds `frames + truth.past_scans` scans,
+//! so that every frame below `frames` has its full window; the voxelizer takes the scans from
+//! memory, so `write_scans = false` simulates them without writing them. Running
+//! `lode voxelize` on a written sequence gives the same voxel files. The same seed and
+//! configuration give the same bytes: every random draw comes from a ChaCha stream seeded
+//! from (seed, sequence, frame, beam), and no output depends on thread scheduling or
+//! hash-map order.
 //!
 //! ```no_run
 //! use lode_data::synth::{SequenceSim, SynthConfig};
@@ -14,14 +20,13 @@
 //! let cfg = SynthConfig { frames: 10, ..SynthConfig::default() };
 //! let sim = SequenceSim::new(&cfg, 0);
 //! let scan = sim.scan(0);
-//! println!("{} points from {} rays", scan.points.len(), scan.rays);
+//! println!("{} points from {} rays of {} scans", scan.points.len(), scan.rays, sim.scans());
 //! ```
 
 mod classes;
 mod config;
 mod render;
 mod sensor;
-mod truth;
 mod world;
 
 #[cfg(test)]
@@ -35,20 +40,19 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 pub use classes::{base_remission, class, is_moving, moving_class};
-pub use config::{
-    EgoConfig, InvalidMode, Range, SensorConfig, SynthConfig, TruthConfig, WorldConfig, hdl64e_elevations,
-};
+pub use config::{EgoConfig, Range, SensorConfig, SynthConfig, WorldConfig, hdl64e_elevations};
 pub use render::{Picture, birds_eye, class_colour};
 pub use sensor::{EGO_BODY, SimScan, simulate_scan};
-pub use truth::{FrameTruth, VoxelBits, WindowScan, frame_truth, line_of_sight};
 pub use world::{Crown, Material, Mover, Route, RoutePoint, World};
 
 use crate::error::{DataError, Result};
 use crate::index::{DatasetConfig, Splits};
 use crate::labelmap::DatasetKind;
-use crate::poses::{Calib, camera_pose_from_lidar, write_calib, write_poses, write_times};
+use crate::poses::{Calib, calib_text, camera_pose_from_lidar, poses_text, write_times};
 use crate::scan::{PointLabels, write_point_labels, write_scan};
+use crate::voxelize::{FrameVoxels, LabelledScan, ScanSource, SequencePoses, voxelize_frame_in_memory};
 use crate::voxels::{voxel_path, write_voxel_bits, write_voxel_labels};
+use crate::write_atomic;
 
 /// Seconds between scans (the HDL-64E spins at 10 Hz).
 pub const SCAN_PERIOD: f64 = 0.1;
@@ -105,14 +109,14 @@ pub struct SequenceSim {
 
 impl SequenceSim {
     /// Builds sequence number `index` of the configuration (its world depends on
-    /// `cfg.seed`, `index` and `cfg.frames`).
+    /// `cfg.seed`, `index`, `cfg.frames` and `cfg.truth.past_scans`).
     pub fn new(cfg: &SynthConfig, index: usize) -> SequenceSim {
         let seed = sensor::mix(cfg.seed ^ sensor::mix(index as u64 + 0x5EED));
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let e = &cfg.ego;
         let mean = world::uniform(&mut rng, e.mean_speed) as f64;
         let amp = (e.speed_variation as f64).min(mean - 1.0).max(0.0);
-        let travel = cfg.frames as f64 * SCAN_PERIOD * (mean + amp);
+        let travel = scans_of(cfg) as f64 * SCAN_PERIOD * (mean + amp);
         let world = World::generate(&cfg.world, LEAD_IN + travel + LEAD_OUT, &mut rng);
         let ego = Ego {
             s0: LEAD_IN,
@@ -149,6 +153,60 @@ impl SequenceSim {
     /// The configuration.
     pub fn config(&self) -> &SynthConfig {
         &self.cfg
+    }
+
+    /// Scans of the sequence: `frames` plus the `truth.past_scans` that follow the last.
+    pub fn scans(&self) -> usize {
+        scans_of(&self.cfg)
+    }
+
+    /// `poses.txt` of the sequence: the lidar pose of every scan relative to the first scan,
+    /// in KITTI's camera frame (`Tr * L * inv(Tr)`, `Tr` of [`SequenceSim::calib_text`]).
+    pub fn poses_text(&self) -> String {
+        let tr = Calib::nominal_tr();
+        let first_inv = self.lidar_pose(0).inverse();
+        let poses: Vec<Transform> = (0..self.scans())
+            .map(|f| camera_pose_from_lidar(&(first_inv * self.lidar_pose(f)), &tr))
+            .collect();
+        poses_text(&poses)
+    }
+
+    /// `calib.txt` of the sequence: a nominal stereo rig and the nominal `Tr`.
+    pub fn calib_text(&self) -> String {
+        calib_text(&Calib::with_tr(Calib::nominal_tr()))
+    }
+
+    /// The poses as the voxelizer reads them from [`SequenceSim::poses_text`] and
+    /// [`SequenceSim::calib_text`] (float32, as from the written files).
+    pub fn voxelizer_poses(&self) -> Result<SequencePoses> {
+        SequencePoses::parse(
+            Path::new("calib.txt"),
+            &self.calib_text(),
+            Path::new("poses.txt"),
+            &self.poses_text(),
+        )
+    }
+
+    /// The frames that get voxel ground truth: the voxelizer's choice among the first
+    /// `frames` scans (every `truth.stride_num`-th, at least `truth.stride_distance` apart).
+    pub fn truth_frames(&self, poses: &SequencePoses) -> Vec<usize> {
+        let mut frames = poses.frames(self.scans(), &self.cfg.truth);
+        frames.retain(|&t| t < self.cfg.frames);
+        frames
+    }
+
+    /// The scans frame `t`'s ground truth reads: `t - truth.prior_scans ..= t +
+    /// truth.past_scans`, within the sequence.
+    pub fn window(&self, t: usize) -> std::ops::RangeInclusive<usize> {
+        let tr = &self.cfg.truth;
+        t.saturating_sub(tr.prior_scans as usize)..=(t + tr.past_scans as usize).min(self.scans().max(1) - 1)
+    }
+
+    /// Ground truth of frame `t` by the voxelizer, from simulated scans held in `scans` (every
+    /// scan of [`SequenceSim::window`]); `None` when the voxelizer skips the frame (no
+    /// labelled point in its following scans).
+    pub fn truth(&self, poses: &SequencePoses, scans: &SimScans, t: usize) -> Result<Option<FrameVoxels>> {
+        voxelize_frame_in_memory(poses, scans, &self.cfg.truth, t)
     }
 
     /// Sensor-to-world pose of scan `frame`: on the ego lane, `mount_height` above the road,
@@ -191,26 +249,62 @@ impl SequenceSim {
             sensor::mix(self.seed ^ sensor::mix(frame as u64 + 1)),
         )
     }
+}
 
-    /// The frames whose scans the ground truth of `frame` accumulates.
-    pub fn window(&self, frame: usize) -> std::ops::RangeInclusive<usize> {
-        let t = &self.cfg.truth;
-        frame.saturating_sub(t.window_past)..=(frame + t.window_future).min(self.cfg.frames.max(1) - 1)
+/// Scans of a sequence of `cfg`: `frames` and the `truth.past_scans` after them.
+fn scans_of(cfg: &SynthConfig) -> usize {
+    if cfg.frames == 0 {
+        0
+    } else {
+        cfg.frames + cfg.truth.past_scans as usize
+    }
+}
+
+/// Simulated scans held for the voxelizer: scan index -> points and raw labels.
+#[derive(Debug, Clone, Default)]
+pub struct SimScans {
+    len: usize,
+    held: std::collections::BTreeMap<usize, LabelledScan>,
+}
+
+impl SimScans {
+    /// None held yet, of a sequence of `len` scans.
+    pub fn new(len: usize) -> SimScans {
+        SimScans {
+            len,
+            held: Default::default(),
+        }
     }
 
-    /// Ground truth of `frame` from already simulated scans (`scans(i)` for every `i` of
-    /// [`SequenceSim::window`]).
-    pub fn truth<'a>(&self, frame: usize, scans: impl Fn(usize) -> &'a SimScan) -> FrameTruth {
-        let poses: Vec<(usize, Transform)> = self.window(frame).map(|i| (i, self.lidar_pose(i))).collect();
-        let window: Vec<WindowScan<'_>> = poses
-            .iter()
-            .map(|(i, pose)| WindowScan {
-                offset: *i as isize - frame as isize,
-                pose,
-                scan: scans(*i),
-            })
-            .collect();
-        frame_truth(&window, &self.cfg.truth)
+    /// Holds scan `s` (its points and semantic labels).
+    pub fn insert(&mut self, s: usize, scan: SimScan) {
+        self.held.insert(
+            s,
+            LabelledScan {
+                points: scan.points,
+                labels: scan.semantic,
+            },
+        );
+    }
+
+    /// Whether scan `s` is held.
+    pub fn contains(&self, s: usize) -> bool {
+        self.held.contains_key(&s)
+    }
+
+    /// Drops the scans before `s`.
+    pub fn drop_before(&mut self, s: usize) {
+        self.held = self.held.split_off(&s);
+    }
+}
+
+impl ScanSource for SimScans {
+    fn len(&self) -> usize {
+        self.len
+    }
+
+    fn scan(&self, s: usize) -> Option<&LabelledScan> {
+        self.held.get(&s)
     }
 }
 
@@ -250,16 +344,15 @@ pub struct FrameStats {
 }
 
 impl FrameStats {
-    /// The figures of a frame from its scan and ground truth.
-    pub fn of(sequence: usize, frame: usize, scan: &SimScan, truth: &FrameTruth) -> FrameStats {
+    /// The figures of a frame from its scan's points and its ground truth.
+    pub fn of(sequence: usize, frame: usize, points: &[[f32; 3]], truth: &FrameVoxels) -> FrameStats {
         let grid = VoxelGrid::SEMANTIC_KITTI;
         let n = grid.len() as f64;
         FrameStats {
             sequence,
             frame,
-            points: scan.points.len(),
-            points_in_grid: scan
-                .points
+            points: points.len(),
+            points_in_grid: points
                 .iter()
                 .filter(|p| grid.voxel_of(**p).is_some())
                 .count(),
@@ -278,30 +371,36 @@ pub struct SynthSummary {
     pub sequences: Vec<String>,
     /// The style of each sequence (empty: no styles).
     pub styles: Vec<String>,
-    /// Scans written.
+    /// Scans simulated (written unless `write_scans` is false).
     pub scans: usize,
-    /// Points written, all scans together.
+    /// Points of those scans, all together.
     pub points: usize,
     /// Frames with voxel ground truth.
     pub voxel_frames: Vec<FrameStats>,
 }
 
-/// Progress of [`generate`]: called after each scan is written.
+/// Progress of [`generate`]: called after each voxel frame is written.
 #[derive(Debug, Clone, Copy)]
 pub struct Progress {
     /// Sequence index.
     pub sequence: usize,
     /// Frame just written.
     pub frame: usize,
-    /// Scans written so far, all sequences together.
+    /// Voxel frames written so far, all sequences together.
     pub done: usize,
-    /// Scans to write in all.
+    /// Voxel frames to write in all (an upper bound when `truth.stride_distance` > 0).
     pub total: usize,
 }
 
 /// Sequence directory name of index `i` (`00`, `01`, ...).
 pub fn sequence_name(i: usize) -> String {
     format!("{i:02}")
+}
+
+/// Voxel frames per sequence: `frames` in steps of `truth.stride_num` (fewer when
+/// `truth.stride_distance` skips some).
+fn max_truth_frames(cfg: &SynthConfig) -> usize {
+    cfg.frames.div_ceil(cfg.truth.stride_num.max(1) as usize)
 }
 
 /// Writes the whole dataset under `out`.
@@ -311,19 +410,24 @@ pub fn generate(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SynthSummary> {
     let out = out.as_ref();
+    cfg.check_truth().map_err(|message| DataError::Config {
+        path: "<synthetic data configuration>".into(),
+        message,
+    })?;
     let mut summary = SynthSummary::default();
-    let total = cfg.sequences * cfg.frames;
+    let total = cfg.sequences * max_truth_frames(cfg);
     for seq in 0..cfg.sequences {
         let name = sequence_name(seq);
         let dir = out.join("sequences").join(&name);
         let (seq_cfg, style) = cfg.for_sequence(seq);
         let sim = SequenceSim::new(&seq_cfg, seq);
         summary.styles.push(style.unwrap_or_default());
+        let before = summary.voxel_frames.len();
         write_sequence(&sim, seq, &dir, &mut summary, &mut |frame, done_in_seq| {
             progress(Progress {
                 sequence: seq,
                 frame,
-                done: seq * cfg.frames + done_in_seq,
+                done: before + done_in_seq,
                 total,
             })
         })?;
@@ -348,8 +452,10 @@ pub fn generate(
     Ok(summary)
 }
 
-/// Writes one sequence: scans are simulated as the ground truth windows need them (in
-/// parallel, a batch at a time) and dropped once no later window needs them.
+/// Writes one sequence: its poses and calibration, then the voxel frames a batch at a time
+/// (as many as the rayon pool has threads, in parallel), each from the scans of its window,
+/// simulated when first needed (in parallel), written if `write_scans`, and dropped once no
+/// later window needs them.
 fn write_sequence(
     sim: &SequenceSim,
     seq: usize,
@@ -358,64 +464,93 @@ fn write_sequence(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<()> {
     let cfg = &sim.cfg;
-    let n = cfg.frames;
-    let every = cfg.truth.every.max(1);
-    let mut cache: std::collections::BTreeMap<usize, SimScan> = std::collections::BTreeMap::new();
-    let ensure = |cache: &mut std::collections::BTreeMap<usize, SimScan>,
-                  frames: std::ops::RangeInclusive<usize>| {
-        let missing: Vec<usize> = frames.filter(|f| !cache.contains_key(f)).collect();
-        let made: Vec<(usize, SimScan)> = missing.par_iter().map(|&f| (f, sim.scan(f))).collect();
-        cache.extend(made);
-    };
-    for f in 0..n {
-        if f % every == 0 {
-            let w = sim.window(f);
-            ensure(&mut cache, w.clone());
-            let truth = sim.truth(f, |i| &cache[&i]);
-            write_voxel_bits(voxel_path(dir, f as u32, "bin"), &truth.input)?;
-            write_voxel_labels(voxel_path(dir, f as u32, "label"), &truth.labels)?;
-            write_voxel_bits(voxel_path(dir, f as u32, "invalid"), &truth.invalid)?;
-            write_voxel_bits(voxel_path(dir, f as u32, "occluded"), &truth.occluded)?;
-            summary
-                .voxel_frames
-                .push(FrameStats::of(seq, f, &cache[&f], &truth));
-        }
-        if cfg.write_scans {
-            ensure(&mut cache, f..=f);
-            let scan = &cache[&f];
-            write_scan(
-                dir.join("velodyne").join(format!("{f:06}.bin")),
-                &scan.points,
-                &scan.remission,
-            )?;
-            write_point_labels(
-                dir.join("labels").join(format!("{f:06}.label")),
-                &PointLabels {
-                    semantic: scan.semantic.clone(),
-                    instance: scan.instance.clone(),
-                },
-            )?;
-        }
-        // Without scans written, a scan no window needed is never simulated.
-        if let Some(scan) = cache.get(&f) {
-            summary.scans += 1;
-            summary.points += scan.points.len();
-        }
-        // Drop scans that no later window reaches.
-        let next_gt = (f / every + 1) * every;
-        let keep_from = next_gt.saturating_sub(cfg.truth.window_past).min(f + 1);
-        cache.retain(|&i, _| i >= keep_from);
-        progress(f, f + 1);
-    }
-    // Poses relative to the first scan, in the camera frame, as KITTI's poses.txt.
-    let tr = Calib::nominal_tr();
-    let first_inv = sim.lidar_pose(0).inverse();
-    let poses: Vec<Transform> = (0..n)
-        .map(|f| camera_pose_from_lidar(&(first_inv * sim.lidar_pose(f)), &tr))
-        .collect();
-    write_poses(dir.join("poses.txt"), &poses)?;
-    write_calib(dir.join("calib.txt"), &Calib::with_tr(tr))?;
+    let n = sim.scans();
+    // The files the voxelizer would read, and the poses exactly as it reads them.
+    let (calib, poses_txt) = (sim.calib_text(), sim.poses_text());
+    std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, "sequence directory", e))?;
+    write_atomic(&dir.join("calib.txt"), calib.as_bytes())?;
+    write_atomic(&dir.join("poses.txt"), poses_txt.as_bytes())?;
     let times: Vec<f64> = (0..n).map(|f| f as f64 * SCAN_PERIOD).collect();
     write_times(dir.join("times.txt"), &times)?;
+    let poses = SequencePoses::parse(&dir.join("calib.txt"), &calib, &dir.join("poses.txt"), &poses_txt)?;
+
+    let frames = sim.truth_frames(&poses);
+    let mut scans = SimScans::new(n);
+    // Scans below `next` are simulated (and written) or never needed.
+    let mut next = 0usize;
+    let simulate = |scans: &mut SimScans, wanted: Vec<usize>, summary: &mut SynthSummary| -> Result<()> {
+        let made: Vec<(usize, SimScan)> = wanted
+            .into_par_iter()
+            .filter(|&f| !scans.contains(f))
+            .map(|f| (f, sim.scan(f)))
+            .collect();
+        for (f, scan) in made {
+            if cfg.write_scans {
+                write_scan(
+                    dir.join("velodyne").join(format!("{f:06}.bin")),
+                    &scan.points,
+                    &scan.remission,
+                )?;
+                write_point_labels(
+                    dir.join("labels").join(format!("{f:06}.label")),
+                    &PointLabels {
+                        semantic: scan.semantic.clone(),
+                        instance: scan.instance.clone(),
+                    },
+                )?;
+            }
+            summary.scans += 1;
+            summary.points += scan.points.len();
+            scans.insert(f, scan);
+        }
+        Ok(())
+    };
+    let batch = rayon::current_num_threads().max(1);
+    let mut done = 0;
+    for chunk in frames.chunks(batch) {
+        let (first, last) = (chunk[0], chunk[chunk.len() - 1]);
+        let lo = *sim.window(first).start();
+        let hi = *sim.window(last).end();
+        // With scans written, every scan up to the window's end is made in order; without,
+        // only the windows' scans.
+        let from = if cfg.write_scans { next } else { lo.max(next) };
+        let wanted: Vec<usize> = chunk
+            .iter()
+            .flat_map(|&t| sim.window(t))
+            .chain(from..=hi)
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        simulate(&mut scans, wanted, summary)?;
+        next = next.max(hi + 1);
+        let truths: Vec<Result<Option<FrameVoxels>>> =
+            chunk.par_iter().map(|&t| sim.truth(&poses, &scans, t)).collect();
+        for (&t, truth) in chunk.iter().zip(truths) {
+            // The voxelizer skips a frame without labelled points after it (never for our
+            // fully labelled scans): no files, as the original.
+            if let Some(v) = truth? {
+                write_voxel_bits(voxel_path(dir, t as u32, "bin"), &v.input)?;
+                write_voxel_labels(voxel_path(dir, t as u32, "label"), &v.labels)?;
+                write_voxel_bits(voxel_path(dir, t as u32, "invalid"), &v.invalid)?;
+                write_voxel_bits(voxel_path(dir, t as u32, "occluded"), &v.occluded)?;
+                let own = scans.scan(t).map_or(&[][..], |s| &s.points[..]);
+                summary.voxel_frames.push(FrameStats::of(seq, t, own, &v));
+            }
+            done += 1;
+            progress(t, done);
+        }
+        // Later windows start at or after the next frame's first scan.
+        if let Some(&following) = frames.get(frames.partition_point(|&f| f <= last)) {
+            scans.drop_before(*sim.window(following).start());
+        }
+    }
+    if cfg.write_scans {
+        // The scans after the last window (only when the voxelizer's windows leave some).
+        for start in (next..n).step_by(batch * 4) {
+            let wanted: Vec<usize> = (start..(start + batch * 4).min(n)).collect();
+            simulate(&mut scans, wanted, summary)?;
+            scans.drop_before(n);
+        }
+    }
     Ok(())
 }

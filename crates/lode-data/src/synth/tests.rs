@@ -1,26 +1,43 @@
-//! Tests of the generator: determinism, every written file read back, the ground truth's
-//! invariants, and realism ranges that bracket the real SemanticKITTI figures.
+//! Tests of the generator: determinism, every written file read back, the ground truth is
+//! what `lode voxelize` makes of the written sequence, and realism ranges that bracket the
+//! real SemanticKITTI figures.
 
 use std::path::{Path, PathBuf};
 
 use super::*;
+use crate::voxelize::{VoxelizeConfig, voxelize_sequence};
 use crate::{
     DatasetConfig, VoxelFrame, lidar_poses, read_calib, read_point_labels, read_poses, read_scan, read_times,
 };
 
-/// A small but complete configuration: full sensor, short window, two sequences.
+/// A small but complete configuration: full sensor, 5 following scans, two sequences of
+/// 6 frames (11 scans).
 fn small_config(seed: u64) -> SynthConfig {
     SynthConfig {
         seed,
         sequences: 2,
         frames: 6,
-        truth: TruthConfig {
-            window_past: 2,
-            window_future: 5,
-            ..TruthConfig::default()
+        truth: VoxelizeConfig {
+            past_scans: 5,
+            ..VoxelizeConfig::default()
         },
         ..SynthConfig::default()
     }
+}
+
+/// Simulates the scans of frame `t`'s window.
+fn window_scans(sim: &SequenceSim, t: usize) -> SimScans {
+    let mut scans = SimScans::new(sim.scans());
+    let made: Vec<(usize, SimScan)> = sim
+        .window(t)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|f| (f, sim.scan(f)))
+        .collect();
+    for (f, scan) in made {
+        scans.insert(f, scan);
+    }
+    scans
 }
 
 fn files_under(root: &Path) -> Vec<PathBuf> {
@@ -45,16 +62,17 @@ fn same_seed_same_bytes_and_files_read_back() {
     let a = tempfile::tempdir().unwrap();
     let b = tempfile::tempdir().unwrap();
     let cfg = small_config(7);
-    let mut calls = 0;
-    let summary = generate(&cfg, a.path(), &mut |_| calls += 1).unwrap();
-    assert_eq!(calls, 12);
-    assert_eq!(summary.scans, 12);
+    let mut calls = Vec::new();
+    let summary = generate(&cfg, a.path(), &mut |p| calls.push((p.done, p.total))).unwrap();
+    assert_eq!(calls, [(1, 4), (2, 4), (3, 4), (4, 4)]);
+    // 6 frames and the 5 scans after them, per sequence.
+    assert_eq!(summary.scans, 22);
     assert_eq!(summary.voxel_frames.len(), 4); // frames 0 and 5 of each sequence
     generate(&cfg, b.path(), &mut |_| {}).unwrap();
     let fa = files_under(a.path());
     assert_eq!(fa, files_under(b.path()));
-    // 6 scans + 6 labels + 2 x 4 voxel files + poses, calib, times per sequence; split file.
-    assert_eq!(fa.len(), 2 * (6 + 6 + 8 + 3) + 1);
+    // 11 scans + 11 labels + 2 x 4 voxel files + poses, calib, times per sequence; split file.
+    assert_eq!(fa.len(), 2 * (11 + 11 + 8 + 3) + 1);
     for f in &fa {
         let (x, y) = (
             std::fs::read(a.path().join(f)).unwrap(),
@@ -90,8 +108,8 @@ fn same_seed_same_bytes_and_files_read_back() {
         let calib = read_calib(dir.join("calib.txt")).unwrap();
         let tr = *calib.get("Tr").unwrap();
         let poses = lidar_poses(&read_poses(dir.join("poses.txt")).unwrap(), &tr);
-        assert_eq!(poses.len(), 6);
-        assert_eq!(read_times(dir.join("times.txt")).unwrap().len(), 6);
+        assert_eq!(poses.len(), 11);
+        assert_eq!(read_times(dir.join("times.txt")).unwrap().len(), 11);
         let first_inv = sim.lidar_pose(0).inverse();
         for (f, pose) in poses.iter().enumerate() {
             let want = first_inv * sim.lidar_pose(f);
@@ -101,33 +119,60 @@ fn same_seed_same_bytes_and_files_read_back() {
                 }
             }
         }
-        for f in 0..6 {
+        // The voxel files are what `lode voxelize` makes of the written sequence, frame for
+        // frame and byte for byte (it also writes frame 10, whose window the sequence clips).
+        let redo = tempfile::tempdir().unwrap();
+        let v = voxelize_sequence(&dir, redo.path(), &cfg.truth, &|_, _| {}).unwrap();
+        assert_eq!(v.frames.iter().map(|f| f.frame).collect::<Vec<_>>(), [0, 5, 10]);
+        for f in [0u32, 5] {
+            for ext in ["bin", "label", "invalid", "occluded"] {
+                let ours = std::fs::read(crate::voxel_path(&dir, f, ext)).unwrap();
+                let theirs = std::fs::read(redo.path().join(format!("voxels/{f:06}.{ext}"))).unwrap();
+                assert!(ours == theirs, "sequence {seq} frame {f}: .{ext} differs from lode voxelize's");
+            }
+        }
+        assert!(!crate::voxel_path(&dir, 10, "bin").exists(), "frame 10 is past `frames`");
+        for f in 0..11 {
             let scan = read_scan(dir.join("velodyne").join(format!("{f:06}.bin"))).unwrap();
             let labels = read_point_labels(dir.join("labels").join(format!("{f:06}.label"))).unwrap();
             assert_eq!(scan.len(), labels.len());
             assert!(scan.dropped_non_finite.is_empty());
             assert!(scan.remission.iter().all(|r| (0.0..=1.0).contains(r)));
-            if f % 5 != 0 {
+            // Every point carries a class.
+            assert!(labels.semantic.iter().all(|&l| l != 0), "scan {f}: unlabelled points");
+            if f % 5 != 0 || f >= 6 {
                 continue;
             }
             let frame = VoxelFrame::read(&dir, f as u32).unwrap();
             let gt = frame.labels.clone().unwrap();
             let occluded = crate::read_voxel_bits(crate::voxel_path(&dir, f as u32, "occluded")).unwrap();
-            // The input is the frame's own scan voxelised.
+            // The input is the frame's own scan voxelised, within the voxelizer's 2.5-70 m
+            // and outside its box around the car.
             let mut input = vec![false; grid.len()];
-            for (p, &l) in scan.points.iter().zip(&labels.semantic) {
+            for p in &scan.points {
+                let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                let car = p[0] < 3.0 && p[0] > -2.0 && p[1].abs() < 2.0;
+                // Points within a millimetre of a range limit may round either way.
+                if (r - 2.5).abs() < 1e-3 || (r - 70.0).abs() < 1e-3 || !(2.5..=70.0).contains(&r) || car {
+                    continue;
+                }
                 if let Some(v) = grid.voxel_of(*p) {
-                    let k = grid.linear(v);
-                    input[k] = true;
-                    // The ground truth holds every labelled input voxel.
-                    assert!(
-                        l == 0 || gt[k] != 0,
-                        "input voxel {v:?} (label {l}) empty in the ground truth"
-                    );
+                    input[grid.linear(v)] = true;
                 }
             }
-            assert!(input == frame.input, "frame {f}: .bin is not the voxelised scan");
+            // The voxelizer moves the points by its float32 `inv(P_t) * P_t`, so a point on a
+            // voxel boundary may land in the neighbour.
+            let missed = (0..grid.len()).filter(|&k| input[k] && !frame.input[k]).count();
+            let extra = (0..grid.len()).filter(|&k| frame.input[k] && !input[k]).count();
+            let n = input.iter().filter(|&&b| b).count();
+            assert!(n > 1000, "frame {f}: {n} input voxels");
+            assert!(
+                missed + extra < n / 100,
+                "frame {f}: .bin is not the voxelised scan ({missed} missing, {extra} extra of {n})"
+            );
             for k in 0..grid.len() {
+                // The ground truth holds every input voxel.
+                assert!(!frame.input[k] || gt[k] != 0, "input voxel {k} empty in the ground truth");
                 assert!(
                     !(frame.invalid[k] && gt[k] != 0),
                     "voxel {k} both invalid and occupied"
@@ -142,68 +187,6 @@ fn same_seed_same_bytes_and_files_read_back() {
     }
 }
 
-/// Majority vote with ties to the smaller id; moving points only from the frame's own scan.
-#[test]
-fn votes_and_moving_objects() {
-    let grid = VoxelGrid::SEMANTIC_KITTI;
-    let p = |x: f32| [x, 0.05, 0.05];
-    let own = SimScan {
-        points: vec![p(10.05), p(10.1), p(10.15), p(20.05), p(20.1), p(30.05)],
-        semantic: vec![48, 40, 40, 48, 40, class::MOVING_CAR],
-        ..SimScan::default()
-    };
-    let other = SimScan {
-        points: vec![p(40.05), p(30.1)],
-        semantic: vec![class::MOVING_PERSON, 50],
-        ..SimScan::default()
-    };
-    let id = Transform::IDENTITY;
-    let window = [
-        WindowScan {
-            offset: 0,
-            pose: &id,
-            scan: &own,
-        },
-        WindowScan {
-            offset: 1,
-            pose: &id,
-            scan: &other,
-        },
-    ];
-    let t = frame_truth(&window, &TruthConfig::default());
-    let at = |x: f32| t.labels[grid.linear(grid.voxel_of(p(x)).unwrap())];
-    assert_eq!(at(10.1), 40, "2 road votes beat 1 sidewalk vote");
-    assert_eq!(at(20.1), 40, "a tie goes to the smaller id");
-    assert_eq!(at(30.1), 50, "tie of 252 and 50: the smaller id");
-    assert_eq!(at(40.1), 0, "a moving point of another scan leaves no trace");
-    assert_eq!(t.input.iter().filter(|&&b| b).count(), 3);
-}
-
-/// A wall hides what is behind it from the viewpoint, not what is in front.
-#[test]
-fn line_of_sight_stops_at_occupied_voxels() {
-    let grid = VoxelGrid::SEMANTIC_KITTI;
-    let mut occ = VoxelBits::new(grid.len());
-    for y in 0..256 {
-        for z in 0..32 {
-            occ.set(grid.linear([100, y, z]));
-        }
-    }
-    let vis = line_of_sight(&grid, [0.0, 0.0, 0.0], &occ);
-    assert!(vis.get(grid.linear([50, 128, 10])));
-    assert!(vis.get(grid.linear([99, 30, 31])));
-    assert!(!vis.get(grid.linear([100, 128, 10])), "the wall occludes itself");
-    assert!(!vis.get(grid.linear([150, 128, 10])));
-    // Everything in front of the wall is seen (no gaps between the lines of sight).
-    for x in 0..100 {
-        for y in 0..256 {
-            for z in 0..32 {
-                assert!(vis.get(grid.linear([x, y, z])), "voxel {:?} missed", [x, y, z]);
-            }
-        }
-    }
-}
-
 /// The realism ranges: each contains the real SemanticKITTI figures of sequence 00
 /// (points per scan 121k-125k, occupied input voxels 9.5k-12.8k, invalid fraction 25-40%,
 /// occluded fraction 64-72%)
@@ -211,20 +194,16 @@ fn line_of_sight_stops_at_occupied_voxels() {
 #[test]
 fn statistics_bracket_real_semantickitti() {
     let cfg = SynthConfig {
-        frames: 51,
+        frames: 1,
         ..SynthConfig::default()
     };
     let mut stats = Vec::new();
     for seq in 0..2 {
         let sim = SequenceSim::new(&cfg, seq);
-        let scans: Vec<SimScan> = sim
-            .window(0)
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .map(|f| sim.scan(f))
-            .collect();
-        let truth = sim.truth(0, |i| &scans[i]);
-        stats.push(FrameStats::of(seq, 0, &scans[0], &truth));
+        let scans = window_scans(&sim, 0);
+        let truth = sim.truth(&sim.voxelizer_poses().unwrap(), &scans, 0).unwrap().unwrap();
+        let own = scans.scan(0).unwrap();
+        stats.push(FrameStats::of(seq, 0, &own.points, &truth));
     }
     for s in &stats {
         assert!((105_000..=145_000).contains(&s.points), "points per scan {s:?}");
@@ -268,7 +247,7 @@ fn config_round_trips_through_toml() {
 #[ignore = "probe: prints figures"]
 fn probe() {
     let cfg = SynthConfig {
-        frames: 51,
+        frames: 1,
         ..SynthConfig::default()
     };
     for seq in 0..4 {
@@ -281,16 +260,12 @@ fn probe() {
             t0.elapsed()
         );
         let t0 = std::time::Instant::now();
-        let scans: Vec<SimScan> = (0..=50).into_par_iter().map(|f| sim.scan(f)).collect();
-        eprintln!("51 scans {:?}", t0.elapsed());
+        let scans = window_scans(&sim, 0);
+        eprintln!("{} scans {:?}", sim.window(0).count(), t0.elapsed());
         let t0 = std::time::Instant::now();
-        let truth = sim.truth(0, |i| &scans[i]);
-        let st = FrameStats::of(seq, 0, &scans[0], &truth);
+        let truth = sim.truth(&sim.voxelizer_poses().unwrap(), &scans, 0).unwrap().unwrap();
+        let st = FrameStats::of(seq, 0, &scans.scan(0).unwrap().points, &truth);
         eprintln!("truth {:?}: {st:?}", t0.elapsed());
-        let occ = VoxelBits::new(VoxelGrid::SEMANTIC_KITTI.len());
-        let t0 = std::time::Instant::now();
-        let _ = line_of_sight(&VoxelGrid::SEMANTIC_KITTI, [0.0; 3], &occ);
-        eprintln!("one line-of-sight pass, empty grid {:?}", t0.elapsed());
     }
 }
 
@@ -327,27 +302,26 @@ fn print_default_config() {
 }
 
 /// Nothing written depends on the number of threads: one thread and the default pool give
-/// the same scan and the same ground truth.
+/// the same scans and the same ground truth.
 #[test]
 fn results_do_not_depend_on_thread_count() {
     let cfg = small_config(3);
     let sim = SequenceSim::new(&cfg, 1);
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let scans: Vec<SimScan> = sim.window(0).map(|f| sim.scan(f)).collect();
-    let single: Vec<SimScan> = one.install(|| sim.window(0).map(|f| sim.scan(f)).collect());
-    assert!(scans == single, "scans differ between thread counts");
-    let t = sim.truth(0, |i| &scans[i]);
-    let t1 = one.install(|| sim.truth(0, |i| &scans[i]));
-    assert!(t == t1, "ground truth differs between thread counts");
-
-    // The stricter `.invalid` (measured beams only) leaves more of the grid invalid, and
-    // changes nothing else.
-    let mut strict_cfg = cfg.clone();
-    strict_cfg.truth.invalid = InvalidMode::SensorRays;
-    let strict = SequenceSim::new(&strict_cfg, 1).truth(0, |i| &scans[i]);
-    let count = |v: &[bool]| v.iter().filter(|&&b| b).count();
-    assert!(count(&strict.invalid) > count(&t.invalid));
-    assert!(strict.labels == t.labels && strict.input == t.input && strict.occluded == t.occluded);
+    let scans = window_scans(&sim, 0);
+    let single = one.install(|| window_scans(&sim, 0));
+    for f in sim.window(0) {
+        assert!(scans.scan(f) == single.scan(f), "scan {f} differs between thread counts");
+    }
+    let poses = sim.voxelizer_poses().unwrap();
+    let t = sim.truth(&poses, &scans, 0).unwrap();
+    let t1 = one.install(|| sim.truth(&poses, &single, 0)).unwrap();
+    assert!(t.is_some() && t == t1, "ground truth differs between thread counts");
+    // A window scan missing from memory is an error, not a panic.
+    let mut partial = scans.clone();
+    partial.drop_before(3);
+    let e = sim.truth(&poses, &partial, 0).unwrap_err().to_string();
+    assert!(e.contains("scan 0 in memory"), "{e}");
 }
 
 /// Styles: a sequence takes its style's overrides and keeps every other key; the draw is
@@ -414,7 +388,8 @@ fn styles_override_keys_and_are_checked() {
     let kitti = SynthConfig::load(path.with_file_name("synth-kitti-400.toml")).unwrap();
     assert!(kitti.styles.is_empty() && kitti.sequences == 20 && !kitti.write_scans);
 
-    // Without scans: voxels/ and poses, no velodyne/ or labels/.
+    // Without scans: voxels/ and poses, no velodyne/ or labels/; the same voxel files as
+    // with them (the scans are simulated for the voxelizer all the same).
     let d = tempfile::tempdir().unwrap();
     let cfg = SynthConfig {
         write_scans: false,
@@ -426,5 +401,28 @@ fn styles_override_keys_and_are_checked() {
     assert!(!seq.join("velodyne").exists() && !seq.join("labels").exists());
     assert!(seq.join("poses.txt").exists());
     assert_eq!(summary.voxel_frames.len(), 2);
+    assert_eq!(summary.scans, 11);
     assert!(VoxelFrame::read(&seq, 5).unwrap().labels.is_some());
+    let w = tempfile::tempdir().unwrap();
+    generate(
+        &SynthConfig {
+            write_scans: true,
+            ..cfg.clone()
+        },
+        w.path(),
+        &mut |_| {},
+    )
+    .unwrap();
+    for f in [0u32, 5] {
+        for ext in ["bin", "label", "invalid", "occluded"] {
+            let a = std::fs::read(crate::voxel_path(&seq, f, ext)).unwrap();
+            let b = std::fs::read(crate::voxel_path(&w.path().join("sequences/00"), f, ext)).unwrap();
+            assert!(a == b, "frame {f} .{ext} depends on write_scans");
+        }
+    }
+    // A ground-truth grid other than SemanticKITTI's is refused, naming the keys.
+    let e = SynthConfig::from_toml("[truth]\nvoxel_size = 0.4\n").unwrap_err().to_string();
+    assert!(e.contains("256 x 256 x 32") && e.contains("voxel_size"), "{e}");
+    let e = SynthConfig::from_toml("[truth]\nwindow_past = 45\n").unwrap_err().to_string();
+    assert!(e.contains("window_past"), "{e}");
 }

@@ -36,11 +36,89 @@ pub use config::VoxelizeConfig;
 
 use crate::error::{DataError, Result};
 use crate::fsutil::write_atomic;
-use crate::poses::{missing_tr, read_calib_rows, read_pose_rows};
+use crate::fsutil::read_text;
+use crate::poses::{missing_tr, parse_calib_rows, parse_pose_rows};
 use crate::scan::{read_point_labels, read_scan_xyz};
 use crate::voxels::pack_bits;
 use float::Mat4;
 use grid::{Geometry, Histogram, OCCLUDED, Occlusion, Occupancy};
+
+/// The lidar-frame poses of a sequence as the voxelizer computes them: every line of
+/// `poses.txt` (camera frame) turned into `inv(Tr) * P * Tr` in float32, `Tr` from
+/// `calib.txt`.
+#[derive(Debug, Clone)]
+pub struct SequencePoses {
+    poses: Vec<Mat4>,
+}
+
+impl SequencePoses {
+    /// Reads `calib.txt` (its `Tr` line) and `poses.txt` of a sequence directory.
+    pub fn read(dir: impl AsRef<Path>) -> Result<Self> {
+        let dir = dir.as_ref();
+        let (calib, poses) = (dir.join("calib.txt"), dir.join("poses.txt"));
+        Self::parse(
+            &calib,
+            &read_text(&calib, "calibration")?,
+            &poses,
+            &read_text(&poses, "poses")?,
+        )
+    }
+
+    /// The same from the texts of the two files (`calib_path` and `poses_path` name them in
+    /// errors): what [`SequencePoses::read`] gives for files holding these texts.
+    pub fn parse(calib_path: &Path, calib: &str, poses_path: &Path, poses: &str) -> Result<Self> {
+        let tr = parse_calib_rows::<f32>(calib_path, calib, f32::is_finite)?
+            .into_iter()
+            .find(|(name, _)| name == "Tr")
+            .map(|(_, v)| float::from_row_major_3x4(&v))
+            .ok_or_else(|| missing_tr(calib_path))?;
+        let camera = parse_pose_rows::<f32>(poses_path, poses, f32::is_finite)?;
+        let tr_inv = float::inverse(&tr);
+        let poses = camera
+            .iter()
+            .map(|p| float::mul(&float::mul(&tr_inv, &float::from_row_major_3x4(p)), &tr))
+            .collect();
+        Ok(SequencePoses { poses })
+    }
+
+    /// Number of poses.
+    pub fn len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// Whether there are no poses.
+    pub fn is_empty(&self) -> bool {
+        self.poses.is_empty()
+    }
+
+    /// The frames the original writes for a sequence of `scans` scans, in order: 0, then the
+    /// first scan at least `stride_num` scans and `stride_distance` metres of trajectory
+    /// further, and so on.
+    pub fn frames(&self, scans: usize, cfg: &VoxelizeConfig) -> Vec<usize> {
+        let mut frames = Vec::new();
+        let n_poses = self.poses.len();
+        let mut current = 0usize;
+        while current < scans {
+            frames.push(current);
+            let mut distance = 0.0f32;
+            let mut count = 0u32;
+            let more = |count: u32, distance: f32| {
+                count < cfg.stride_num || distance < cfg.stride_distance || count == 0
+            };
+            while more(count, distance) && current + 1 < n_poses {
+                let (a, b) = (&self.poses[current], &self.poses[current + 1]);
+                let d = std::array::from_fn(|i| a[12 + i] - b[12 + i]);
+                distance += float::norm3(d);
+                count += 1;
+                current += 1;
+            }
+            if more(count, distance) && current + 1 >= n_poses {
+                break;
+            }
+        }
+        frames
+    }
+}
 
 /// The scans of a sequence directory as the voxelizer reads them.
 #[derive(Debug, Clone)]
@@ -52,9 +130,8 @@ pub struct VoxelizerInput {
     /// `labels/<stem>.label` of each scan, `None` where the file does not exist (the scan
     /// counts as unlabelled: all zeros).
     pub labels: Vec<Option<PathBuf>>,
-    /// Lidar-frame pose of every line of `poses.txt` (`inv(Tr) * P * Tr` in float32); may be
-    /// longer than `scans` (the stride walks the poses).
-    poses: Vec<Mat4>,
+    /// The poses; may be more than `scans` (the stride walks the poses).
+    poses: SequencePoses,
 }
 
 impl VoxelizerInput {
@@ -84,31 +161,18 @@ impl VoxelizerInput {
                 p.is_file().then_some(p)
             })
             .collect();
-
-        let calib_path = dir.join("calib.txt");
-        let tr = read_calib_rows::<f32>(&calib_path, f32::is_finite)?
-            .into_iter()
-            .find(|(name, _)| name == "Tr")
-            .map(|(_, v)| float::from_row_major_3x4(&v))
-            .ok_or_else(|| missing_tr(&calib_path))?;
-        let poses_path = dir.join("poses.txt");
-        let camera = read_pose_rows::<f32>(&poses_path, f32::is_finite)?;
-        if camera.len() < scans.len() {
+        let poses = SequencePoses::read(&dir)?;
+        if poses.len() < scans.len() {
             return Err(DataError::invalid(
-                &poses_path,
+                &dir.join("poses.txt"),
                 format!(
                     "missing poses: {} poses for {} scans in {}",
-                    camera.len(),
+                    poses.len(),
                     scans.len(),
                     vel.display()
                 ),
             ));
         }
-        let tr_inv = float::inverse(&tr);
-        let poses = camera
-            .iter()
-            .map(|p| float::mul(&float::mul(&tr_inv, &float::from_row_major_3x4(p)), &tr))
-            .collect();
         Ok(VoxelizerInput {
             dir,
             scans,
@@ -117,41 +181,44 @@ impl VoxelizerInput {
         })
     }
 
-    /// The frames the original writes, in order: 0, then the first scan at least
-    /// `stride_num` scans and `stride_distance` metres of trajectory further, and so on.
+    /// The frames the original writes, in order ([`SequencePoses::frames`]).
     pub fn frames(&self, cfg: &VoxelizeConfig) -> Vec<usize> {
-        let mut frames = Vec::new();
-        let n_poses = self.poses.len();
-        let mut current = 0usize;
-        while current < self.scans.len() {
-            frames.push(current);
-            let mut distance = 0.0f32;
-            let mut count = 0u32;
-            let more = |count: u32, distance: f32| {
-                count < cfg.stride_num || distance < cfg.stride_distance || count == 0
-            };
-            while more(count, distance) && current + 1 < n_poses {
-                let (a, b) = (&self.poses[current], &self.poses[current + 1]);
-                let d = std::array::from_fn(|i| a[12 + i] - b[12 + i]);
-                distance += float::norm3(d);
-                count += 1;
-                current += 1;
-            }
-            if more(count, distance) && current + 1 >= n_poses {
-                break;
-            }
-        }
-        frames
+        self.poses.frames(self.scans.len(), cfg)
     }
+}
 
-    /// Frame t's scans: `prior` (the input grid: earlier scans and t itself) and `past` (the
-    /// following scans, also in the target; for the last scan it is the scan itself again).
-    fn window(&self, cfg: &VoxelizeConfig, t: usize) -> (Vec<usize>, Vec<usize>) {
-        let n = self.scans.len();
-        let prior = (t.saturating_sub(cfg.prior_scans as usize)..=t).collect();
-        let past = ((t + 1).min(n - 1)..(t + cfg.past_scans as usize + 1).min(n)).collect();
-        (prior, past)
+/// Frame t's scans in a sequence of `n` scans: `prior` (the input grid: earlier scans and t
+/// itself) and `past` (the following scans, also in the target; for the last scan it is the
+/// scan itself again).
+fn window(n: usize, cfg: &VoxelizeConfig, t: usize) -> (Vec<usize>, Vec<usize>) {
+    let prior = (t.saturating_sub(cfg.prior_scans as usize)..=t).collect();
+    let past = ((t + 1).min(n - 1)..(t + cfg.past_scans as usize + 1).min(n)).collect();
+    (prior, past)
+}
+
+/// The scans [`voxelize_frame_in_memory`] voxelizes: `0..len` of a sequence, any of which
+/// the caller may hold (a frame reads its own scan, its `prior_scans` earlier ones and its
+/// `past_scans` following ones).
+pub trait ScanSource: Sync {
+    /// Number of scans of the sequence.
+    fn len(&self) -> usize;
+    /// Whether the sequence has no scans.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
     }
+    /// Scan `s`, or `None` when it is not held.
+    fn scan(&self, s: usize) -> Option<&LabelledScan>;
+}
+
+/// A scan as the voxelizer uses it: its points in its own sensor frame (as `velodyne/*.bin`
+/// stores them, remission dropped) and their raw semantic labels (`labels/*.label`, lower
+/// 16 bits).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LabelledScan {
+    /// Points, sensor frame.
+    pub points: Vec<[f32; 3]>,
+    /// Raw semantic label of each point.
+    pub labels: Vec<u16>,
 }
 
 /// What one frame holds, counted.
@@ -199,13 +266,7 @@ pub struct FrameVoxels {
     pub occluded: Vec<bool>,
 }
 
-/// A loaded scan: points as stored and their raw semantic labels.
-struct LoadedScan {
-    points: Vec<[f32; 3]>,
-    labels: Vec<u16>,
-}
-
-fn load_scan(input: &VoxelizerInput, s: usize) -> Result<LoadedScan> {
+fn load_scan(input: &VoxelizerInput, s: usize) -> Result<LabelledScan> {
     let points = read_scan_xyz(&input.scans[s])?;
     let labels = match &input.labels[s] {
         Some(p) => {
@@ -225,7 +286,7 @@ fn load_scan(input: &VoxelizerInput, s: usize) -> Result<LoadedScan> {
         }
         None => vec![0; points.len()],
     };
-    Ok(LoadedScan { points, labels })
+    Ok(LabelledScan { points, labels })
 }
 
 /// The per-point filters of the original's `fillVoxelGrid`.
@@ -267,29 +328,99 @@ impl Filter {
     }
 }
 
-/// Computes frame `t`'s volumes, or `None` when the original skips it (no label > 0 in its
-/// following scans).
-pub fn voxelize_frame(input: &VoxelizerInput, cfg: &VoxelizeConfig, t: usize) -> Result<Option<FrameVoxels>> {
+/// Where a frame's scans come from: the files of a sequence directory, or memory.
+#[derive(Clone, Copy)]
+enum Scans<'a> {
+    Files(&'a VoxelizerInput),
+    Memory(&'a dyn ScanSource),
+}
+
+impl<'a> Scans<'a> {
+    fn len(&self) -> usize {
+        match self {
+            Scans::Files(input) => input.scans.len(),
+            Scans::Memory(source) => source.len(),
+        }
+    }
+
+    /// Scan `s`: read from its files, or borrowed (and checked) from memory.
+    fn get(&self, s: usize) -> Result<std::borrow::Cow<'a, LabelledScan>> {
+        match *self {
+            Scans::Files(input) => load_scan(input, s).map(std::borrow::Cow::Owned),
+            Scans::Memory(source) => {
+                let name = || PathBuf::from(format!("<scan {s} in memory>"));
+                let scan = source
+                    .scan(s)
+                    .ok_or_else(|| DataError::invalid(&name(), "not held by the scan source"))?;
+                if scan.labels.len() != scan.points.len() {
+                    return Err(DataError::invalid(
+                        &name(),
+                        format!(
+                            "label/scan count mismatch: {} labels for {} points",
+                            scan.labels.len(),
+                            scan.points.len()
+                        ),
+                    ));
+                }
+                Ok(std::borrow::Cow::Borrowed(scan))
+            }
+        }
+    }
+}
+
+fn geometry(cfg: &VoxelizeConfig) -> Result<Geometry> {
     let spec = cfg.grid().map_err(|message| DataError::Config {
         path: PathBuf::from("<voxelizer configuration>"),
         message,
     })?;
-    let geometry = Geometry::new(spec);
-    frame_volumes(input, cfg, &geometry, t).map(|v| v.map(|(v, _)| v))
+    Ok(Geometry::new(spec))
+}
+
+/// Computes frame `t`'s volumes, or `None` when the original skips it (no label > 0 in its
+/// following scans).
+pub fn voxelize_frame(input: &VoxelizerInput, cfg: &VoxelizeConfig, t: usize) -> Result<Option<FrameVoxels>> {
+    let g = geometry(cfg)?;
+    frame_volumes(Scans::Files(input), &input.poses, cfg, &g, t).map(|v| v.map(|(v, _)| v))
+}
+
+/// Computes frame `t`'s volumes from scans held in memory, exactly as [`voxelize_frame`] does
+/// from the files of the same scans (what `lode synth` uses: its simulated scans need not be
+/// written and read back). `poses` must hold a pose per scan of `scans`, and `scans` the
+/// frame's window (scan `t`, its `prior_scans` earlier and `past_scans` following ones, as
+/// far as the sequence goes). `None` when the original skips the frame.
+pub fn voxelize_frame_in_memory(
+    poses: &SequencePoses,
+    scans: &dyn ScanSource,
+    cfg: &VoxelizeConfig,
+    t: usize,
+) -> Result<Option<FrameVoxels>> {
+    let g = geometry(cfg)?;
+    if poses.len() < scans.len() || t >= scans.len() {
+        return Err(DataError::invalid(
+            Path::new("<scans in memory>"),
+            format!(
+                "frame {t} of {} scans with {} poses: every scan needs a pose, and the frame a scan",
+                scans.len(),
+                poses.len()
+            ),
+        ));
+    }
+    frame_volumes(Scans::Memory(scans), poses, cfg, &g, t).map(|v| v.map(|(v, _)| v))
 }
 
 fn frame_volumes(
-    input: &VoxelizerInput,
+    scans: Scans<'_>,
+    poses: &SequencePoses,
     cfg: &VoxelizeConfig,
     g: &Geometry,
     t: usize,
 ) -> Result<Option<(FrameVoxels, usize)>> {
-    let (prior, past) = input.window(cfg, t);
+    let (prior, past) = window(scans.len(), cfg, t);
     // Following scans first: without a labelled point among them the frame is skipped.
     let mut past_scans = Vec::with_capacity(past.len());
     let mut labelled = false;
     for &s in &past {
-        let scan = load_scan(input, s)?;
+        let scan = scans.get(s)?;
         labelled |= scan.labels.iter().any(|&l| l > 0);
         past_scans.push(scan);
     }
@@ -297,13 +428,13 @@ fn frame_volumes(
         return Ok(None);
     }
     let filter = Filter::new(cfg);
-    let anchor_inv = float::inverse(&input.poses[t]);
-    let relative = |s: usize| float::mul(&anchor_inv, &input.poses[s]);
+    let anchor_inv = float::inverse(&poses.poses[t]);
+    let relative = |s: usize| float::mul(&anchor_inv, &poses.poses[s]);
 
     let mut input_hist = Histogram::with_capacity(1 << 17);
     let mut target_hist = Histogram::with_capacity(past.len().max(1) << 17);
     for &s in &prior {
-        let scan = load_scan(input, s)?;
+        let scan = scans.get(s)?;
         let m = relative(s);
         for (&p, &l) in scan.points.iter().zip(&scan.labels) {
             if !filter.keeps(p, l) {
@@ -399,10 +530,7 @@ pub fn voxelize_sequence(
 ) -> Result<VoxelizeSummary> {
     let sequence_dir = sequence_dir.as_ref();
     let out_dir = out_dir.as_ref();
-    let spec = cfg.grid().map_err(|message| DataError::Config {
-        path: PathBuf::from("<voxelizer configuration>"),
-        message,
-    })?;
+    let geometry = geometry(cfg)?;
     let input = VoxelizerInput::open(sequence_dir)?;
     if resolve(out_dir).starts_with(resolve(sequence_dir)) {
         return Err(DataError::invalid(
@@ -419,7 +547,7 @@ pub fn voxelize_sequence(
     // sizes before any work (the original fails when it reaches the scan).
     let mut touched = vec![false; input.scans.len()];
     for &t in &frames {
-        let (prior, past) = input.window(cfg, t);
+        let (prior, past) = window(input.scans.len(), cfg, t);
         for s in prior.into_iter().chain(past) {
             touched[s] = true;
         }
@@ -430,12 +558,11 @@ pub fn voxelize_sequence(
     let voxels_dir = out_dir.join("voxels");
     std::fs::create_dir_all(&voxels_dir).map_err(|e| DataError::io(&voxels_dir, "output directory", e))?;
 
-    let geometry = Geometry::new(spec);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<Option<FrameStats>>> = frames
         .par_iter()
         .map(|&t| {
-            let r = frame_volumes(&input, cfg, &geometry, t).and_then(|v| match v {
+            let r = frame_volumes(Scans::Files(&input), &input.poses, cfg, &geometry, t).and_then(|v| match v {
                 None => Ok(None),
                 Some((v, scans)) => {
                     write_frame(&voxels_dir, t, &v)?;
