@@ -281,30 +281,30 @@ impl Default for WorldConfig {
             segment_length: [40.0, 120.0],
             curve_probability: 0.4,
             curve_radius: [120.0, 400.0],
-            max_grade: 0.03,
+            max_grade: 0.05,
             intersection_spacing: [70.0, 180.0],
             cross_road_width: [7.0, 11.0],
             parking_probability: 0.5,
             parking_width: 2.3,
-            road_crown: 0.02,
+            road_crown: 0.03,
             curb_height: [0.10, 0.20],
             sidewalk_width: [2.0, 4.5],
             ground_extent: 60.0,
-            terrain_roughness: 0.12,
-            building_probability: 0.85,
+            terrain_roughness: 0.25,
+            building_probability: 0.8,
             building_length: [8.0, 30.0],
             building_depth: [8.0, 18.0],
-            building_height: [4.0, 18.0],
-            building_gap: [0.0, 6.0],
+            building_height: [8.0, 20.0],
+            building_gap: [0.0, 3.0],
             building_setback: [0.0, 4.0],
-            fence_probability: 0.75,
-            hedge_probability: 0.75,
-            yard_shrub_probability: 0.9,
-            tree_spacing: [6.0, 12.0],
-            tree_probability: 0.7,
+            fence_probability: 0.2,
+            hedge_probability: 0.15,
+            yard_shrub_probability: 0.2,
+            tree_spacing: [5.0, 9.0],
+            tree_probability: 0.95,
             pole_spacing: [18.0, 40.0],
             sign_probability: 0.35,
-            parked_fill: 0.55,
+            parked_fill: 0.3,
             moving_vehicles_per_100m: 2.0,
             pedestrians_per_100m: 3.0,
             walking_fraction: 0.4,
@@ -319,7 +319,8 @@ impl Default for WorldConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EgoConfig {
-    /// Mean speed of a sequence, m/s (drawn per sequence).
+    /// Mean speed of a sequence, m/s (drawn per sequence). The real frames of
+    /// semantickitti-proxy drive 27-97 m (median 64 m) in the 70 scans after them.
     pub mean_speed: Range,
     /// Amplitude of the speed's slow oscillation, m/s.
     pub speed_variation: f32,
@@ -328,7 +329,7 @@ pub struct EgoConfig {
 impl Default for EgoConfig {
     fn default() -> Self {
         Self {
-            mean_speed: [4.0, 10.0],
+            mean_speed: [6.0, 11.0],
             speed_variation: 2.0,
         }
     }
@@ -344,10 +345,18 @@ pub struct SensorConfig {
     pub elevations_deg: Vec<f32>,
     /// Firings per revolution (10 Hz; 0.167 degrees azimuth resolution).
     pub azimuth_steps: usize,
-    /// Height of the sensor above the road, metres (KITTI: 1.73).
+    /// Height of the sensor above the road under the car, metres. KITTI's nominal mount is
+    /// 1.73 m; the default 1.87 is fitted, with `mount_pitch_deg`, to the bottom layers of
+    /// the real `.invalid` masks (docs/RESULTS.md): the road 4 m ahead reads 1.83 m below the
+    /// sensor (real: 1.79 m within 5 m), 1.70 m at 20 m, 1.52 m at 40 m.
     pub mount_height: f32,
-    /// Largest tilt (pitch and roll, drawn per sequence) of the sensor against the car,
-    /// degrees: real mounts are not perfectly level.
+    /// Pitch of the sensor against the car, degrees, positive nose down: on a level road the
+    /// ground ahead reads higher the farther it is, as in the real SemanticKITTI inputs, whose
+    /// lowest occupied voxel ahead of the car climbs about 2 layers (0.4 m) over 40 m
+    /// (docs/RESULTS.md).
+    pub mount_pitch_deg: f32,
+    /// Largest further tilt (pitch and roll, drawn per sequence) of the sensor against the
+    /// car, degrees: real mounts are not perfectly level.
     pub mount_tilt_deg: f32,
     /// Standard deviation of the car body's pitch and roll per scan, degrees (suspension).
     pub body_jitter_deg: f32,
@@ -366,6 +375,17 @@ pub struct SensorConfig {
     pub range_dropout: f32,
     /// Standard deviation of the remission noise.
     pub remission_noise: f32,
+    /// Mean depth, metres, that a beam enters vegetation before it returns (exponentially
+    /// distributed, at most three times the mean): foliage is not a closed surface, so real
+    /// scans of trees and hedges fill a volume, and their accumulated ground truth with it.
+    pub foliage_depth: f32,
+    /// Standard deviation of the error of each written pose (`poses.txt`), metres per axis:
+    /// real poses come from a SLAM registration and are a few centimetres off, which
+    /// thickens the surfaces the voxelizer accumulates. The scans are simulated from the
+    /// exact poses.
+    pub pose_noise_m: f32,
+    /// Standard deviation of the written poses' rotation error, degrees per axis.
+    pub pose_noise_deg: f32,
 }
 
 /// The HDL-64E's nominal beam elevations, degrees, top to bottom.
@@ -380,7 +400,8 @@ impl Default for SensorConfig {
         Self {
             elevations_deg: hdl64e_elevations(),
             azimuth_steps: 2160,
-            mount_height: 1.73,
+            mount_height: 1.87,
+            mount_pitch_deg: 0.5,
             mount_tilt_deg: 0.5,
             body_jitter_deg: 0.1,
             ego_body: true,
@@ -390,6 +411,9 @@ impl Default for SensorConfig {
             dropout: 0.01,
             range_dropout: 0.5,
             remission_noise: 0.03,
+            foliage_depth: 0.4,
+            pose_noise_m: 0.03,
+            pose_noise_deg: 0.05,
         }
     }
 }

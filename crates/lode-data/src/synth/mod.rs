@@ -160,13 +160,30 @@ impl SequenceSim {
         scans_of(&self.cfg)
     }
 
-    /// `poses.txt` of the sequence: the lidar pose of every scan relative to the first scan,
-    /// in KITTI's camera frame (`Tr * L * inv(Tr)`, `Tr` of [`SequenceSim::calib_text`]).
+    /// The pose of scan `frame` as `poses.txt` records it: [`SequenceSim::lidar_pose`] with a
+    /// registration error of `sensor.pose_noise_m` and `sensor.pose_noise_deg` (seeded per
+    /// frame), as real poses from a SLAM system.
+    pub fn recorded_pose(&self, frame: usize) -> Transform {
+        let mut rng = ChaCha8Rng::seed_from_u64(sensor::mix(self.seed ^ 0x905E ^ sensor::mix(frame as u64)));
+        let (sm, sd) = (
+            self.cfg.sensor.pose_noise_m as f64,
+            (self.cfg.sensor.pose_noise_deg as f64).to_radians(),
+        );
+        let mut g = || sensor::gauss(&mut rng) as f64;
+        let t = [sm * g(), sm * g(), sm * g()];
+        let (roll, pitch, yaw) = (sd * g(), sd * g(), sd * g());
+        let err = Transform::from_yaw_translation(yaw, t) * tilt(pitch, roll);
+        self.lidar_pose(frame) * err
+    }
+
+    /// `poses.txt` of the sequence: the recorded pose of every scan relative to the first
+    /// scan's, in KITTI's camera frame (`Tr * L * inv(Tr)`, `Tr` of
+    /// [`SequenceSim::calib_text`]).
     pub fn poses_text(&self) -> String {
         let tr = Calib::nominal_tr();
-        let first_inv = self.lidar_pose(0).inverse();
+        let first_inv = self.recorded_pose(0).inverse();
         let poses: Vec<Transform> = (0..self.scans())
-            .map(|f| camera_pose_from_lidar(&(first_inv * self.lidar_pose(f)), &tr))
+            .map(|f| camera_pose_from_lidar(&(first_inv * self.recorded_pose(f)), &tr))
             .collect();
         poses_text(&poses)
     }
@@ -233,7 +250,9 @@ impl SequenceSim {
         // Mount tilt plus the body's per-scan pitch and roll, about the sensor's origin.
         let mut rng = ChaCha8Rng::seed_from_u64(sensor::mix(self.seed ^ 0xB0D1 ^ sensor::mix(frame as u64)));
         let jitter = (self.cfg.sensor.body_jitter_deg as f64).to_radians();
-        let pitch = self.tilt.0 + jitter * sensor::gauss(&mut rng) as f64;
+        let pitch = (self.cfg.sensor.mount_pitch_deg as f64).to_radians()
+            + self.tilt.0
+            + jitter * sensor::gauss(&mut rng) as f64;
         let roll = self.tilt.1 + jitter * sensor::gauss(&mut rng) as f64;
         car * tilt(pitch, roll)
     }

@@ -6,6 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use super::classes::class;
 use super::config::SensorConfig;
 use super::world::{Material, World};
 
@@ -99,11 +100,17 @@ pub fn simulate_scan(
                 let noise = gauss(&mut rng);
                 let u_drop: f32 = rng.random();
                 let rem_noise = gauss(&mut rng);
+                let u_depth: f32 = rng.random();
                 let Some(h) = hit.filter(|_| !blocked) else {
                     continue;
                 };
                 let mat: &Material = &world.materials[h.id as usize];
-                let r = h.t + cfg.range_noise * noise;
+                let foliage = if mat.class == class::VEGETATION {
+                    (-cfg.foliage_depth * (1.0 - u_depth).ln()).min(3.0 * cfg.foliage_depth)
+                } else {
+                    0.0
+                };
+                let r = h.t + foliage + cfg.range_noise * noise;
                 if r < cfg.min_range || r > cfg.max_range {
                     continue;
                 }
