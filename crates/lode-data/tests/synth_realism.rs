@@ -72,11 +72,19 @@ fn invalid_layers_match_real_semantickitti() {
     for s in 0..cfg.sequences {
         let frame = VoxelFrame::read(out.path().join("sequences").join(sequence_name(s)), 0).unwrap();
         per_frame.push(layer_shares(&frame.invalid));
-        let target: Vec<u8> = frame.labels.as_ref().unwrap().iter().map(|&l| lut.map(l)).collect();
+        let target: Vec<u8> = frame
+            .labels
+            .as_ref()
+            .unwrap()
+            .iter()
+            .map(|&l| lut.map(l))
+            .collect();
         let input: Vec<u8> = frame.input.iter().map(|&b| b as u8).collect();
         input_score.add_mapped(&input, &target, &frame.invalid).unwrap();
     }
-    let synth: Vec<f64> = (0..32).map(|z| median(per_frame.iter().map(|f| f[z]).collect())).collect();
+    let synth: Vec<f64> = (0..32)
+        .map(|z| median(per_frame.iter().map(|f| f[z]).collect()))
+        .collect();
 
     println!("| z | real median % | synthetic median % | difference |");
     println!("|---|---|---|---|");

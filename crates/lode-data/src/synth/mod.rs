@@ -371,10 +371,7 @@ impl FrameStats {
             sequence,
             frame,
             points: points.len(),
-            points_in_grid: points
-                .iter()
-                .filter(|p| grid.voxel_of(**p).is_some())
-                .count(),
+            points_in_grid: points.iter().filter(|p| grid.voxel_of(**p).is_some()).count(),
             input_voxels: truth.input.iter().filter(|&&b| b).count(),
             label_voxels: truth.labels.iter().filter(|&&l| l != 0).count(),
             invalid_fraction: truth.invalid.iter().filter(|&&b| b).count() as f64 / n,

@@ -110,9 +110,16 @@ fn same_seed_same_bytes_and_files_read_back() {
         let poses = lidar_poses(&read_poses(dir.join("poses.txt")).unwrap(), &tr);
         assert_eq!(poses.len(), 11);
         assert_eq!(read_times(dir.join("times.txt")).unwrap().len(), 11);
-        let first_inv = sim.lidar_pose(0).inverse();
+        // The recorded poses: the exact ones with centimetre registration errors.
+        let first_inv = sim.recorded_pose(0).inverse();
         for (f, pose) in poses.iter().enumerate() {
-            let want = first_inv * sim.lidar_pose(f);
+            let want = first_inv * sim.recorded_pose(f);
+            let off = (sim.recorded_pose(f).translation())
+                .iter()
+                .zip(sim.lidar_pose(f).translation())
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(off > 0.0 && off < 0.2, "pose {f}: registration error {off} m");
             for r in 0..3 {
                 for c in 0..4 {
                     assert!((pose.m[r][c] - want.m[r][c]).abs() < 1e-6, "pose {f} via Tr");
@@ -128,10 +135,16 @@ fn same_seed_same_bytes_and_files_read_back() {
             for ext in ["bin", "label", "invalid", "occluded"] {
                 let ours = std::fs::read(crate::voxel_path(&dir, f, ext)).unwrap();
                 let theirs = std::fs::read(redo.path().join(format!("voxels/{f:06}.{ext}"))).unwrap();
-                assert!(ours == theirs, "sequence {seq} frame {f}: .{ext} differs from lode voxelize's");
+                assert!(
+                    ours == theirs,
+                    "sequence {seq} frame {f}: .{ext} differs from lode voxelize's"
+                );
             }
         }
-        assert!(!crate::voxel_path(&dir, 10, "bin").exists(), "frame 10 is past `frames`");
+        assert!(
+            !crate::voxel_path(&dir, 10, "bin").exists(),
+            "frame 10 is past `frames`"
+        );
         for f in 0..11 {
             let scan = read_scan(dir.join("velodyne").join(format!("{f:06}.bin"))).unwrap();
             let labels = read_point_labels(dir.join("labels").join(format!("{f:06}.label"))).unwrap();
@@ -139,7 +152,10 @@ fn same_seed_same_bytes_and_files_read_back() {
             assert!(scan.dropped_non_finite.is_empty());
             assert!(scan.remission.iter().all(|r| (0.0..=1.0).contains(r)));
             // Every point carries a class.
-            assert!(labels.semantic.iter().all(|&l| l != 0), "scan {f}: unlabelled points");
+            assert!(
+                labels.semantic.iter().all(|&l| l != 0),
+                "scan {f}: unlabelled points"
+            );
             if f % 5 != 0 || f >= 6 {
                 continue;
             }
@@ -172,7 +188,10 @@ fn same_seed_same_bytes_and_files_read_back() {
             );
             for k in 0..grid.len() {
                 // The ground truth holds every input voxel.
-                assert!(!frame.input[k] || gt[k] != 0, "input voxel {k} empty in the ground truth");
+                assert!(
+                    !frame.input[k] || gt[k] != 0,
+                    "input voxel {k} empty in the ground truth"
+                );
                 assert!(
                     !(frame.invalid[k] && gt[k] != 0),
                     "voxel {k} both invalid and occupied"
@@ -201,7 +220,10 @@ fn statistics_bracket_real_semantickitti() {
     for seq in 0..2 {
         let sim = SequenceSim::new(&cfg, seq);
         let scans = window_scans(&sim, 0);
-        let truth = sim.truth(&sim.voxelizer_poses().unwrap(), &scans, 0).unwrap().unwrap();
+        let truth = sim
+            .truth(&sim.voxelizer_poses().unwrap(), &scans, 0)
+            .unwrap()
+            .unwrap();
         let own = scans.scan(0).unwrap();
         stats.push(FrameStats::of(seq, 0, &own.points, &truth));
     }
@@ -263,7 +285,10 @@ fn probe() {
         let scans = window_scans(&sim, 0);
         eprintln!("{} scans {:?}", sim.window(0).count(), t0.elapsed());
         let t0 = std::time::Instant::now();
-        let truth = sim.truth(&sim.voxelizer_poses().unwrap(), &scans, 0).unwrap().unwrap();
+        let truth = sim
+            .truth(&sim.voxelizer_poses().unwrap(), &scans, 0)
+            .unwrap()
+            .unwrap();
         let st = FrameStats::of(seq, 0, &scans.scan(0).unwrap().points, &truth);
         eprintln!("truth {:?}: {st:?}", t0.elapsed());
     }
@@ -311,17 +336,23 @@ fn results_do_not_depend_on_thread_count() {
     let scans = window_scans(&sim, 0);
     let single = one.install(|| window_scans(&sim, 0));
     for f in sim.window(0) {
-        assert!(scans.scan(f) == single.scan(f), "scan {f} differs between thread counts");
+        assert!(
+            scans.scan(f) == single.scan(f),
+            "scan {f} differs between thread counts"
+        );
     }
     let poses = sim.voxelizer_poses().unwrap();
     let t = sim.truth(&poses, &scans, 0).unwrap();
     let t1 = one.install(|| sim.truth(&poses, &single, 0)).unwrap();
-    assert!(t.is_some() && t == t1, "ground truth differs between thread counts");
+    assert!(
+        t.is_some() && t == t1,
+        "ground truth differs between thread counts"
+    );
     // A window scan missing from memory is an error, not a panic.
     let mut partial = scans.clone();
     partial.drop_before(3);
     let e = sim.truth(&poses, &partial, 0).unwrap_err().to_string();
-    assert!(e.contains("scan 0 in memory"), "{e}");
+    assert!(e.contains("scan 1 in memory") && e.contains("not held"), "{e}");
 }
 
 /// Styles: a sequence takes its style's overrides and keeps every other key; the draw is
@@ -416,13 +447,17 @@ fn styles_override_keys_and_are_checked() {
     for f in [0u32, 5] {
         for ext in ["bin", "label", "invalid", "occluded"] {
             let a = std::fs::read(crate::voxel_path(&seq, f, ext)).unwrap();
-            let b = std::fs::read(crate::voxel_path(&w.path().join("sequences/00"), f, ext)).unwrap();
+            let b = std::fs::read(crate::voxel_path(w.path().join("sequences/00"), f, ext)).unwrap();
             assert!(a == b, "frame {f} .{ext} depends on write_scans");
         }
     }
     // A ground-truth grid other than SemanticKITTI's is refused, naming the keys.
-    let e = SynthConfig::from_toml("[truth]\nvoxel_size = 0.4\n").unwrap_err().to_string();
+    let e = SynthConfig::from_toml("[truth]\nvoxel_size = 0.4\n")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("256 x 256 x 32") && e.contains("voxel_size"), "{e}");
-    let e = SynthConfig::from_toml("[truth]\nwindow_past = 45\n").unwrap_err().to_string();
+    let e = SynthConfig::from_toml("[truth]\nwindow_past = 45\n")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("window_past"), "{e}");
 }

@@ -35,8 +35,8 @@ use serde::Serialize;
 pub use config::VoxelizeConfig;
 
 use crate::error::{DataError, Result};
-use crate::fsutil::write_atomic;
 use crate::fsutil::read_text;
+use crate::fsutil::write_atomic;
 use crate::poses::{missing_tr, parse_calib_rows, parse_pose_rows};
 use crate::scan::{read_point_labels, read_scan_xyz};
 use crate::voxels::pack_bits;
@@ -562,21 +562,22 @@ pub fn voxelize_sequence(
     let results: Vec<Result<Option<FrameStats>>> = frames
         .par_iter()
         .map(|&t| {
-            let r = frame_volumes(Scans::Files(&input), &input.poses, cfg, &geometry, t).and_then(|v| match v {
-                None => Ok(None),
-                Some((v, scans)) => {
-                    write_frame(&voxels_dir, t, &v)?;
-                    let count = |b: &[bool]| b.iter().filter(|&&x| x).count();
-                    Ok(Some(FrameStats {
-                        frame: t,
-                        scans,
-                        input_voxels: count(&v.input),
-                        label_voxels: v.labels.iter().filter(|&&l| l != 0).count(),
-                        invalid_voxels: count(&v.invalid),
-                        occluded_voxels: count(&v.occluded),
-                    }))
-                }
-            });
+            let r =
+                frame_volumes(Scans::Files(&input), &input.poses, cfg, &geometry, t).and_then(|v| match v {
+                    None => Ok(None),
+                    Some((v, scans)) => {
+                        write_frame(&voxels_dir, t, &v)?;
+                        let count = |b: &[bool]| b.iter().filter(|&&x| x).count();
+                        Ok(Some(FrameStats {
+                            frame: t,
+                            scans,
+                            input_voxels: count(&v.input),
+                            label_voxels: v.labels.iter().filter(|&&l| l != 0).count(),
+                            invalid_voxels: count(&v.invalid),
+                            occluded_voxels: count(&v.occluded),
+                        }))
+                    }
+                });
             let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress(d, frames.len());
             r
