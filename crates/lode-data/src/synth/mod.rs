@@ -426,10 +426,14 @@ pub fn generate(
     progress: &mut dyn FnMut(Progress),
 ) -> Result<SynthSummary> {
     let out = out.as_ref();
-    cfg.check_truth().map_err(|message| DataError::Config {
+    let config_error = |message: String| DataError::Config {
         path: "<synthetic data configuration>".into(),
         message,
-    })?;
+    };
+    cfg.check_truth().map_err(config_error)?;
+    if cfg.frames == 0 {
+        return Err(config_error("frames must be at least 1".into()));
+    }
     let mut summary = SynthSummary::default();
     let total = cfg.sequences * max_truth_frames(cfg);
     for seq in 0..cfg.sequences {

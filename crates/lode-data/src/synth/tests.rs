@@ -460,4 +460,12 @@ fn styles_override_keys_and_are_checked() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("window_past"), "{e}");
+    let none = SynthConfig {
+        frames: 0,
+        ..small_config(1)
+    };
+    let e = generate(&none, d.path().join("none"), &mut |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("frames must be at least 1"), "{e}");
 }

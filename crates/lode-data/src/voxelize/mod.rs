@@ -11,7 +11,10 @@
 //! `grid.rs` its walks, whose cache and visiting order the output depends on.
 //!
 //! Frames are independent: [`voxelize_sequence`] runs them in parallel on the current rayon
-//! pool, and the bytes do not depend on the number of threads.
+//! pool, and the bytes do not depend on the number of threads. [`voxelize_frame_in_memory`]
+//! makes a frame from scans held in memory (a [`ScanSource`]) and the [`SequencePoses`] of the
+//! same `poses.txt` / `calib.txt` text, with the same code and the same bytes: `lode synth`
+//! voxelizes its simulated scans that way, written or not.
 //!
 //! ```no_run
 //! use lode_data::voxelize::{VoxelizeConfig, voxelize_sequence};
