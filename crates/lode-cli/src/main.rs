@@ -110,6 +110,21 @@ pub fn device(d: DeviceArg) -> anyhow::Result<candle_core::Device> {
     }
 }
 
+/// glibc's malloc serves blocks above its (dynamic, at most 32 MiB) mmap threshold with fresh
+/// mappings and trims the heap's free top back to the kernel, so the large buffers of every
+/// MLP step come back as new pages the kernel must fault in and zero, step after step. Serving
+/// blocks up to 32 MiB from the heap and keeping up to 2 GiB of freed heap: a SIREN fit takes
+/// 3.2 M page faults instead of 11.7 M and 16.5 instead of 32-35 system CPU-seconds, with the
+/// same output (docs/RESULTS.md). Not glibc: nothing to do.
+fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; called before any other thread.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
 fn main() -> ExitCode {
     // candle's CPU thread pool spins 25,000 times before parking an idle worker; next to
     // rayon's pool (the sparse kernels) on a 2-core machine the spinning steals the cores
@@ -119,6 +134,7 @@ fn main() -> ExitCode {
         // SAFETY: first statement of main, before any thread exists.
         unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "0") };
     }
+    tune_allocator();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),
