@@ -55,9 +55,9 @@ fn frame() -> Option<VoxelFrame> {
     })
 }
 
-/// One `lode train` step of the shipped CPU model, timed per phase: (U-Net forward and
+/// One `lode train` step, timed per phase: (U-Net forward and
 /// losses, backward, clipping and Adam).
-fn cpu_small_step(model: &Lode, opt: &mut Adam, vars: &[candle_core::Var], batch: &LodeBatch) -> [f64; 3] {
+fn train_step_phases(model: &Lode, opt: &mut Adam, vars: &[candle_core::Var], batch: &LodeBatch) -> [f64; 3] {
     let t0 = std::time::Instant::now();
     let losses = model.losses(batch, true).unwrap();
     let t1 = std::time::Instant::now();
@@ -84,9 +84,9 @@ fn train_step(c: &mut Criterion, frame: &VoxelFrame) {
     let vars: Vec<_> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
     let mut opt = Adam::new(vars.clone(), &config.optim.adam).unwrap();
     if std::env::var("LODE_TRAIN_PROFILE").as_deref() == Ok("1") {
-        cpu_small_step(&model, &mut opt, &vars, &batch);
+        train_step_phases(&model, &mut opt, &vars, &batch);
         let mut runs: Vec<[f64; 3]> = (0..9)
-            .map(|_| cpu_small_step(&model, &mut opt, &vars, &batch))
+            .map(|_| train_step_phases(&model, &mut opt, &vars, &batch))
             .collect();
         runs.sort_by(|a, b| a.iter().sum::<f64>().total_cmp(&b.iter().sum::<f64>()));
         let m = runs[4];
@@ -103,7 +103,7 @@ fn train_step(c: &mut Criterion, frame: &VoxelFrame) {
         .measurement_time(Duration::from_secs(15))
         .warm_up_time(Duration::from_secs(2));
     g.bench_function("cpu_small", |b| {
-        b.iter(|| cpu_small_step(&model, &mut opt, &vars, &batch))
+        b.iter(|| train_step_phases(&model, &mut opt, &vars, &batch))
     });
     g.finish();
 }
@@ -131,12 +131,7 @@ fn benches(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(30))
         .warm_up_time(Duration::from_secs(1));
     g.bench_function("reference/kitti_frame", |b| {
-        b.iter(|| {
-            let losses = model.losses(&batch, true).unwrap();
-            let mut grads = losses.total.backward().unwrap();
-            clip_grad_norm(&mut grads, &vars, 1.0).unwrap();
-            opt.step(&grads).unwrap();
-        })
+        b.iter(|| train_step_phases(&model, &mut opt, &vars, &batch))
     });
     g.finish();
 

@@ -21,6 +21,7 @@ use candle_core::{CpuStorage, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::layers::Activation;
+use crate::mlp::{contiguous, sum_in_order};
 
 /// Rows per parallel block; fixed so that column sums are added in the same order everywhere.
 const BLOCK_ROWS: usize = 2048;
@@ -88,13 +89,6 @@ pub(crate) fn exp_neg(x: f32) -> f32 {
     // n is in [-126, 0]: the low bits of k hold it in two's complement.
     let n_int = (k.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
     p * f32::from_bits(((n_int + 127) as u32) << 23)
-}
-
-fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&s.as_slice::<f32>()?[a..b]),
-        None => candle_core::bail!("fused batch norm: non-contiguous input {:?}", l.shape()),
-    }
 }
 
 /// Calls `$f::<A>(.., leaky)` with the activation code `A` of `$act` as a constant.
@@ -217,17 +211,6 @@ simd_kernel! {
     }
 }
 
-/// Adds per-block partial sums in block order.
-fn add_in_order(partial: Vec<Vec<f64>>, c: usize) -> Vec<f64> {
-    let mut total = vec![0f64; c];
-    for p in partial {
-        for (t, v) in total.iter_mut().zip(p) {
-            *t += v;
-        }
-    }
-    total
-}
-
 /// The batch statistics of (N, C) features: (2, C) = [mean; biased variance].
 struct BnStats;
 
@@ -238,7 +221,7 @@ impl candle_core::CustomOp1 for BnStats {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (n, c) = l.shape().dims2()?;
-        let x = slice(s, l)?;
+        let x = contiguous::<f32>(s, l)?;
         let inv_n = 1.0 / n.max(1) as f64;
         let block = |f: &(dyn Fn(&mut [f64], &[f32]) + Sync)| -> Vec<f64> {
             let partial = x
@@ -249,7 +232,7 @@ impl candle_core::CustomOp1 for BnStats {
                     acc
                 })
                 .collect();
-            add_in_order(partial, c).iter().map(|s| s * inv_n).collect()
+            sum_in_order(partial, c).iter().map(|s| s * inv_n).collect()
         };
         let mean = block(&|acc, x| sum_rows(acc, x));
         let var = block(&|acc, x| sq_dev_rows(acc, x, &mean));
@@ -280,7 +263,7 @@ impl candle_core::CustomOp2 for BnAct {
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (_, c) = l1.shape().dims2()?;
-        let (x, p) = (slice(s1, l1)?, slice(s2, l2)?);
+        let (x, p) = (contiguous::<f32>(s1, l1)?, contiguous::<f32>(s2, l2)?);
         if p.len() != 4 * c {
             candle_core::bail!("fused batch norm: parameters {:?} for {c} channels", l2.dims());
         }
@@ -303,10 +286,8 @@ impl candle_core::CustomOp2 for BnAct {
         let packed = x.apply_op3_no_bwd(params, &grad.contiguous()?, &BnActBwd(*self))?;
         let dx = packed.narrow(0, 0, n)?;
         // (4, C): no gradient for the statistics rows (they are recomputed from x, or buffers).
-        let dparams = Tensor::cat(
-            &[&packed.narrow(0, n, 2)?.zeros_like()?, &packed.narrow(0, n, 2)?],
-            0,
-        )?;
+        let dgb = packed.narrow(0, n, 2)?;
+        let dparams = Tensor::cat(&[&dgb.zeros_like()?, &dgb], 0)?;
         Ok((Some(dx), Some(dparams)))
     }
 }
@@ -329,7 +310,11 @@ impl candle_core::CustomOp3 for BnActBwd {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (n, c) = l1.shape().dims2()?;
-        let (x, p, dy) = (slice(s1, l1)?, slice(s2, l2)?, slice(s3, l3)?);
+        let (x, p, dy) = (
+            contiguous::<f32>(s1, l1)?,
+            contiguous::<f32>(s2, l2)?,
+            contiguous::<f32>(s3, l3)?,
+        );
         if dy.len() != x.len() || p.len() != 4 * c {
             candle_core::bail!("fused batch norm backward: mismatched inputs");
         }
@@ -348,7 +333,7 @@ impl candle_core::CustomOp3 for BnActBwd {
             })
             .collect();
         let (sg, sgx): (Vec<_>, Vec<_>) = partial.into_iter().unzip();
-        let (sum_g, sum_gx) = (add_in_order(sg, c), add_in_order(sgx, c));
+        let (sum_g, sum_gx) = (sum_in_order(sg, c), sum_in_order(sgx, c));
         // Pass 2: dx = gamma inv (g - mean g - xhat mean(g xhat)) in training, gamma inv g
         // with constant statistics.
         let inv_n = if self.0.batch_stats {
@@ -368,16 +353,6 @@ impl candle_core::CustomOp3 for BnActBwd {
         Ok((CpuStorage::F32(out), Shape::from((n + 2, c))))
     }
 }
-
-/// The signature of [`bn_act`] and [`bn_act_plain`].
-pub(crate) type BnKernel = fn(
-    &Tensor,
-    Option<(&Tensor, &Tensor)>,
-    &Tensor,
-    &Tensor,
-    f64,
-    Option<Activation>,
-) -> Result<(Tensor, Option<(Tensor, Tensor)>)>;
 
 /// Whether [`bn_act`] runs fused for this input.
 fn fused(x: &Tensor) -> bool {

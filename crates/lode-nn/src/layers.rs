@@ -196,26 +196,10 @@ impl BatchNorm {
     /// the batch statistics in training (and the running averages updated), the running ones
     /// otherwise.
     pub fn forward_act(&self, x: &Tensor, train: bool, act: Option<Activation>) -> Result<Tensor> {
-        self.forward_with(x, train, act, crate::bn::bn_act)
-    }
-
-    /// [`BatchNorm::forward_act`] from stock candle ops only (any device; the reference the
-    /// fused kernel is tested against).
-    pub fn forward_act_plain(&self, x: &Tensor, train: bool, act: Option<Activation>) -> Result<Tensor> {
-        self.forward_with(x, train, act, crate::bn::bn_act_plain)
-    }
-
-    fn forward_with(
-        &self,
-        x: &Tensor,
-        train: bool,
-        act: Option<Activation>,
-        kernel: crate::bn::BnKernel,
-    ) -> Result<Tensor> {
         let (n, _) = x.dims2()?;
         let (w, b) = (self.weight.as_tensor(), self.bias.as_tensor());
         if train && n > 0 {
-            let (y, stats) = kernel(x, None, w, b, self.eps, act)?;
+            let (y, stats) = crate::bn::bn_act(x, None, w, b, self.eps, act)?;
             let (mean, var) = stats.expect("batch statistics in training");
             let m = self.momentum;
             let unbiased = if n > 1 { (n as f64) / (n as f64 - 1.0) } else { 1.0 };
@@ -227,7 +211,7 @@ impl BatchNorm {
         } else {
             let rm = self.running_mean.lock().expect("running mean lock").clone();
             let rv = self.running_var.lock().expect("running var lock").clone();
-            Ok(kernel(x, Some((&rm, &rv)), w, b, self.eps, act)?.0)
+            Ok(crate::bn::bn_act(x, Some((&rm, &rv)), w, b, self.eps, act)?.0)
         }
     }
 }

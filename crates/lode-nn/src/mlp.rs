@@ -436,7 +436,7 @@ impl Mlp {
 /// sums are added in the same order on every machine.
 const ROWS_PER_TASK: usize = 64;
 
-trait Real: candle_core::WithDType {
+pub(crate) trait Real: candle_core::WithDType {
     fn sin_cos_fast(self) -> (Self, Self);
     fn lit(v: f64) -> Self;
 }
@@ -494,10 +494,10 @@ pub(crate) fn sin_cos_f32(x: f32) -> (f32, f32) {
     )
 }
 
-fn contiguous<'a, T: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [T]> {
+pub(crate) fn contiguous<'a, T: candle_core::WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [T]> {
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&s.as_slice::<T>()?[a..b]),
-        None => candle_core::bail!("fused MLP op: non-contiguous input {:?}", l.shape()),
+        None => candle_core::bail!("fused CPU op: non-contiguous input {:?}", l.shape()),
     }
 }
 
@@ -749,7 +749,7 @@ fn sine_act_bwd<T: Real>(p: &[T], b: &[T], g: &[T], w: usize, omega: f64) -> Vec
 }
 
 /// Column sums of per-task partial sums, added in task order (deterministic).
-fn sum_in_order<T: Real>(partial: Vec<Vec<T>>, w: usize) -> Vec<T> {
+pub(crate) fn sum_in_order<T: Real>(partial: Vec<Vec<T>>, w: usize) -> Vec<T> {
     let mut total = vec![T::lit(0.0); w];
     for acc in partial {
         for (t, a) in total.iter_mut().zip(acc) {
