@@ -62,7 +62,17 @@ pub fn lode_ok(args: &[&str]) -> String {
 /// `../shared/data/semantickitti-mini`, or `None` with a message when absent, unless
 /// `LODE_REQUIRE_SHARED_DATA=1` (CI), where absence fails the test.
 pub fn kitti_mini() -> Option<PathBuf> {
-    let dir = workspace_root().join("../shared/data/semantickitti-mini");
+    shared_data("semantickitti-mini")
+}
+
+/// `../shared/data/semantickitti-proxy` (real frames judged where the answer is known), like
+/// [`kitti_mini`].
+pub fn kitti_proxy() -> Option<PathBuf> {
+    shared_data("semantickitti-proxy")
+}
+
+fn shared_data(name: &str) -> Option<PathBuf> {
+    let dir = workspace_root().join("../shared/data").join(name);
     if dir.join("sequences/00").is_dir() {
         return Some(dir);
     }

@@ -74,6 +74,24 @@ fn main() -> Result<()> {
             std::fs::create_dir_all(root().join("models"))?;
             std::fs::copy(&done, root().join(SHIPPED)).context("copying the trained weights to models/")?;
             eprintln!("xtask: {SHIPPED} updated");
+            // Its operating point (threshold and carving) chosen on the real frames, where
+            // they are: what `lode complete` and `lode demo` use by default.
+            let proxy = "../shared/data/semantickitti-proxy";
+            if root().join(proxy).join("lode-dataset.toml").is_file() {
+                run(&mut lode(&[
+                    "eval",
+                    "--checkpoint",
+                    SHIPPED,
+                    "--data",
+                    proxy,
+                    "--carve",
+                    "--save-operating-point",
+                ]))?;
+            } else {
+                eprintln!(
+                    "xtask: {proxy} not found: {SHIPPED} keeps the threshold of its synthetic validation and no carving"
+                );
+            }
             Ok(())
         }
         Some("eval") => {

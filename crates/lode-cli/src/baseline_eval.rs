@@ -26,6 +26,8 @@ pub struct BaselineEval<'a> {
     pub thresholds: &'a [f32],
     /// Keep each frame's SDF (to write predictions).
     pub keep: bool,
+    /// Carve the space each scan saw empty out of the fitted SDF (not in the cache).
+    pub carving: Option<lode_geom::Carving>,
 }
 
 /// The cached SDF of a frame: `DIR/<sequence>/NNNNNN.sdf`, 2,097,152 little-endian f32.
@@ -94,7 +96,7 @@ pub fn evaluate(
             let (dir, f) = &frames[i];
             let frame = VoxelFrame::read(dir, *f)?;
             let cache = cache_path(&e.out, dir, *f);
-            let sdf = match read_cached(&cache) {
+            let mut sdf = match read_cached(&cache) {
                 Some(sdf) => sdf,
                 None => {
                     let scan = ScanPoints::from_voxels(&frame.input, &grid, &e.config.fit);
@@ -109,6 +111,9 @@ pub fn evaluate(
                     sdf
                 }
             };
+            if let Some(c) = &e.carving {
+                lode_nn::carve_seen_free(&mut sdf, &frame.input, 1, c);
+            }
             // Confusion matrices are integer counts: the order frames are added in does not
             // change the result.
             evaluator.lock().expect("lock").add(&sdf, &frame)?;

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use lode_data::{VOLUME_VOXELS, VoxelFrame, read_scan, read_voxel_bits, synth, write_voxel_labels};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
-use lode_nn::{input_coords, load_model, prediction_volume};
+use lode_nn::{carve_seen_free, input_coords, load_model, prediction_volume};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -30,6 +30,8 @@ pub struct Args {
     occupied_label: u16,
     #[command(flatten)]
     region: crate::RegionArgs,
+    #[command(flatten)]
+    carve: crate::CarveArgs,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
@@ -60,6 +62,19 @@ pub fn checkpoint_threshold(ckpt: &Path) -> Result<Option<f32>> {
             .parse::<f32>()
             .map(Some)
             .with_context(|| format!("{}: metadata threshold {t:?} is not a number", ckpt.display())),
+    }
+}
+
+/// The carving a checkpoint's operating point records (`carving` in its metadata, `MIN,REL`),
+/// if any.
+pub fn checkpoint_carving(ckpt: &Path) -> Result<Option<lode_geom::Carving>> {
+    let ck = lode_nn::Checkpoint::read(ckpt)?;
+    match ck.extra("carving") {
+        None => Ok(None),
+        Some(c) => c
+            .parse::<lode_geom::Carving>()
+            .map(Some)
+            .map_err(|e| anyhow::anyhow!("{}: metadata {e}", ckpt.display())),
     }
 }
 
@@ -106,6 +121,7 @@ pub fn run(a: Args) -> Result<()> {
             None => (0.015, "the reference's"),
         },
     };
+    let carving = a.carve.carving(Some(&ckpt))?;
     let input = read_input(&a.input)?;
     let stem = a
         .input
@@ -123,14 +139,21 @@ pub fn run(a: Args) -> Result<()> {
     crate::background::prepare(&model, &ckpt, 1, region)?;
     let t = std::time::Instant::now();
     let encoded = model.encode(&input_coords(&frame)?)?;
-    let sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
+    let mut sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
+    if let Some(c) = &carving {
+        carve_seen_free(&mut sdf, &frame.input, 1, c);
+    }
     let pred = prediction_volume(&sdf, threshold, a.occupied_label);
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
     write_voxel_labels(&label_path, &pred)?;
     eprintln!(
-        "completed {} input voxels to {occupied} voxels at v_th {threshold} ({origin}) in {:.1} s: {}",
+        "completed {} input voxels to {occupied} voxels at v_th {threshold} ({origin}){} in {:.1} s: {}",
         frame.input.iter().filter(|&&b| b).count(),
+        match &carving {
+            Some(c) => format!(", the space the scan saw empty carved out ({c})"),
+            None => String::new(),
+        },
         t.elapsed().as_secs_f64(),
         label_path.display()
     );
@@ -140,7 +163,11 @@ pub fn run(a: Args) -> Result<()> {
         sdf.clone()
     } else {
         crate::background::prepare(&model, &ckpt, r, region)?;
-        model.sdf_on_lattice_in(&encoded, r, region)?
+        let mut f = model.sdf_on_lattice_in(&encoded, r, region)?;
+        if let Some(c) = &carving {
+            carve_seen_free(&mut f, &frame.input, r, c);
+        }
+        f
     };
     let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
     let g = VoxelGrid::SEMANTIC_KITTI;

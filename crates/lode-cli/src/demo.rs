@@ -11,7 +11,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::synth::{self, SynthConfig};
 use lode_data::{DatasetIndex, Split, VoxelFrame};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
-use lode_nn::{REFERENCE_THRESHOLDS, evaluate_frames, input_coords, load_model, prediction_volume};
+use lode_nn::{
+    REFERENCE_THRESHOLDS, carve_seen_free, evaluate_frames, input_coords, load_model, prediction_volume,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -29,6 +31,8 @@ pub struct Args {
     seed: u64,
     #[command(flatten)]
     region: crate::RegionArgs,
+    #[command(flatten)]
+    carve: crate::CarveArgs,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -38,6 +42,7 @@ pub fn run(a: Args) -> Result<()> {
         None => crate::complete::shipped_model()?,
     };
     let model = load_model(&ckpt, &candle_core::Device::Cpu)?;
+    let carving = a.carve.carving(Some(&ckpt))?;
     crate::background::prepare(&model, &ckpt, 1, a.region.region())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
@@ -83,6 +88,7 @@ pub fn run(a: Args) -> Result<()> {
         &REFERENCE_THRESHOLDS,
         map,
         a.region.region(),
+        carving.as_ref(),
         |_, _, frame, sdf| {
             if first.is_none() {
                 first = Some((frame.clone(), sdf.to_vec()));
@@ -125,7 +131,10 @@ pub fn run(a: Args) -> Result<()> {
     let g = VoxelGrid::SEMANTIC_KITTI;
     let encoded = model.encode(&input_coords(&frame)?)?;
     crate::background::prepare(&model, &ckpt, 2, a.region.region())?;
-    let fine = model.sdf_on_lattice_in(&encoded, 2, a.region.region())?;
+    let mut fine = model.sdf_on_lattice_in(&encoded, 2, a.region.region())?;
+    if let Some(c) = &carving {
+        carve_seen_free(&mut fine, &frame.input, 2, c);
+    }
     let abs: Vec<f32> = fine.iter().map(|f| f.abs()).collect();
     let mesh = marching_cubes(
         &abs,
@@ -155,11 +164,18 @@ pub fn run(a: Args) -> Result<()> {
         md,
         "Synthetic SemanticKITTI-format dataset (2 sequences x {} scans, seed {}), validation \
          sequence completed by `{}`, scored with the official completion metric (one confusion \
-         matrix per threshold over {} frames). Total time {:.0} s.\n",
+         matrix per threshold over {} frames){}. Total time {:.0} s.\n",
         a.frames,
         a.seed,
         ckpt.display(),
         report.frames,
+        match &carving {
+            Some(c) => format!(
+                "; the space each scan saw empty carved out of the completion (`--carve {c}`, the \
+                 checkpoint's operating point; not part of the paper's method, `--no-carve` turns it off)"
+            ),
+            None => String::new(),
+        },
         start.elapsed().as_secs_f64()
     );
     let _ = writeln!(

@@ -85,6 +85,13 @@ pub struct Args {
     plot: PathBuf,
     #[command(flatten)]
     region: crate::RegionArgs,
+    #[command(flatten)]
+    carve: crate::CarveArgs,
+    /// Write the best threshold of this evaluation, and the carving it used, into the
+    /// checkpoint's metadata as its operating point (`lode complete` and `lode demo` use it by
+    /// default). `--method lode` only.
+    #[arg(long)]
+    save_operating_point: bool,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
@@ -129,24 +136,37 @@ pub fn run(a: Args) -> Result<()> {
     // Keep each frame's SDF only when predictions are wanted (at the best threshold, known
     // at the end): 8 MB per frame.
     let mut kept: Vec<(PathBuf, u32, Vec<f32>)> = Vec::new();
+    if a.save_operating_point && a.method != EvalMethod::Lode {
+        bail!("--save-operating-point: only a LODE checkpoint has an operating point");
+    }
+    let checkpoint = match (&a.checkpoint, a.method) {
+        (Some(c), _) => Some(c.clone()),
+        (None, EvalMethod::Lode) => Some(crate::complete::shipped_model()?),
+        (None, _) => None,
+    };
+    let carving = a.carve.carving(checkpoint.as_deref())?;
     let report = match a.method.baseline() {
         None => {
-            let checkpoint = match &a.checkpoint {
-                Some(c) => c.clone(),
-                None => crate::complete::shipped_model()?,
-            };
-            let checkpoint = &checkpoint;
+            let checkpoint = checkpoint.as_ref().expect("a LODE checkpoint");
             let device = crate::device(a.device)?;
             let model = load_model(checkpoint, &device)?;
             let region = a.region.region();
             crate::background::prepare(&model, checkpoint, 1, region)?;
-            evaluate_frames(&model, &frames, &thresholds, map, region, |dir, f, _, sdf| {
-                if a.write_predictions.is_some() {
-                    kept.push((dir.to_path_buf(), f, sdf.to_vec()));
-                }
-                bar.inc(1);
-                Ok(())
-            })?
+            evaluate_frames(
+                &model,
+                &frames,
+                &thresholds,
+                map,
+                region,
+                carving.as_ref(),
+                |dir, f, _, sdf| {
+                    if a.write_predictions.is_some() {
+                        kept.push((dir.to_path_buf(), f, sdf.to_vec()));
+                    }
+                    bar.inc(1);
+                    Ok(())
+                },
+            )?
         }
         Some(method) => {
             let e = crate::baseline_eval::BaselineEval {
@@ -159,6 +179,7 @@ pub fn run(a: Args) -> Result<()> {
                 seed: a.seed,
                 thresholds: &thresholds,
                 keep: a.write_predictions.is_some(),
+                carving,
             };
             let (report, k, fitted) = crate::baseline_eval::evaluate(&e, &frames, map, &bar)?;
             kept = k;
@@ -174,6 +195,25 @@ pub fn run(a: Args) -> Result<()> {
     };
     bar.finish_and_clear();
     let best = &report.thresholds[report.best];
+    if a.save_operating_point {
+        let ck = checkpoint.as_ref().expect("a LODE checkpoint");
+        lode_nn::update_checkpoint_extras(
+            ck,
+            &[
+                ("threshold", Some(best.threshold.to_string())),
+                ("carving", carving.map(|c| c.to_string())),
+            ],
+        )?;
+        eprintln!(
+            "{}: operating point v_th {}{} (best IoU {:.2} % on {} frames of {})",
+            ck.display(),
+            best.threshold,
+            carving.map_or(String::new(), |c| format!(", carving {c}")),
+            100.0 * best.scores.iou,
+            report.frames,
+            a.data.display()
+        );
+    }
     if let Some(root) = &a.write_predictions {
         for (dir, f, sdf) in &kept {
             let seq = dir.file_name().and_then(|n| n.to_str()).unwrap_or("00");
@@ -198,6 +238,10 @@ pub fn run(a: Args) -> Result<()> {
     crate::plot::iou_chart(&a.plot, &[(name, pts)], 100.0 * report.input.iou, 600, 400)?;
     if a.json {
         let mut v = crate::fit::report_json(&report);
+        v["carving"] = match carving {
+            Some(c) => serde_json::json!({"min_margin": c.min_margin, "rel_margin": c.rel_margin}),
+            None => serde_json::Value::Null,
+        };
         if a.per_layer {
             v["per_layer"] = crate::fit::layers_json(&report);
         }
@@ -205,10 +249,16 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{} frames of the {:?} split of {}",
+        "{} frames of the {:?} split of {}{}",
         report.frames,
         a.split,
-        a.data.display()
+        a.data.display(),
+        match carving {
+            Some(c) => format!(
+                "; the space each scan saw empty carved out ({c}; --no-carve for the paper's protocol)"
+            ),
+            None => String::new(),
+        }
     );
     println!();
     crate::fit::print_report_table(&report);

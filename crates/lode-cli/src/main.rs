@@ -90,6 +90,41 @@ impl RegionArgs {
     }
 }
 
+/// Carving the space each scan saw empty out of a completion (`--carve`, `--no-carve`),
+/// shared by `complete`, `eval` and `demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CarveArgs {
+    /// Remove from the completion every voxel that a ray of the scan crossed on its way to a
+    /// surface (the scan saw it empty), each ray stopping max(MIN m, REL x its length) before
+    /// the voxel it ends in. Not part of the paper's method. Default: the checkpoint's
+    /// operating point (the shipped model: 1,0.1), else off.
+    #[arg(long, value_name = "MIN,REL", num_args = 0..=1, default_missing_value = "1,0.1",
+          conflicts_with = "no_carve")]
+    carve: Option<lode_geom::Carving>,
+    /// Do not carve, whatever the checkpoint's operating point says (the paper's protocol).
+    #[arg(long)]
+    no_carve: bool,
+}
+
+impl CarveArgs {
+    /// The carving these flags select for `checkpoint` (its `carving` metadata by default).
+    pub fn carving(
+        &self,
+        checkpoint: Option<&std::path::Path>,
+    ) -> anyhow::Result<Option<lode_geom::Carving>> {
+        if self.no_carve {
+            return Ok(None);
+        }
+        if let Some(c) = self.carve {
+            return Ok(Some(c));
+        }
+        match checkpoint {
+            Some(ck) => complete::checkpoint_carving(ck),
+            None => Ok(None),
+        }
+    }
+}
+
 /// Where the model runs.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum DeviceArg {

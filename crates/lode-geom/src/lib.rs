@@ -39,6 +39,7 @@ mod mesh;
 mod normals;
 mod shape;
 mod transform;
+mod visibility;
 
 pub use bvh::Bvh;
 pub use dda::VoxelTraversal;
@@ -48,3 +49,4 @@ pub use mesh::{GeomError, PlyFormat, TriangleMesh, read_ply};
 pub use normals::{NormalOrientation, pca_normals, symmetric_eigen3};
 pub use shape::{Aabb, Hit, Primitive, Ray, Shape, T_MIN, height_field_triangles};
 pub use transform::Transform;
+pub use visibility::{Carving, seen_free};

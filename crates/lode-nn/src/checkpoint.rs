@@ -116,6 +116,37 @@ pub fn save_checkpoint(
     lode_data::write_atomic(path, &bytes).map_err(|e| io(e.to_string()))
 }
 
+/// Rewrites the extra metadata of the checkpoint at `path`, its tensors unchanged: each
+/// `(key, Some(value))` sets `lode.key` (as [`save_checkpoint`]'s `extra`), each `(key, None)`
+/// removes it. Atomic (temporary file and rename); the format tag is checked first.
+pub fn update_checkpoint_extras(
+    path: impl AsRef<Path>,
+    updates: &[(&str, Option<String>)],
+) -> Result<(), CheckpointError> {
+    let path = path.as_ref();
+    let ck = Checkpoint::read(path)?;
+    let format = |message: String| CheckpointError::Format {
+        path: path.to_path_buf(),
+        message,
+    };
+    let st = SafeTensors::deserialize(&ck.bytes).map_err(|e| format(e.to_string()))?;
+    let mut views = st.tensors();
+    views.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut meta = ck.metadata.clone();
+    for (k, v) in updates {
+        let key = format!("lode.{k}");
+        match v {
+            Some(v) => meta.insert(key, v.clone()),
+            None => meta.remove(&key),
+        };
+    }
+    let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| format(e.to_string()))?;
+    lode_data::write_atomic(path, &bytes).map_err(|e| CheckpointError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
 /// A checkpoint read from disk, not yet loaded into a model.
 #[derive(Debug)]
 pub struct Checkpoint {

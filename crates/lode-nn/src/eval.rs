@@ -8,11 +8,11 @@ use std::sync::Arc;
 
 use candle_core::Result;
 use lode_data::{CompletionEvaluator, CompletionLut, CompletionScores, VoxelFrame};
-use lode_geom::VoxelGrid;
+use lode_geom::{Carving, VoxelGrid};
 use lode_sparse::CoordSet;
 use serde::Serialize;
 
-use crate::lode::{Lode, QueryRegion};
+use crate::lode::{Lode, OUTSIDE_BAND, QueryRegion};
 
 /// The thresholds the reference sweeps.
 pub const REFERENCE_THRESHOLDS: [f32; 8] = [0.015, 0.012, 0.011, 0.01, 0.008, 0.006, 0.004, 0.002];
@@ -221,7 +221,45 @@ pub fn prediction_volume(sdf: &[f32], threshold: f32, raw_label: u16) -> Vec<u16
         .collect()
 }
 
-/// Evaluates `model` on frames `(sequence_dir, frame)`, the MLP queried in `region`, calling
+/// What an SDF sample in space the scan saw empty is set to ([`carve_seen_free`]): farther
+/// from the surface than every threshold.
+pub const CARVED: f32 = OUTSIDE_BAND;
+
+/// Carves the space the scan itself saw empty out of an SDF lattice of `resolution` samples
+/// per voxel edge (z fastest, as [`Lode::sdf_on_lattice_in`] returns it): every sample in a
+/// voxel that a ray from the sensor (the grid frame's origin) to an input voxel crossed
+/// ([`lode_geom::seen_free`]) gets [`CARVED`], so that no threshold calls it occupied and a
+/// mesh of `abs(f)` ends there. Not part of the paper's method: a post-process that keeps a
+/// completion from contradicting the measurement it was made from (docs/RESULTS.md).
+///
+/// # Panics
+/// If `input` is not one grid of voxels or `sdf` not its lattice at `resolution`.
+pub fn carve_seen_free(sdf: &mut [f32], input: &[bool], resolution: usize, carving: &Carving) {
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let r = resolution.max(1);
+    assert_eq!(sdf.len(), g.len() * r * r * r, "SDF lattice of another size");
+    let free = lode_geom::seen_free(&g, input, [0.0; 3], carving);
+    if r == 1 {
+        sdf.iter_mut().zip(&free).for_each(|(f, c)| {
+            if *c {
+                *f = CARVED;
+            }
+        });
+        return;
+    }
+    let dims = g.dims.map(|d| d * r);
+    for (k, f) in sdf.iter_mut().enumerate() {
+        let z = k % dims[2];
+        let y = (k / dims[2]) % dims[1];
+        let x = k / (dims[2] * dims[1]);
+        if free[g.linear([x / r, y / r, z / r])] {
+            *f = CARVED;
+        }
+    }
+}
+
+/// Evaluates `model` on frames `(sequence_dir, frame)`, the MLP queried in `region`, the space
+/// each scan saw empty carved out when `carving` is given ([`carve_seen_free`]), calling
 /// `on_frame` after each with the frame and its SDF (to write predictions or pictures).
 pub fn evaluate_frames(
     model: &Lode,
@@ -229,13 +267,17 @@ pub fn evaluate_frames(
     thresholds: &[f32],
     map: &lode_data::LabelMap,
     region: QueryRegion,
+    carving: Option<&Carving>,
     mut on_frame: impl FnMut(&Path, u32, &VoxelFrame, &[f32]) -> Result<()>,
 ) -> Result<EvalReport> {
     let mut ev = ThresholdEvaluator::new(thresholds, map);
     for (dir, f) in frames {
         let frame = VoxelFrame::read(dir, *f).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let encoded = model.encode(&input_coords(&frame)?)?;
-        let sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
+        let mut sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
+        if let Some(c) = carving {
+            carve_seen_free(&mut sdf, &frame.input, 1, c);
+        }
         ev.add(&sdf, &frame)?;
         on_frame(dir, *f, &frame, &sdf)?;
     }

@@ -30,10 +30,12 @@ pub use baselines::{
     FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, ScanPoints, SineNet, SirenConfig,
     baseline_loss, fit_scan, grid_box, predict_grid, sensor_position,
 };
-pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint};
+pub use checkpoint::{
+    CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint, update_checkpoint_extras,
+};
 pub use eval::{
-    EvalReport, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores, evaluate_frames,
-    input_coords, prediction_volume,
+    CARVED, EvalReport, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores,
+    carve_seen_free, evaluate_frames, input_coords, prediction_volume,
 };
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,

@@ -533,6 +533,7 @@ pub fn train(
                 &config.thresholds,
                 map,
                 QueryRegion::Support,
+                None,
                 |_, _, _, _| Ok(()),
             )?;
             let b = &report.thresholds[report.best];
@@ -554,6 +555,7 @@ pub fn train(
                 &config.thresholds,
                 map,
                 QueryRegion::Support,
+                None,
                 |_, _, _, _| Ok(()),
             )?;
             let b = &report.thresholds[report.best];
