@@ -217,6 +217,11 @@ pub fn run(a: Args) -> Result<()> {
             vec![("steps", summary.steps.to_string())],
         ),
     };
+    if summary.best.as_ref().is_some_and(|b| b.set == "real")
+        && config.real_validation.as_ref().is_some_and(|r| r.carve)
+    {
+        meta.push(("carving", lode_geom::Carving::DEFAULT.to_string()));
+    }
     meta.push(("train_steps", summary.steps.to_string()));
     let model = lode_nn::load_model(&source, &device)?;
     let out = run.join("model.safetensors");

@@ -110,6 +110,12 @@ pub struct RealValidation {
     /// Steps between its validations (0: `validate_every`).
     #[serde(default)]
     pub every: usize,
+    /// Carve the space each scan saw empty out of the completion before scoring
+    /// ([`lode_geom::Carving::DEFAULT`], as `lode eval --carve`): the selection then judges
+    /// the operating point the shipped model is used at, and the selected model records
+    /// `carving` in its metadata.
+    #[serde(default)]
+    pub carve: bool,
 }
 
 fn valid_split() -> Split {
@@ -555,7 +561,11 @@ pub fn train(
                 &config.thresholds,
                 map,
                 QueryRegion::Support,
-                None,
+                config
+                    .real_validation
+                    .as_ref()
+                    .is_some_and(|r| r.carve)
+                    .then_some(&lode_geom::Carving::DEFAULT),
                 |_, _, _, _| Ok(()),
             )?;
             let b = &report.thresholds[report.best];

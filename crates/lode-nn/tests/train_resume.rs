@@ -193,6 +193,7 @@ fn real_validation_selects_the_best_checkpoint_and_resumes() {
         split: Split::Valid,
         frames: 0,
         every: 2,
+        carve: true,
     });
     let never = AtomicBool::new(false);
     let run_a = d.path().join("a");
