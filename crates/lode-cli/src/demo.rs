@@ -89,7 +89,7 @@ pub fn run(a: Args) -> Result<()> {
         map,
         a.region.region(),
         carving.as_ref(),
-        |_, _, frame, sdf| {
+        |_, _, frame, sdf, _| {
             if first.is_none() {
                 first = Some((frame.clone(), sdf.to_vec()));
             }

@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{DatasetIndex, Split, prediction_path, write_voxel_labels};
-use lode_nn::{Method, REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume};
+use lode_nn::{
+    Method, REFERENCE_THRESHOLDS, evaluate_frames, load_model, prediction_volume, semantic_prediction_volume,
+};
 
 /// What `lode eval` evaluates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -76,8 +78,8 @@ pub struct Args {
     /// `lode score`: `DIR/sequences/XX/predictions/NNNNNN.label`.
     #[arg(long, value_name = "DIR", num_args = 0..=1, default_missing_value = "predictions")]
     write_predictions: Option<PathBuf>,
-    /// Raw label id written for predicted-occupied voxels (the model predicts occupancy
-    /// only; the completion IoU does not look at the class).
+    /// Raw label id written for predicted-occupied voxels of a geometry-only model (the
+    /// completion IoU does not look at the class; a semantic model writes each voxel's class).
     #[arg(long, default_value_t = 40)]
     occupied_label: u16,
     /// Where to write the IoU-versus-threshold PNG.
@@ -104,6 +106,10 @@ pub struct Args {
     #[arg(long)]
     per_layer: bool,
 }
+
+/// A frame's SDF (and, for a semantic model, its classes) kept to write its prediction file
+/// at the best threshold: `(sequence dir, frame, sdf, classes)`.
+type KeptFrame = (PathBuf, u32, Vec<f32>, Option<Vec<u8>>);
 
 pub fn run(a: Args) -> Result<()> {
     let index = DatasetIndex::open(&a.data)?;
@@ -135,7 +141,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     // Keep each frame's SDF only when predictions are wanted (at the best threshold, known
     // at the end): 8 MB per frame.
-    let mut kept: Vec<(PathBuf, u32, Vec<f32>)> = Vec::new();
+    let mut kept: Vec<KeptFrame> = Vec::new();
     if a.save_operating_point && a.method != EvalMethod::Lode {
         bail!("--save-operating-point: only a LODE checkpoint has an operating point");
     }
@@ -159,9 +165,9 @@ pub fn run(a: Args) -> Result<()> {
                 map,
                 region,
                 carving.as_ref(),
-                |dir, f, _, sdf| {
+                |dir, f, _, sdf, classes| {
                     if a.write_predictions.is_some() {
-                        kept.push((dir.to_path_buf(), f, sdf.to_vec()));
+                        kept.push((dir.to_path_buf(), f, sdf.to_vec(), classes.map(<[u8]>::to_vec)));
                     }
                     bar.inc(1);
                     Ok(())
@@ -182,7 +188,7 @@ pub fn run(a: Args) -> Result<()> {
                 carving,
             };
             let (report, k, fitted) = crate::baseline_eval::evaluate(&e, &frames, map, &bar)?;
-            kept = k;
+            kept = k.into_iter().map(|(d, f, sdf)| (d, f, sdf, None)).collect();
             if !a.json {
                 eprintln!(
                     "{method}: {fitted} frames fitted, {} from the cache in {}",
@@ -215,12 +221,13 @@ pub fn run(a: Args) -> Result<()> {
         );
     }
     if let Some(root) = &a.write_predictions {
-        for (dir, f, sdf) in &kept {
+        for (dir, f, sdf, classes) in &kept {
             let seq = dir.file_name().and_then(|n| n.to_str()).unwrap_or("00");
-            write_voxel_labels(
-                prediction_path(root, seq, *f),
-                &prediction_volume(sdf, best.threshold, a.occupied_label),
-            )?;
+            let volume = match classes {
+                Some(c) => semantic_prediction_volume(sdf, c, best.threshold, map),
+                None => prediction_volume(sdf, best.threshold, a.occupied_label),
+            };
+            write_voxel_labels(prediction_path(root, seq, *f), &volume)?;
         }
         eprintln!(
             "wrote {} prediction files under {} (v_th {})",
@@ -245,6 +252,9 @@ pub fn run(a: Args) -> Result<()> {
         if a.per_layer {
             v["per_layer"] = crate::fit::layers_json(&report);
         }
+        if report.semantic {
+            v["semantic"] = crate::fit::semantic_json(&report, map);
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
@@ -265,6 +275,10 @@ pub fn run(a: Args) -> Result<()> {
     println!();
     if a.per_layer {
         crate::fit::print_layer_table(&report);
+        println!();
+    }
+    if report.semantic {
+        crate::fit::print_semantic_table(&report, map);
         println!();
     }
     println!(

@@ -148,6 +148,37 @@ pub(crate) fn report_json(report: &EvalReport) -> serde_json::Value {
     })
 }
 
+/// The semantic scores of a semantic model's report as JSON: mIoU per threshold and the
+/// per-class IoU at the best threshold, classes named by the dataset's label map.
+pub(crate) fn semantic_json(report: &EvalReport, map: &lode_data::LabelMap) -> serde_json::Value {
+    let best = &report.thresholds[report.best];
+    serde_json::json!({
+        "miou": best.scores.miou,
+        "miou_per_threshold": report.thresholds.iter().map(|t| serde_json::json!({
+            "threshold": t.threshold, "miou": t.scores.miou,
+        })).collect::<Vec<_>>(),
+        "class_iou": best.scores.class_iou.iter().enumerate().skip(1).map(|(c, iou)| serde_json::json!({
+            "class": c, "name": map.classes.get(c).cloned().unwrap_or_default(), "iou": iou,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The per-class table of a semantic model's report at the best threshold, and its mIoU
+/// (over classes 1.., as semantic-kitti-api's evaluate_completion.py).
+pub(crate) fn print_semantic_table(report: &EvalReport, map: &lode_data::LabelMap) {
+    let best = &report.thresholds[report.best];
+    println!("per class at v_th {}:", best.threshold);
+    println!("  class             IoU %");
+    for (c, iou) in best.scores.class_iou.iter().enumerate().skip(1) {
+        println!(
+            "  {:<16} {:6.2}",
+            map.classes.get(c).map_or("?", String::as_str),
+            100.0 * iou
+        );
+    }
+    println!("  mIoU             {:6.2}", 100.0 * best.scores.miou);
+}
+
 /// The per-threshold table of a report.
 pub(crate) fn print_report_table(report: &EvalReport) {
     let best = report.thresholds[report.best].threshold;

@@ -141,6 +141,19 @@ impl LabelMap {
         self.learning_map.get(&raw).copied()
     }
 
+    /// The raw id written for learning class `class` (the smallest raw id the learning map
+    /// sends to it, as the dataset's `learning_map_inv` picks the static class), 0 for class 0
+    /// or a class no raw id maps to.
+    pub fn raw_of_class(&self, class: u8) -> u16 {
+        if class == 0 {
+            return 0;
+        }
+        self.learning_map
+            .iter()
+            .find(|&(_, &l)| l == class)
+            .map_or(0, |(&raw, _)| raw)
+    }
+
     /// The lookup table of the official completion evaluation, over all 65,536 raw ids:
     /// raw ids through the learning map, then every id that maps to 0 becomes [`IGNORED`]
     /// except raw 0 itself, which stays 0 (empty). Ids the map does not define are also
@@ -178,6 +191,11 @@ mod tests {
         let k = LabelMap::semantic_kitti();
         assert_eq!(k.num_classes(), 20);
         assert_eq!(k.learning(252), Some(1));
+        // learning_map_inv of semantic-kitti.yaml: 1 car -> 10, 9 road -> 40, 19 traffic-sign -> 81.
+        assert_eq!(k.raw_of_class(1), 10);
+        assert_eq!(k.raw_of_class(9), 40);
+        assert_eq!(k.raw_of_class(19), 81);
+        assert_eq!(k.raw_of_class(0), 0);
         assert_eq!(k.learning(60), Some(9));
         let p = LabelMap::semantic_poss();
         assert_eq!(p.num_classes(), 12);

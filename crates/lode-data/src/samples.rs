@@ -120,6 +120,11 @@ pub struct TrainingSample {
     pub normals: Vec<[f32; 3]>,
     /// `(N,)` whether each point is on the surface.
     pub on_surface: Vec<bool>,
+    /// `(N,)` the raw ground-truth label of each point for the semantic head: an on-surface
+    /// point takes its voxel's, an off-surface point 0 (empty), as the reference labels them.
+    pub labels: Vec<u16>,
+    /// `(N,)` whether the point's voxel is `.invalid` (its label is then ignored).
+    pub label_invalid: Vec<bool>,
 }
 
 /// The rotation of the augmentation: voxel `(x, y)` of the rotated frame takes the value of
@@ -227,12 +232,18 @@ pub fn draw_sample(
     let mut points = Vec::with_capacity(n_total);
     let mut normals = Vec::with_capacity(n_total);
     let mut on_surface = Vec::with_capacity(n_total);
+    let mut labels = Vec::with_capacity(n_total);
+    let mut label_invalid = Vec::with_capacity(n_total);
+    let gt = frame.labels.as_deref();
     if !geometry.occupied.is_empty() {
         for _ in 0..config.on_surface {
             let r = rng.random_range(0..geometry.occupied.len());
-            points.push(norm_centre(voxel(geometry.occupied[r])));
+            let k = geometry.occupied[r];
+            points.push(norm_centre(voxel(k)));
             normals.push(geometry.normals[r]);
             on_surface.push(true);
+            labels.push(gt.map_or(0, |l| l[k as usize]));
+            label_invalid.push(frame.invalid[k as usize]);
         }
     }
     let zmax = normalise_index(grid.dims[2] as f32 - 0.5, h);
@@ -244,13 +255,18 @@ pub fn draw_sample(
         ]);
         normals.push([0.0; 3]);
         on_surface.push(false);
+        labels.push(0);
+        label_invalid.push(false);
     }
     if !geometry.empty.is_empty() {
         for _ in 0..config.off_empty {
             let r = rng.random_range(0..geometry.empty.len());
-            points.push(norm_centre(voxel(geometry.empty[r])));
+            let k = geometry.empty[r];
+            points.push(norm_centre(voxel(k)));
             normals.push([0.0; 3]);
             on_surface.push(false);
+            labels.push(0);
+            label_invalid.push(frame.invalid[k as usize]);
         }
     }
     let to_i32 = |v: [usize; 3]| v.map(|i| i as i32);
@@ -266,6 +282,8 @@ pub fn draw_sample(
         points,
         normals,
         on_surface,
+        labels,
+        label_invalid,
     }
 }
 
@@ -316,6 +334,12 @@ mod tests {
             }
         }
         assert_eq!(s.input.len(), f.input.iter().filter(|&&b| b).count());
+        // Labels: the voxel's raw id on the surface, 0 off it.
+        assert_eq!(s.labels.len(), s.points.len());
+        assert_eq!(s.label_invalid.len(), s.points.len());
+        for (&l, &on) in s.labels.iter().zip(&s.on_surface) {
+            assert_eq!(l, if on { 40 } else { 0 });
+        }
     }
 
     #[test]

@@ -13,6 +13,7 @@ use lode_sparse::CoordSet;
 use serde::Serialize;
 
 use crate::lode::{Lode, OUTSIDE_BAND, QueryRegion};
+use crate::unet::UNetOutput;
 
 /// The thresholds the reference sweeps.
 pub const REFERENCE_THRESHOLDS: [f32; 8] = [0.015, 0.012, 0.011, 0.01, 0.008, 0.006, 0.004, 0.002];
@@ -66,6 +67,7 @@ pub struct ThresholdEvaluator {
     layers: Vec<Vec<LayerCounts>>,
     input_layers: Vec<LayerCounts>,
     lut: CompletionLut,
+    semantic: bool,
 }
 
 /// Adds a frame's binary prediction to per-layer counts (`z` fastest in the volume).
@@ -104,12 +106,32 @@ impl ThresholdEvaluator {
             layers: thresholds.iter().map(|_| layers.clone()).collect(),
             input_layers: layers,
             lut: map.completion_lut(),
+            semantic: false,
         }
     }
 
     /// Adds a frame: `sdf` at every voxel centre (z fastest), the frame's input occupancy,
     /// ground-truth raw labels and invalid mask.
     pub fn add(&mut self, sdf: &[f32], frame: &VoxelFrame) -> Result<()> {
+        self.add_with_classes(sdf, None, frame)
+    }
+
+    /// Like [`ThresholdEvaluator::add`] for a semantic model: `classes` is the label head's
+    /// class at every voxel (z fastest; read only where `abs(f)` is under a threshold). A
+    /// voxel is predicted as its class where `abs(f) < v_th`, and empty where that class is 0.
+    pub fn add_with_classes(
+        &mut self,
+        sdf: &[f32],
+        classes: Option<&[u8]>,
+        frame: &VoxelFrame,
+    ) -> Result<()> {
+        if let Some(c) = classes
+            && c.len() != sdf.len()
+        {
+            candle_core::bail!("evaluation: {} classes for {} SDF values", c.len(), sdf.len());
+        }
+        self.semantic |= classes.is_some();
+        let class_of = |k: usize| classes.map_or(1u8, |c| c[k]);
         let Some(labels) = &frame.labels else {
             candle_core::bail!("evaluation needs ground truth: the frame has no voxels/*.label");
         };
@@ -133,7 +155,11 @@ impl ThresholdEvaluator {
             .map_err(err)?;
         let mut evs = self.evaluators.clone();
         for (th, e) in self.thresholds.iter().zip(&mut evs) {
-            let pred: Vec<u8> = sdf.iter().map(|f| occ(f.abs() < *th)).collect();
+            let pred: Vec<u8> = sdf
+                .iter()
+                .enumerate()
+                .map(|(k, f)| if f.abs() < *th { class_of(k) } else { 0 })
+                .collect();
             e.add_mapped(&pred, &target, &frame.invalid).map_err(err)?;
         }
         self.input = input_ev;
@@ -145,7 +171,14 @@ impl ThresholdEvaluator {
             &frame.invalid,
         );
         for (th, l) in self.thresholds.iter().zip(&mut self.layers) {
-            add_layers(l, sdf.iter().map(|f| f.abs() < *th), &target, &frame.invalid);
+            add_layers(
+                l,
+                sdf.iter()
+                    .enumerate()
+                    .map(|(k, f)| f.abs() < *th && class_of(k) != 0),
+                &target,
+                &frame.invalid,
+            );
         }
         Ok(())
     }
@@ -174,6 +207,7 @@ impl ThresholdEvaluator {
             best,
             per_layer: self.layers.get(best).cloned().unwrap_or_default(),
             input_per_layer: self.input_layers.clone(),
+            semantic: self.semantic,
         }
     }
 }
@@ -193,6 +227,9 @@ pub struct EvalReport {
     pub per_layer: Vec<LayerCounts>,
     /// Counts of every z-layer of the input scored as a prediction.
     pub input_per_layer: Vec<LayerCounts>,
+    /// Whether the predictions carried classes (a semantic model): only then do `miou` and
+    /// `class_iou` mean anything.
+    pub semantic: bool,
 }
 
 /// The input voxels of a frame as a stride-1 coordinate set of batch 0.
@@ -218,6 +255,21 @@ pub fn input_coords(frame: &VoxelFrame) -> Result<Arc<CoordSet>> {
 pub fn prediction_volume(sdf: &[f32], threshold: f32, raw_label: u16) -> Vec<u16> {
     sdf.iter()
         .map(|f| if f.abs() < threshold { raw_label } else { 0 })
+        .collect()
+}
+
+/// The raw prediction volume of a semantic model: each voxel with `abs(f) < threshold` gets
+/// the raw id of its class ([`lode_data::LabelMap::raw_of_class`]; class 0: empty).
+pub fn semantic_prediction_volume(
+    sdf: &[f32],
+    classes: &[u8],
+    threshold: f32,
+    map: &lode_data::LabelMap,
+) -> Vec<u16> {
+    let raw: Vec<u16> = (0..=u8::MAX).map(|c| map.raw_of_class(c)).collect();
+    sdf.iter()
+        .zip(classes)
+        .map(|(f, &c)| if f.abs() < threshold { raw[c as usize] } else { 0 })
         .collect()
 }
 
@@ -258,6 +310,33 @@ pub fn carve_seen_free(sdf: &mut [f32], input: &[bool], resolution: usize, carvi
     }
 }
 
+/// The label head's class at every voxel whose `abs(f)` is under the largest of `thresholds`
+/// (0 elsewhere), for a semantic model; `None` for a geometry-only one.
+pub fn volume_classes(
+    model: &Lode,
+    encoded: &UNetOutput,
+    sdf: &[f32],
+    thresholds: &[f32],
+) -> Result<Option<Vec<u8>>> {
+    if model.label_head().is_none() {
+        return Ok(None);
+    }
+    let top = thresholds.iter().copied().fold(0.0f32, f32::max);
+    let voxels: Vec<u32> = sdf
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.abs() < top)
+        .map(|(k, _)| k as u32)
+        .collect();
+    let mut out = vec![0u8; sdf.len()];
+    if let Some(c) = model.classes_at_voxels(encoded, &voxels)? {
+        for (&k, c) in voxels.iter().zip(c) {
+            out[k as usize] = c;
+        }
+    }
+    Ok(Some(out))
+}
+
 /// Evaluates `model` on frames `(sequence_dir, frame)`, the MLP queried in `region`, the space
 /// each scan saw empty carved out when `carving` is given ([`carve_seen_free`]), calling
 /// `on_frame` after each with the frame and its SDF (to write predictions or pictures).
@@ -268,7 +347,7 @@ pub fn evaluate_frames(
     map: &lode_data::LabelMap,
     region: QueryRegion,
     carving: Option<&Carving>,
-    mut on_frame: impl FnMut(&Path, u32, &VoxelFrame, &[f32]) -> Result<()>,
+    mut on_frame: impl FnMut(&Path, u32, &VoxelFrame, &[f32], Option<&[u8]>) -> Result<()>,
 ) -> Result<EvalReport> {
     let mut ev = ThresholdEvaluator::new(thresholds, map);
     for (dir, f) in frames {
@@ -278,8 +357,9 @@ pub fn evaluate_frames(
         if let Some(c) = carving {
             carve_seen_free(&mut sdf, &frame.input, 1, c);
         }
-        ev.add(&sdf, &frame)?;
-        on_frame(dir, *f, &frame, &sdf)?;
+        let classes = volume_classes(model, &encoded, &sdf, thresholds)?;
+        ev.add_with_classes(&sdf, classes.as_deref(), &frame)?;
+        on_frame(dir, *f, &frame, &sdf, classes.as_deref())?;
     }
     Ok(ev.report())
 }

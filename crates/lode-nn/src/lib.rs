@@ -35,12 +35,16 @@ pub use checkpoint::{
 };
 pub use eval::{
     CARVED, EvalReport, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores,
-    carve_seen_free, evaluate_frames, input_coords, prediction_volume,
+    carve_seen_free, evaluate_frames, input_coords, prediction_volume, semantic_prediction_volume,
+    volume_classes,
 };
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
 };
-pub use lode::{Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion};
+pub use lode::{
+    Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion, SemanticConfig, SemanticMode,
+    class_weights_from_counts, weighted_cross_entropy,
+};
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
 pub use train::{

@@ -37,6 +37,66 @@ pub struct LodeConfig {
     pub prune_weight: f64,
     /// Fine grid size (256 x 256 x 32).
     pub grid_dims: [usize; 3],
+    /// The semantic extension (`[model.semantic]`; absent: geometry only).
+    #[serde(skip_serializing_if = "SemanticConfig::is_off")]
+    pub semantic: SemanticConfig,
+}
+
+/// Which semantic extension of the paper (section III-D) a model has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SemanticMode {
+    /// Geometry only: the SDF.
+    #[default]
+    None,
+    /// Extension B: a parallel implicit label head on the SDF head's input.
+    B,
+}
+
+/// `[model.semantic]`: the semantic extension and its loss (`../shared/SEMANTIC.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SemanticConfig {
+    /// `"none"` or `"b"`.
+    pub mode: SemanticMode,
+    /// Learning classes, 0 = empty included (20 for SemanticKITTI, 12 for SemanticPOSS;
+    /// `lode train` checks it against the dataset's label map).
+    pub classes: usize,
+    /// Weight of the label cross-entropy in the total loss (the public config's 100).
+    pub weight: f64,
+    /// Per-class weights of the cross-entropy; empty: `lode train` computes the reference's
+    /// (max_c f_c / f_c)^(1/3) from the training split's voxel counts.
+    pub class_weights: Vec<f64>,
+}
+
+impl Default for SemanticConfig {
+    fn default() -> Self {
+        Self {
+            mode: SemanticMode::None,
+            classes: 20,
+            weight: 100.0,
+            class_weights: Vec::new(),
+        }
+    }
+}
+
+impl SemanticConfig {
+    /// Geometry only (not serialised then, so geometry checkpoints keep their configuration).
+    pub fn is_off(&self) -> bool {
+        self.mode == SemanticMode::None
+    }
+}
+
+/// The reference's class weights `(max_c f_c / f_c)^(1/3)` from per-class voxel counts (a class
+/// never seen gets the largest weight of the seen ones).
+pub fn class_weights_from_counts(counts: &[u64]) -> Vec<f64> {
+    let max = counts.iter().copied().max().unwrap_or(0) as f64;
+    let w: Vec<Option<f64>> = counts
+        .iter()
+        .map(|&c| (c > 0).then(|| (max / c as f64).cbrt()))
+        .collect();
+    let top = w.iter().flatten().copied().fold(1.0f64, f64::max);
+    w.into_iter().map(|x| x.unwrap_or(top)).collect()
 }
 
 impl Default for LodeConfig {
@@ -50,6 +110,7 @@ impl Default for LodeConfig {
             losses: SdfLossWeights::default(),
             prune_weight: 100.0,
             grid_dims: [256, 256, 32],
+            semantic: SemanticConfig::default(),
         }
     }
 }
@@ -82,6 +143,13 @@ pub struct LodeBatch {
     pub normals: Vec<[f32; 3]>,
     /// `(N,)` on-surface flags.
     pub on_surface: Vec<bool>,
+    /// `(N,)` raw ground-truth label of each point (0 off the surface).
+    pub labels: Vec<u16>,
+    /// `(N,)` whether each point's voxel is `.invalid`.
+    pub label_invalid: Vec<bool>,
+    /// `(N,)` learning class targets of the label head (255: ignored), set by
+    /// [`LodeBatch::set_classes`].
+    pub classes: Option<Vec<u8>>,
 }
 
 fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
@@ -100,6 +168,9 @@ impl LodeBatch {
             batch: Vec::new(),
             normals: Vec::new(),
             on_surface: Vec::new(),
+            labels: Vec::new(),
+            label_invalid: Vec::new(),
+            classes: None,
         };
         for (b, s) in samples.iter().enumerate() {
             let bi = b as i32;
@@ -109,10 +180,28 @@ impl LodeBatch {
             out.batch.extend(std::iter::repeat_n(b as u32, s.points.len()));
             out.normals.extend_from_slice(&s.normals);
             out.on_surface.extend_from_slice(&s.on_surface);
+            // A sample made without labels (hand-built) labels its points empty.
+            let n = s.points.len();
+            out.labels
+                .extend((0..n).map(|i| s.labels.get(i).copied().unwrap_or(0)));
+            out.label_invalid
+                .extend((0..n).map(|i| s.label_invalid.get(i).copied().unwrap_or(false)));
         }
         out.input = Arc::new(CoordSet::from_unsorted(&input, 1).map_err(sparse_err)?);
         out.ground_truth = CoordSet::from_unsorted(&gt, 1).map_err(sparse_err)?;
         Ok(out)
+    }
+
+    /// The label head's targets: each point's raw label through the dataset's completion
+    /// LUT, [`lode_data::IGNORED`] where its voxel is invalid.
+    pub fn set_classes(&mut self, lut: &lode_data::CompletionLut) {
+        self.classes = Some(
+            self.labels
+                .iter()
+                .zip(&self.label_invalid)
+                .map(|(&l, &inv)| if inv { lode_data::IGNORED } else { lut.map(l) })
+                .collect(),
+        );
     }
 }
 
@@ -123,7 +212,11 @@ pub struct LodeLosses {
     pub prune: Tensor,
     /// The four SDF terms and their weighted sum.
     pub sdf: SdfLosses,
-    /// `prune_weight * prune + sdf.total`: call `backward()` on this.
+    /// The label head's class-weighted cross-entropy (unweighted by `semantic.weight`), for
+    /// a semantic model.
+    pub label: Option<Tensor>,
+    /// `prune_weight * prune + sdf.total (+ semantic.weight * label)`: call `backward()` on
+    /// this.
     pub total: Tensor,
 }
 
@@ -164,6 +257,10 @@ pub struct Lode {
     config: LodeConfig,
     unet: UNet,
     mlp: Mlp,
+    /// Extension B's label head.
+    label_head: Option<Mlp>,
+    /// The label cross-entropy's class weights `(classes,)`.
+    class_weights: Mutex<Option<Tensor>>,
     params: Params,
     device: Device,
     /// [`Lode::background_field`] per resolution.
@@ -176,6 +273,49 @@ impl std::fmt::Debug for Lode {
             .field("parameters", &self.params.count())
             .finish()
     }
+}
+
+/// Class-weighted cross-entropy of `logits` `(N, C)` against `targets` (255 ignored), with
+/// PyTorch's weighted mean: `sum_i w[t_i] nll_i / sum_i w[t_i]` over the kept points (0 when
+/// none is kept).
+pub fn weighted_cross_entropy(logits: &Tensor, targets: &[u8], weights: Option<&Tensor>) -> Result<Tensor> {
+    let (n, c) = logits.dims2()?;
+    if targets.len() != n {
+        candle_core::bail!("{} targets for {n} logits", targets.len());
+    }
+    if let Some(&bad) = targets
+        .iter()
+        .find(|&&t| t != lode_data::IGNORED && t as usize >= c)
+    {
+        candle_core::bail!("class target {bad} for {c} classes");
+    }
+    let device = logits.device();
+    let keep: Vec<f32> = targets
+        .iter()
+        .map(|&t| if t == lode_data::IGNORED { 0.0 } else { 1.0 })
+        .collect();
+    let idx: Vec<u32> = targets
+        .iter()
+        .map(|&t| if t == lode_data::IGNORED { 0 } else { t as u32 })
+        .collect();
+    let idx = Tensor::from_vec(idx, (n, 1), device)?;
+    let keep = Tensor::from_vec(keep, (n, 1), device)?.to_dtype(logits.dtype())?;
+    let w = match weights {
+        Some(w) => w
+            .to_dtype(logits.dtype())?
+            .reshape((c, 1))?
+            .index_select(&idx.flatten_all()?, 0)?,
+        None => Tensor::ones((n, 1), logits.dtype(), device)?,
+    };
+    let w = (w * &keep)?;
+    let logp = candle_nn::ops::log_softmax(logits, 1)?;
+    let nll = logp.gather(&idx, 1)?.neg()?;
+    let den = w.sum_all()?;
+    let num = (nll * &w)?.sum_all()?;
+    if den.to_dtype(DType::F64)?.to_scalar::<f64>()? == 0.0 {
+        return Tensor::zeros((), logits.dtype(), device);
+    }
+    num / den
 }
 
 fn flat3(v: &[[f32; 3]], device: &Device) -> Result<Tensor> {
@@ -198,15 +338,63 @@ impl Lode {
         }
         let unet = UNet::new(config.unet.clone(), device)?;
         let mlp = Mlp::new(config.mlp.clone(), config.mlp_seed, DType::F32, device)?;
+        let sem = &config.semantic;
+        let label_head = match sem.mode {
+            SemanticMode::None => None,
+            SemanticMode::B => {
+                if sem.classes < 2 {
+                    candle_core::bail!(
+                        "[model.semantic]: classes = {}: at least 2 (empty and one class)",
+                        sem.classes
+                    );
+                }
+                if !sem.class_weights.is_empty() && sem.class_weights.len() != sem.classes {
+                    candle_core::bail!(
+                        "[model.semantic]: {} class_weights for {} classes",
+                        sem.class_weights.len(),
+                        sem.classes
+                    );
+                }
+                if sem.class_weights.iter().any(|w| !(w.is_finite() && *w >= 0.0))
+                    || !(sem.weight.is_finite() && sem.weight >= 0.0)
+                {
+                    candle_core::bail!("[model.semantic]: weights must be finite and >= 0");
+                }
+                Some(Mlp::with_outputs(
+                    config.mlp.clone(),
+                    config.mlp_seed.wrapping_add(1),
+                    "label",
+                    sem.classes,
+                    DType::F32,
+                    device,
+                )?)
+            }
+        };
         let mut params = Params::new();
         params.extend(unet.params());
         for (name, v) in mlp.named_vars() {
             params.add(name, v);
         }
+        if let Some(h) = &label_head {
+            for (name, v) in h.named_vars() {
+                params.add(name, v);
+            }
+        }
+        let class_weights = if sem.class_weights.is_empty() {
+            None
+        } else {
+            Some(Tensor::from_vec(
+                sem.class_weights.iter().map(|&w| w as f32).collect::<Vec<_>>(),
+                sem.classes,
+                device,
+            )?)
+        };
         Ok(Self {
             config,
             unet,
             mlp,
+            label_head,
+            class_weights: Mutex::new(class_weights),
             params,
             device: device.clone(),
             background: Mutex::new(HashMap::new()),
@@ -236,6 +424,30 @@ impl Lode {
     /// The generative part.
     pub fn mlp(&self) -> &Mlp {
         &self.mlp
+    }
+
+    /// Extension B's label head, for a semantic model.
+    pub fn label_head(&self) -> Option<&Mlp> {
+        self.label_head.as_ref()
+    }
+
+    /// Sets the class weights of the label cross-entropy (`lode train` computes them from the
+    /// training split when the configuration gives none); uniform until set.
+    pub fn set_class_weights(&self, weights: &[f64]) -> Result<()> {
+        if weights.len() != self.config.semantic.classes {
+            candle_core::bail!(
+                "{} class weights for {} classes",
+                weights.len(),
+                self.config.semantic.classes
+            );
+        }
+        let t = Tensor::from_vec(
+            weights.iter().map(|&w| w as f32).collect::<Vec<_>>(),
+            weights.len(),
+            &self.device,
+        )?;
+        *self.class_weights.lock().expect("class weights lock") = Some(t);
+        Ok(())
     }
 
     fn input_tensor(&self, input: &Arc<CoordSet>) -> Result<SparseTensor> {
@@ -293,8 +505,71 @@ impl Lode {
             &self.device,
         )?;
         let sdf = sdf_losses(&sdf_out.f, &grad, &normals, &on, &self.config.losses)?;
-        let total = ((&prune * self.config.prune_weight)? + &sdf.total)?;
-        Ok(LodeLosses { prune, sdf, total })
+        let mut total = ((&prune * self.config.prune_weight)? + &sdf.total)?;
+        let label = match &self.label_head {
+            None => None,
+            Some(head) => {
+                let Some(classes) = &batch.classes else {
+                    candle_core::bail!(
+                        "a semantic model's batch needs class targets (LodeBatch::set_classes)"
+                    );
+                };
+                let input = self.mlp.input(Some(&e), &xs)?;
+                let logits = head.forward(&input)?;
+                let weights = self.class_weights.lock().expect("class weights lock").clone();
+                let ce = weighted_cross_entropy(&logits, classes, weights.as_ref())?;
+                total = (total + (&ce * self.config.semantic.weight)?)?;
+                Some(ce)
+            }
+        };
+        Ok(LodeLosses {
+            prune,
+            sdf,
+            label,
+            total,
+        })
+    }
+
+    /// The label head's class (argmax of its logits) at normalised `points` of batches
+    /// `batch`, for inference; `None` for a geometry-only model.
+    pub fn classes(
+        &self,
+        encoded: &UNetOutput,
+        points: &[[f32; 3]],
+        batch: &[u32],
+        chunk: usize,
+    ) -> Result<Option<Vec<u8>>> {
+        let Some(head) = &self.label_head else {
+            return Ok(None);
+        };
+        let mut out = Vec::with_capacity(points.len());
+        let emb = encoded.embedding.features.detach();
+        for (p, b) in points.chunks(chunk.max(1)).zip(batch.chunks(chunk.max(1))) {
+            let plan = self.plan(encoded, p, b)?;
+            let e = sample_embeddings(&emb, &plan)?;
+            let xs = flat3(p, &self.device)?;
+            let input = self.mlp.input(Some(&e), &xs)?;
+            let arg = head.forward(&input)?.detach().argmax(1)?;
+            out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
+        }
+        Ok(Some(out))
+    }
+
+    /// The label head's class at the centres of fine voxels `voxels` (linear indices, z
+    /// fastest) of one encoded frame; `None` for a geometry-only model.
+    pub fn classes_at_voxels(&self, encoded: &UNetOutput, voxels: &[u32]) -> Result<Option<Vec<u8>>> {
+        let d = self.config.grid_dims;
+        let h = self.config.half_extent();
+        let points: Vec<[f32; 3]> = voxels
+            .iter()
+            .map(|&k| {
+                let k = k as usize;
+                let v = [k / (d[1] * d[2]), (k / d[2]) % d[1], k % d[2]];
+                v.map(|i| lode_data::normalise_index(i as f32, h))
+            })
+            .collect();
+        let batch = vec![0u32; points.len()];
+        self.classes(encoded, &points, &batch, 65_536)
     }
 
     /// Runs the discriminative model on one or more frames' input voxels (evaluation mode).

@@ -201,6 +201,23 @@ impl Mlp {
         dtype: DType,
         device: &Device,
     ) -> Result<Self> {
+        Self::with_outputs(config, seed, prefix, 1, dtype, device)
+    }
+
+    /// Like [`Mlp::with_prefix`] with `outputs` values per point (the semantic label head's
+    /// class logits); [`Mlp::forward`] then returns `(N, outputs)`. The input-gradient paths
+    /// are for the one-output SDF head.
+    pub fn with_outputs(
+        config: MlpConfig,
+        seed: u64,
+        prefix: &str,
+        outputs: usize,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Self> {
+        if outputs == 0 {
+            candle_core::bail!("the MLP needs at least one output");
+        }
         if config.hidden_layers == 0 || config.width == 0 {
             candle_core::bail!("the MLP needs at least one hidden layer of non-zero width");
         }
@@ -222,7 +239,7 @@ impl Mlp {
             shapes.push((config.width, fan_in));
             fan_in = config.width;
         }
-        shapes.push((1, config.width));
+        shapes.push((outputs, config.width));
         let mut raw: Vec<(Vec<f64>, Vec<f64>)> = shapes
             .iter()
             .map(|&(out, fan_in)| {

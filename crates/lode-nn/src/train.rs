@@ -186,6 +186,9 @@ pub struct StepMetrics {
     pub prune: f64,
     /// The SDF terms.
     pub sdf: SdfLossValues,
+    /// The label head's class-weighted cross-entropy (unweighted), for a semantic model.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub label: Option<f64>,
     /// Gradient norm before clipping.
     pub grad_norm: f64,
     /// Seconds of this step (forward, backward, update).
@@ -299,6 +302,26 @@ fn step_frames(n_frames: usize, batch: usize, seed: u64, step: usize) -> (usize,
     (epoch, order[i..(i + batch).min(n_frames)].to_vec())
 }
 
+/// Voxel counts of every learning class over the training frames (valid, not ignored), for
+/// the label cross-entropy's class weights.
+fn training_class_counts(frames: &[(PathBuf, u32)], map: &lode_data::LabelMap) -> Result<Vec<u64>> {
+    let lut = map.completion_lut();
+    let mut counts = vec![0u64; map.num_classes()];
+    for (dir, f) in frames {
+        let frame = VoxelFrame::read(dir, *f).map_err(err)?;
+        let Some(labels) = &frame.labels else {
+            return Err(err(format!("{}: frame {f:06} has no labels", dir.display())));
+        };
+        for (&l, &inv) in labels.iter().zip(&frame.invalid) {
+            let c = lut.map(l);
+            if !inv && c != lode_data::IGNORED {
+                counts[c as usize] += 1;
+            }
+        }
+    }
+    Ok(counts)
+}
+
 /// Trains `config` on the training split of `data_root`, writing into `run_dir`. With
 /// `resume`, continues from `run_dir/checkpoints/last.safetensors`. `stop` ends the run
 /// early with a checkpoint (Ctrl-C).
@@ -361,6 +384,24 @@ pub fn train(
     std::fs::create_dir_all(run_dir.join("checkpoints"))
         .map_err(|e| err(format!("{}: {e}", run_dir.display())))?;
     let model = Lode::new(config.model.clone(), device)?;
+    let train_map = index.config.kind.label_map();
+    let semantic = model.label_head().is_some();
+    if semantic {
+        let sem = &config.model.semantic;
+        if sem.classes != train_map.num_classes() {
+            return Err(err(format!(
+                "[model.semantic] classes = {}, but {} is a {:?} dataset with {} learning classes",
+                sem.classes,
+                data_root.display(),
+                index.config.kind,
+                train_map.num_classes()
+            )));
+        }
+        if sem.class_weights.is_empty() {
+            let counts = training_class_counts(&frames, train_map)?;
+            model.set_class_weights(&crate::lode::class_weights_from_counts(&counts))?;
+        }
+    }
     let vars: Vec<_> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
     let mut opt = Adam::new(vars.clone(), &config.optim.adam)?;
     // The configuration a resumed run must match: everything that decides what is trained.
@@ -417,6 +458,7 @@ pub fn train(
     let producer = {
         let frames = frames.clone();
         let samples = config.samples.clone();
+        let lut = semantic.then(|| train_map.completion_lut());
         let (seed, batch) = (config.seed, config.batch_size.max(1));
         let stop_early = Arc::new(AtomicBool::new(false));
         let stop_flag = stop_early.clone();
@@ -462,7 +504,14 @@ pub fn train(
                     let mut rng = ChaCha8Rng::seed_from_u64(mix(mix(seed, 1 << 40 | step as u64), j as u64));
                     drawn.push(draw_sample(&entry.0, &entry.1, &samples, &mut rng));
                 }
-                let b = LodeBatch::from_samples(&drawn).map_err(|e| e.to_string());
+                let b = LodeBatch::from_samples(&drawn)
+                    .map(|mut b| {
+                        if let Some(lut) = &lut {
+                            b.set_classes(lut);
+                        }
+                        b
+                    })
+                    .map_err(|e| e.to_string());
                 if tx.send(b).is_err() {
                     return;
                 }
@@ -512,6 +561,10 @@ pub fn train(
             loss: losses.total.to_dtype(candle_core::DType::F64)?.to_scalar()?,
             prune: losses.prune.to_dtype(candle_core::DType::F64)?.to_scalar()?,
             sdf,
+            label: match &losses.label {
+                Some(l) => Some(l.to_dtype(candle_core::DType::F64)?.to_scalar()?),
+                None => None,
+            },
             grad_norm,
             seconds: t.elapsed().as_secs_f64(),
             val_iou: None,
@@ -540,7 +593,7 @@ pub fn train(
                 map,
                 QueryRegion::Support,
                 None,
-                |_, _, _, _| Ok(()),
+                |_, _, _, _, _| Ok(()),
             )?;
             let b = &report.thresholds[report.best];
             m.val_iou = Some(b.scores.iou);
@@ -566,7 +619,7 @@ pub fn train(
                     .as_ref()
                     .is_some_and(|r| r.carve)
                     .then_some(&lode_geom::Carving::DEFAULT),
-                |_, _, _, _| Ok(()),
+                |_, _, _, _, _| Ok(()),
             )?;
             let b = &report.thresholds[report.best];
             m.real_val_iou = Some(b.scores.iou);

@@ -43,6 +43,8 @@ fn sample() -> TrainingSample {
         points,
         normals,
         on_surface,
+        labels: Vec::new(),
+        label_invalid: Vec::new(),
     }
 }
 

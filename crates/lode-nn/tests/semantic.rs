@@ -1,0 +1,292 @@
+//! Extension B's label head: the class-weighted cross-entropy against a hand computation and
+//! central finite differences (f64), the reference's class weights from its counts, the label
+//! loss's parameter gradients through the whole model, and geometry-only configurations
+//! serialised as before (old checkpoints still load).
+
+use candle_core::{Device, Tensor, Var};
+use lode_data::TrainingSample;
+use lode_nn::{
+    Lode, LodeBatch, LodeConfig, MlpConfig, SemanticConfig, SemanticMode, UNetConfig,
+    class_weights_from_counts, weighted_cross_entropy,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+#[test]
+fn weighted_cross_entropy_by_hand_and_finite_differences() {
+    let (n, c) = (7, 4);
+    let mut r = ChaCha8Rng::seed_from_u64(5);
+    let logits: Vec<f64> = (0..n * c).map(|_| r.random_range(-2.0..2.0)).collect();
+    let targets = [0u8, 3, 255, 1, 2, 3, 255];
+    let w = [1.0f64, 2.5, 0.5, 4.0];
+    let by_hand = |l: &[f64]| {
+        let (mut num, mut den) = (0.0, 0.0);
+        for i in 0..n {
+            let t = targets[i];
+            if t == 255 {
+                continue;
+            }
+            let row = &l[i * c..(i + 1) * c];
+            let m = row.iter().cloned().fold(f64::MIN, f64::max);
+            let lse = m + row.iter().map(|v| (v - m).exp()).sum::<f64>().ln();
+            num += w[t as usize] * (lse - row[t as usize]);
+            den += w[t as usize];
+        }
+        num / den
+    };
+    let dev = Device::Cpu;
+    let var = Var::from_tensor(&Tensor::from_vec(logits.clone(), (n, c), &dev).unwrap()).unwrap();
+    let wt = Tensor::from_vec(w.to_vec(), c, &dev).unwrap();
+    let loss = weighted_cross_entropy(var.as_tensor(), &targets, Some(&wt)).unwrap();
+    let got = loss.to_scalar::<f64>().unwrap();
+    assert!(
+        (got - by_hand(&logits)).abs() < 1e-12,
+        "{got} vs {}",
+        by_hand(&logits)
+    );
+    let g = loss.backward().unwrap();
+    let g = g
+        .get(var.as_tensor())
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    for i in 0..n * c {
+        let eps = 1e-6;
+        let mut p = logits.clone();
+        p[i] += eps;
+        let mut m = logits.clone();
+        m[i] -= eps;
+        let fd = (by_hand(&p) - by_hand(&m)) / (2.0 * eps);
+        assert!((fd - g[i]).abs() < 1e-8, "logit {i}: {fd} vs {}", g[i]);
+    }
+    // Ignored rows get no gradient; no kept point: a zero loss.
+    assert!(g[2 * c..3 * c].iter().all(|&v| v == 0.0));
+    let none = weighted_cross_entropy(var.as_tensor(), &[255; 7], None).unwrap();
+    assert_eq!(none.to_scalar::<f64>().unwrap(), 0.0);
+    // A target outside the classes is an error, not a wrong loss.
+    assert!(weighted_cross_entropy(var.as_tensor(), &[0, 4, 0, 0, 0, 0, 0], None).is_err());
+}
+
+#[test]
+fn class_weights_reproduce_the_reference() {
+    // ../shared/SEMANTIC.md: the reference's SemanticKITTI counts and weights.
+    let counts = [
+        7632350044u64,
+        15783539,
+        125136,
+        118809,
+        646799,
+        821951,
+        262978,
+        283696,
+        204750,
+        61688703,
+        4502961,
+        44883650,
+        2269923,
+        56840218,
+        15719652,
+        158442623,
+        2061623,
+        36970522,
+        1151988,
+        334146,
+    ];
+    let want = [
+        1.0, 7.849, 39.363, 40.05, 22.767, 21.019, 30.731, 29.964, 33.405, 4.983, 11.923, 5.540, 14.981,
+        5.121, 7.860, 3.639, 15.470, 5.910, 18.782, 28.373,
+    ];
+    let got = class_weights_from_counts(&counts);
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 5e-3, "{g} vs {w}");
+    }
+    // A class never seen takes the largest weight, not infinity.
+    let w = class_weights_from_counts(&[100, 0, 1]);
+    assert_eq!(w[1], w[2]);
+    assert!(w.iter().all(|v| v.is_finite()));
+}
+
+fn config(semantic: bool) -> LodeConfig {
+    LodeConfig {
+        unet: UNetConfig {
+            channels: vec![3, 4],
+            res_blocks: 0,
+            prune: vec![false],
+            embedding_hidden: vec![],
+            embedding_dim: 4,
+            embedding_scale: 4,
+            ..UNetConfig::default()
+        },
+        mlp: MlpConfig {
+            embed_dim: 4,
+            width: 16,
+            hidden_layers: 2,
+            omega: 3.0,
+            ..MlpConfig::default()
+        },
+        prune_weight: 0.0,
+        grid_dims: [16, 16, 8],
+        semantic: SemanticConfig {
+            mode: if semantic {
+                SemanticMode::B
+            } else {
+                SemanticMode::None
+            },
+            classes: 3,
+            weight: 1.0,
+            class_weights: vec![1.0, 2.0, 3.0],
+        },
+        ..LodeConfig::default()
+    }
+}
+
+fn batch() -> LodeBatch {
+    let mut r = ChaCha8Rng::seed_from_u64(3);
+    let mut input = Vec::new();
+    let mut gt = Vec::new();
+    for x in 0..12 {
+        for y in 0..12 {
+            gt.push([x, y, 3]);
+            if (x + y) % 3 == 0 {
+                input.push([x, y, 3]);
+            }
+        }
+    }
+    let n = 60;
+    let points = (0..n)
+        .map(|_| {
+            [
+                r.random_range(-1.0f32..0.4),
+                r.random_range(-1.0f32..0.4),
+                r.random_range(-1.0f32..-0.05),
+            ]
+        })
+        .collect();
+    let on_surface: Vec<bool> = (0..n).map(|i| i < 30).collect();
+    let sample = TrainingSample {
+        input,
+        ground_truth: gt,
+        points,
+        normals: (0..n)
+            .map(|i| if i < 30 { [0.0, 0.0, 1.0] } else { [0.0; 3] })
+            .collect(),
+        labels: (0..n)
+            .map(|i| if i < 30 { [40u16, 50][i % 2] } else { 0 })
+            .collect(),
+        label_invalid: (0..n).map(|i| i == 7).collect(),
+        on_surface,
+    };
+    let mut b = LodeBatch::from_samples(&[sample]).unwrap();
+    // A three-class map: raw 40 -> 1, raw 50 -> 2.
+    let map = lode_data::LabelMap::from_toml(
+        std::path::Path::new("three.toml"),
+        "name = \"three\"\nclasses = [\"empty\", \"road\", \"building\"]\n[labels]\n0 = \"unlabeled\"\n40 = \"road\"\n50 = \"building\"\n[learning_map]\n0 = 0\n40 = 1\n50 = 2\n",
+    )
+    .unwrap();
+    b.set_classes(&map.completion_lut());
+    b
+}
+
+#[test]
+fn label_loss_gradients_through_the_model() {
+    let m = Lode::new(config(true), &Device::Cpu).unwrap();
+    let b = batch();
+    let classes = b.classes.as_ref().unwrap();
+    assert_eq!(classes[0], 1);
+    assert_eq!(classes[1], 2);
+    assert_eq!(classes[7], 255, "invalid voxel ignored");
+    assert_eq!(classes[40], 0, "off-surface: empty");
+    let loss = || {
+        m.losses(&b, true)
+            .unwrap()
+            .label
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    let l = m.losses(&b, true).unwrap();
+    let ce = l.label.clone().unwrap();
+    let grads = ce.backward().unwrap();
+    let mut checked = 0;
+    let mut r = ChaCha8Rng::seed_from_u64(2);
+    for (name, var) in m.params().vars() {
+        let wanted = name.starts_with("label.") || (name.contains("conv") && name.ends_with("weight"));
+        if !wanted {
+            continue;
+        }
+        let g = grads
+            .get(var.as_tensor())
+            .unwrap_or_else(|| panic!("no gradient for {name}"))
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let base = var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let scale = g.iter().fold(1e-2f32, |a, v| a.max(v.abs()));
+        for _ in 0..2 {
+            let i = r.random_range(0..base.len());
+            let set = |d: f32| {
+                let mut v = base.clone();
+                v[i] += d;
+                var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).unwrap())
+                    .unwrap();
+            };
+            let eps = 1e-2f32;
+            set(eps);
+            let lp = loss();
+            set(-eps);
+            let lm = loss();
+            set(0.0);
+            let fd = (lp - lm) / (2.0 * eps);
+            assert!(
+                (fd - g[i]).abs() <= 0.05 * scale + 0.02 * fd.abs(),
+                "{name}[{i}]: finite difference {fd} vs backward {}",
+                g[i]
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 8, "{checked}");
+    // The total carries weight x label.
+    let no_label = (&l.total - &ce).unwrap().to_scalar::<f32>().unwrap();
+    let sdf = (&l.sdf.total + (&l.prune * 0.0).unwrap())
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!((no_label - sdf).abs() < 1e-5);
+    // Inference: one class per point, in range.
+    let enc = m.encode(&b.input).unwrap();
+    let c = m.classes(&enc, &b.points, &b.batch, 16).unwrap().unwrap();
+    assert_eq!(c.len(), b.points.len());
+    assert!(c.iter().all(|&k| k < 3));
+}
+
+#[test]
+fn geometry_only_configuration_is_serialised_as_before() {
+    let m = Lode::new(config(false), &Device::Cpu).unwrap();
+    assert!(!m.config_json().contains("semantic"));
+    assert!(m.label_head().is_none());
+    let s = Lode::new(config(true), &Device::Cpu).unwrap();
+    assert!(s.config_json().contains("\"semantic\""));
+    assert!(s.params().vars().iter().any(|(n, _)| n == "label.l2.weight"));
+    let shape = s
+        .params()
+        .vars()
+        .iter()
+        .find(|(n, _)| n == "label.l2.weight")
+        .unwrap()
+        .1
+        .dims()
+        .to_vec();
+    assert_eq!(shape, vec![3, 16]);
+    // A semantic batch without class targets is an error.
+    let mut b = batch();
+    b.classes = None;
+    assert!(s.losses(&b, true).is_err());
+    // Wrong class weights: refused.
+    let mut bad = config(true);
+    bad.semantic.class_weights = vec![1.0];
+    assert!(Lode::new(bad, &Device::Cpu).is_err());
+}

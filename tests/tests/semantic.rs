@@ -1,0 +1,182 @@
+//! Semantic LODE, extension B (`[model.semantic] mode = "b"`): `lode train` trains the label
+//! head, `lode eval` reports per-class IoU and mIoU, and the official scorer (`lode score`)
+//! agrees exactly with it on the semantic prediction files it wrote.
+
+use std::path::Path;
+
+use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
+use lode_e2e::{lode, lode_ok};
+use serde_json::Value;
+
+/// A road (raw 40, class 9) with a building wall (raw 50, class 13) on it.
+fn write_frame(seq: &Path, frame: u32, shift: usize) {
+    let mut labels = vec![0u16; VOLUME_VOXELS];
+    let mut input = vec![false; VOLUME_VOXELS];
+    let invalid = vec![false; VOLUME_VOXELS];
+    let k = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
+    for x in 30..70 {
+        for y in (100 + shift)..(130 + shift) {
+            labels[k(x, y, 5)] = 40;
+            if (x + y) % 3 == 0 {
+                input[k(x, y, 5)] = true;
+            }
+        }
+        for z in 6..12 {
+            labels[k(x, 130 + shift, z)] = 50;
+            if (x + z) % 2 == 0 {
+                input[k(x, 130 + shift, z)] = true;
+            }
+        }
+    }
+    let dir = seq.join("voxels");
+    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
+    write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
+    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+}
+
+const CONFIG: &str = r#"
+epochs = 4
+batch_size = 2
+checkpoint_every = 4
+validate_every = 0
+validation_frames = 1
+[model.unet]
+channels = [4, 8]
+res_blocks = 1
+prune = [true]
+embedding_hidden = []
+embedding_dim = 8
+[model.mlp]
+embed_dim = 8
+width = 16
+hidden_layers = 2
+[samples]
+on_surface = 300
+off_uniform = 150
+off_empty = 150
+"#;
+
+#[test]
+fn semantic_train_eval_score_agree() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    DatasetConfig {
+        kind: DatasetKind::SemanticKitti,
+        splits: Splits {
+            train: vec!["00".into()],
+            valid: vec!["01".into()],
+            test: vec![],
+        },
+    }
+    .write(&data)
+    .unwrap();
+    write_frame(&data.join("sequences/00"), 0, 0);
+    write_frame(&data.join("sequences/00"), 5, 12);
+    write_frame(&data.join("sequences/01"), 0, 6);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let cfg = d.path().join("semantic.toml");
+    std::fs::write(&cfg, format!("{CONFIG}[model.semantic]\nmode = \"b\"\n")).unwrap();
+    let run = d.path().join("run");
+    lode_ok(&[
+        "train",
+        "--config",
+        &s(&cfg),
+        "--data",
+        &s(&data),
+        "--run",
+        &s(&run),
+    ]);
+    // The label loss is logged.
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let first: Value = serde_json::from_str(metrics.lines().next().unwrap()).unwrap();
+    assert!(first["label"].as_f64().unwrap() > 0.0, "{first}");
+
+    let pred = d.path().join("pred");
+    let plot = s(&d.path().join("iou.png"));
+    let ck = s(&run.join("model.safetensors"));
+    let v: Value = serde_json::from_str(&lode_ok(&[
+        "eval",
+        "--checkpoint",
+        &ck,
+        "--data",
+        &s(&data),
+        "--json",
+        "--write-predictions",
+        &s(&pred),
+        "--plot",
+        &plot,
+    ]))
+    .unwrap();
+    let sem = &v["semantic"];
+    assert_eq!(sem["class_iou"].as_array().unwrap().len(), 19, "{v}");
+    assert_eq!(sem["class_iou"][8]["name"], "road");
+    let miou = sem["miou"].as_f64().unwrap();
+    let sc: Value = serde_json::from_str(&lode_ok(&[
+        "score",
+        "--data",
+        &s(&data),
+        "--predictions",
+        &s(&pred),
+        "--json",
+    ]))
+    .unwrap();
+    assert!(
+        (sc["miou"].as_f64().unwrap() - miou).abs() < 1e-12,
+        "score {} vs eval {miou}",
+        sc["miou"]
+    );
+    let best = v["best_threshold"].as_f64().unwrap();
+    let best_iou = v["thresholds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["threshold"].as_f64().unwrap() == best)
+        .unwrap()["iou"]
+        .as_f64()
+        .unwrap();
+    assert!((sc["iou"].as_f64().unwrap() - best_iou).abs() < 1e-12);
+    // The prediction file holds raw ids of learning classes (0 where empty), not one id.
+    let p = lode_data::read_voxel_labels(pred.join("sequences/01/predictions/000000.label")).unwrap();
+    let map = lode_data::LabelMap::semantic_kitti();
+    assert!(
+        p.iter()
+            .all(|&l| l == 0 || map.raw_of_class(map.learning(l).unwrap()) == l)
+    );
+    // The table names the classes.
+    let table = lode_ok(&["eval", "--checkpoint", &ck, "--data", &s(&data), "--plot", &plot]);
+    assert!(table.contains("mIoU") && table.contains("building"), "{table}");
+
+    // A class count that is not the dataset's, and extension A (not built): clear errors.
+    std::fs::write(
+        &cfg,
+        format!("{CONFIG}[model.semantic]\nmode = \"b\"\nclasses = 12\n"),
+    )
+    .unwrap();
+    let out = lode(&[
+        "train",
+        "--config",
+        &s(&cfg),
+        "--data",
+        &s(&data),
+        "--run",
+        &s(&d.path().join("r2")),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("classes = 12") && err.contains("20 learning classes"),
+        "{err}"
+    );
+    std::fs::write(&cfg, format!("{CONFIG}[model.semantic]\nmode = \"a\"\n")).unwrap();
+    let out = lode(&[
+        "train",
+        "--config",
+        &s(&cfg),
+        "--data",
+        &s(&data),
+        "--run",
+        &s(&d.path().join("r3")),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mode"));
+}
