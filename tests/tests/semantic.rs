@@ -146,6 +146,24 @@ fn semantic_train_eval_score_agree() {
     let table = lode_ok(&["eval", "--checkpoint", &ck, "--data", &s(&data), "--plot", &plot]);
     assert!(table.contains("mIoU") && table.contains("building"), "{table}");
 
+    // lode complete: the label file in raw class ids, the mesh coloured by class.
+    let out_dir = d.path().join("complete");
+    let vox = data.join("sequences/01/voxels/000000.bin");
+    let o = lode(&["complete", &s(&vox), "--checkpoint", &ck, "--out", &s(&out_dir)]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    let c = lode_data::read_voxel_labels(out_dir.join("000000.label")).unwrap();
+    assert!(
+        c.iter()
+            .all(|&l| l == 0 || map.raw_of_class(map.learning(l).unwrap()) == l)
+    );
+    let mesh = lode_geom::read_ply(out_dir.join("000000.ply")).unwrap();
+    mesh.validate().unwrap();
+    if !mesh.vertices.is_empty() {
+        assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
+        assert!(log.contains("classes in the completion"), "{log}");
+    }
+
     // A class count that is not the dataset's, and extension A (not built): clear errors.
     std::fs::write(
         &cfg,

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use lode_data::{VOLUME_VOXELS, VoxelFrame, read_scan, read_voxel_bits, synth, write_voxel_labels};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
-use lode_nn::{carve_seen_free, input_coords, load_model, prediction_volume};
+use lode_nn::{
+    carve_seen_free, input_coords, load_model, prediction_volume, semantic_prediction_volume, volume_classes,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -78,6 +80,47 @@ pub fn checkpoint_carving(ckpt: &Path) -> Result<Option<lode_geom::Carving>> {
     }
 }
 
+/// The class colour of every mesh vertex: the class of the voxel it lies in, else of the
+/// nearest labelled voxel of its 3 x 3 x 3 neighbourhood (a marching-cubes vertex lies between
+/// samples), grey where none is.
+fn vertex_class_colours(vertices: &[[f32; 3]], pred: &[u16]) -> Vec<[u8; 3]> {
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    vertices
+        .iter()
+        .map(|p| {
+            let Some(v) = g.voxel_of(*p) else {
+                return [128, 128, 128];
+            };
+            let here = pred[g.linear(v)];
+            if here != 0 {
+                return synth::class_colour(here);
+            }
+            let mut best: Option<(f32, u16)> = None;
+            for dx in -1i64..=1 {
+                for dy in -1i64..=1 {
+                    for dz in -1i64..=1 {
+                        let u = [v[0] as i64 + dx, v[1] as i64 + dy, v[2] as i64 + dz];
+                        if (0..3).any(|a| u[a] < 0 || u[a] >= g.dims[a] as i64) {
+                            continue;
+                        }
+                        let u = u.map(|x| x as usize);
+                        let l = pred[g.linear(u)];
+                        if l == 0 {
+                            continue;
+                        }
+                        let c = g.voxel_centre(u);
+                        let d = (0..3).map(|a| (c[a] - p[a]).powi(2)).sum::<f32>();
+                        if best.is_none_or(|(bd, _)| d < bd) {
+                            best = Some((d, l));
+                        }
+                    }
+                }
+            }
+            best.map_or([128, 128, 128], |(_, l)| synth::class_colour(l))
+        })
+        .collect()
+}
+
 /// The input occupancy of a voxel `.bin` or a velodyne scan.
 fn read_input(path: &Path) -> Result<Vec<bool>> {
     let size = std::fs::metadata(path)
@@ -143,7 +186,22 @@ pub fn run(a: Args) -> Result<()> {
     if let Some(c) = &carving {
         carve_seen_free(&mut sdf, &frame.input, 1, c);
     }
-    let pred = prediction_volume(&sdf, threshold, a.occupied_label);
+    // A semantic model writes each kept voxel's class (raw ids of the dataset its class count
+    // names); a geometry-only one `--occupied-label`.
+    let classes = volume_classes(&model, &encoded, &sdf, &[threshold])?;
+    let map = match (&classes, model.config().semantic.classes) {
+        (None, _) => None,
+        (Some(_), 20) => Some(lode_data::LabelMap::semantic_kitti()),
+        (Some(_), 12) => Some(lode_data::LabelMap::semantic_poss()),
+        (Some(_), n) => bail!(
+            "{}: a label head of {n} classes is neither SemanticKITTI's (20) nor SemanticPOSS's (12)",
+            ckpt.display()
+        ),
+    };
+    let pred = match (&classes, map) {
+        (Some(c), Some(map)) => semantic_prediction_volume(&sdf, c, threshold, map),
+        _ => prediction_volume(&sdf, threshold, a.occupied_label),
+    };
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
     write_voxel_labels(&label_path, &pred)?;
@@ -172,7 +230,10 @@ pub fn run(a: Args) -> Result<()> {
     let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
     let g = VoxelGrid::SEMANTIC_KITTI;
     let dims = g.dims.map(|d| d * r);
-    let mesh = marching_cubes(&abs, dims, threshold, Lattice::voxel_centres(&g, r))?;
+    let mut mesh = marching_cubes(&abs, dims, threshold, Lattice::voxel_centres(&g, r))?;
+    if classes.is_some() {
+        mesh.colors = Some(vertex_class_colours(&mesh.vertices, &pred));
+    }
     let ply = a.out.join(format!("{stem}.ply"));
     mesh.write_ply(&ply)?;
     eprintln!(
@@ -191,6 +252,16 @@ pub fn run(a: Args) -> Result<()> {
         .collect();
     let before = a.out.join(format!("{stem}_input.png"));
     let after = a.out.join(format!("{stem}_completed.png"));
+    if let Some(map) = map {
+        let mut present: Vec<u16> = pred.iter().copied().filter(|&l| l != 0).collect();
+        present.sort_unstable();
+        present.dedup();
+        let names: Vec<String> = present
+            .iter()
+            .map(|&l| map.raw_name(l).unwrap_or("?").to_string())
+            .collect();
+        eprintln!("classes in the completion: {}", names.join(", "));
+    }
     crate::render::save_picture(synth::birds_eye(&[(&input_labels, None)], 2), &before)?;
     crate::render::save_picture(synth::birds_eye(&[(&pred, None)], 2), &after)?;
     eprintln!("pictures: {} and {}", before.display(), after.display());
