@@ -27,6 +27,7 @@ mod inspect;
 mod labelmap;
 mod metric;
 mod poses;
+pub mod poss;
 mod samples;
 mod scan;
 mod score;
@@ -55,6 +56,7 @@ pub use scan::{
     PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan, read_scan_xyz,
     write_point_labels, write_scan,
 };
+pub use poss::{PossFrame, PossSequence};
 pub use score::score_predictions;
 pub use synth::{SequenceSim, SynthConfig, SynthSummary};
 pub use voxels::{

@@ -1,4 +1,9 @@
-//! Raw SemanticKITTI class ids used by the generator, and what the sensor sees of them.
+//! The generator's class vocabulary: SemanticKITTI's raw ids, plus a few generator-only ids
+//! for things SemanticPOSS tells apart and SemanticKITTI does not (trash cans and cones are
+//! both SemanticKITTI's other-object; a bicycle under its rider is part of the bicyclist).
+//! [`dataset_label`] turns a generator id into the raw id of the dataset being written.
+
+use crate::labelmap::DatasetKind;
 
 /// Raw SemanticKITTI class ids (the values written to `.label` files).
 pub mod class {
@@ -50,6 +55,85 @@ pub mod class {
     pub const MOVING_TRUCK: u16 = 258;
     /// moving-other-vehicle
     pub const MOVING_OTHER_VEHICLE: u16 = 259;
+
+    // Generator-only ids (never written: see `dataset_label`).
+    /// A trash can (SemanticKITTI: other-object; SemanticPOSS: trashcan).
+    pub const TRASH_CAN: u16 = 1001;
+    /// A traffic cone or a stone (SemanticKITTI: other-object; SemanticPOSS: cone/stone).
+    pub const CONE: u16 = 1002;
+    /// A person standing in a group (SemanticKITTI: person; SemanticPOSS: 2+ person).
+    pub const PERSON_GROUP: u16 = 1003;
+    /// The bicycle of a moving cyclist (SemanticKITTI: moving-bicyclist, with its rider;
+    /// SemanticPOSS: bike, the rider being "rider").
+    pub const RIDDEN_BICYCLE: u16 = 1004;
+}
+
+/// SemanticPOSS's raw class ids (its `labels/*.label` values).
+pub mod poss {
+    /// unlabeled
+    pub const UNLABELED: u16 = 0;
+    /// 1 person
+    pub const PERSON: u16 = 4;
+    /// 2+ person (people walking or standing together)
+    pub const PERSONS: u16 = 5;
+    /// rider (of a bike)
+    pub const RIDER: u16 = 6;
+    /// car
+    pub const CAR: u16 = 7;
+    /// trunk
+    pub const TRUNK: u16 = 8;
+    /// plants (foliage, bushes, hedges, grass)
+    pub const PLANTS: u16 = 9;
+    /// traffic sign 1 (standing)
+    pub const TRAFFIC_SIGN: u16 = 10;
+    /// pole
+    pub const POLE: u16 = 13;
+    /// trashcan
+    pub const TRASHCAN: u16 = 14;
+    /// building
+    pub const BUILDING: u16 = 15;
+    /// cone/stone
+    pub const CONE_STONE: u16 = 16;
+    /// fence
+    pub const FENCE: u16 = 17;
+    /// bike (bicycles and motorbikes, parked or ridden)
+    pub const BIKE: u16 = 21;
+    /// ground (road, sidewalk, terrain)
+    pub const GROUND: u16 = 22;
+}
+
+/// The raw label the dataset `kind` gives a generator class id. SemanticKITTI keeps its own
+/// ids (the generator-only ones become the class SemanticKITTI files them under);
+/// SemanticPOSS has no moving classes, one ground class (road, parking, sidewalk, lane
+/// markings and terrain) and one bike class (bicycles and motorcycles), and files
+/// other-object as unlabeled (its classes have no such bucket).
+pub fn dataset_label(kind: DatasetKind, raw: u16) -> u16 {
+    use class::*;
+    match kind {
+        DatasetKind::SemanticKitti => match raw {
+            TRASH_CAN | CONE => OTHER_OBJECT,
+            PERSON_GROUP => PERSON,
+            RIDDEN_BICYCLE => MOVING_BICYCLIST,
+            other => other,
+        },
+        DatasetKind::SemanticPoss => match raw {
+            CAR | TRUCK | OTHER_VEHICLE | MOVING_CAR | MOVING_TRUCK | MOVING_OTHER_VEHICLE => poss::CAR,
+            BICYCLE | MOTORCYCLE | RIDDEN_BICYCLE => poss::BIKE,
+            PERSON | MOVING_PERSON => poss::PERSON,
+            PERSON_GROUP => poss::PERSONS,
+            BICYCLIST | MOVING_BICYCLIST => poss::RIDER,
+            ROAD | PARKING | SIDEWALK | LANE_MARKING | TERRAIN => poss::GROUND,
+            BUILDING => poss::BUILDING,
+            FENCE => poss::FENCE,
+            VEGETATION => poss::PLANTS,
+            TRUNK => poss::TRUNK,
+            POLE => poss::POLE,
+            TRAFFIC_SIGN => poss::TRAFFIC_SIGN,
+            TRASH_CAN => poss::TRASHCAN,
+            CONE => poss::CONE_STONE,
+            _ => poss::UNLABELED,
+        },
+    }
 }
 
 /// Whether a raw id is one of SemanticKITTI's moving classes (252-259).
@@ -88,7 +172,10 @@ pub fn base_remission(raw: u16) -> f32 {
         POLE => 0.30,
         TRAFFIC_SIGN => 0.85,
         OTHER_OBJECT => 0.25,
-        PERSON | MOVING_PERSON => 0.28,
+        PERSON | MOVING_PERSON | PERSON_GROUP => 0.28,
+        TRASH_CAN => 0.25,
+        // Cones carry retro-reflective bands.
+        CONE => 0.6,
         _ => 0.25, // vehicles: paint varies per instance
     }
 }
@@ -99,6 +186,6 @@ pub fn has_instances(raw: u16) -> bool {
     use class::*;
     matches!(
         raw,
-        CAR | BICYCLE | MOTORCYCLE | TRUCK | OTHER_VEHICLE | PERSON | BICYCLIST
+        CAR | BICYCLE | MOTORCYCLE | TRUCK | OTHER_VEHICLE | PERSON | BICYCLIST | PERSON_GROUP
     ) || is_moving(raw)
 }

@@ -4,6 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::labelmap::DatasetKind;
 use crate::voxelize::VoxelizeConfig;
 
 /// A closed interval `[min, max]` from which the generator draws uniformly.
@@ -21,6 +22,11 @@ pub struct SynthConfig {
     /// voxelizer writes every `truth.stride_num`-th). The sequence holds `truth.past_scans`
     /// more scans after them: the following scans the last frames' ground truth accumulates.
     pub frames: usize,
+    /// Which dataset is simulated: `semantic-kitti` (an HDL-64E on a car in streets) or
+    /// `semantic-poss` (a Pandar40 on a campus: [`SynthConfig::semantic_poss`]). It decides
+    /// the raw label ids written, the files (SemanticPOSS adds `tag/`), `lode-dataset.toml`'s
+    /// `kind`, and the defaults of every key a configuration file leaves out.
+    pub dataset: DatasetKind,
     /// The procedural street scene.
     pub world: WorldConfig,
     /// The ego vehicle's motion.
@@ -94,6 +100,7 @@ impl Default for SynthConfig {
             seed: 0,
             sequences: 3,
             frames: 100,
+            dataset: DatasetKind::SemanticKitti,
             world: WorldConfig::default(),
             ego: EgoConfig::default(),
             sensor: SensorConfig::default(),
@@ -104,12 +111,120 @@ impl Default for SynthConfig {
     }
 }
 
+/// `base` with every key of `over` replaced, tables merged key by key.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
 impl SynthConfig {
+    /// The defaults of a dataset: [`SynthConfig::default`] or [`SynthConfig::semantic_poss`].
+    pub fn for_dataset(kind: DatasetKind) -> SynthConfig {
+        match kind {
+            DatasetKind::SemanticKitti => SynthConfig::default(),
+            DatasetKind::SemanticPoss => SynthConfig::semantic_poss(),
+        }
+    }
+
+    /// Simulated SemanticPOSS: the Hesai Pandar40 (40 lines at their calibrated elevations
+    /// and azimuth offsets, 1800 firings per revolution, 200 m) on a car roof, driving
+    /// slowly through a campus: narrow roads with few cars, many pedestrians (some in
+    /// groups), cyclists, parked bikes, trees and bushes, buildings behind them, fences,
+    /// trash cans and cones; ground truth by the voxelizer with
+    /// [`VoxelizeConfig::semantic_poss`]. `configs/synth-semanticposs.toml` lists every key.
+    pub fn semantic_poss() -> SynthConfig {
+        SynthConfig {
+            dataset: DatasetKind::SemanticPoss,
+            world: WorldConfig {
+                lanes_per_direction: [1, 1],
+                curve_probability: 0.5,
+                curve_radius: [40.0, 200.0],
+                max_grade: 0.03,
+                intersection_spacing: [40.0, 120.0],
+                cross_road_width: [5.0, 8.0],
+                parking_probability: 0.3,
+                curb_height: [0.08, 0.15],
+                sidewalk_width: [2.5, 6.0],
+                building_probability: 0.6,
+                building_length: [15.0, 60.0],
+                building_depth: [12.0, 30.0],
+                building_height: [6.0, 24.0],
+                building_gap: [2.0, 10.0],
+                building_setback: [3.0, 12.0],
+                fence_probability: 0.35,
+                hedge_probability: 0.4,
+                yard_shrub_probability: 0.5,
+                tree_spacing: [4.0, 8.0],
+                tree_probability: 0.95,
+                pole_spacing: [20.0, 45.0],
+                sign_probability: 0.25,
+                parked_fill: 0.2,
+                moving_vehicles_per_100m: 0.6,
+                pedestrians_per_100m: 30.0,
+                walking_fraction: 0.7,
+                cyclists_per_100m: 6.0,
+                two_wheelers_per_100m: 25.0,
+                objects_per_100m: 0.5,
+                trash_cans_per_100m: 2.0,
+                cones_per_100m: 1.5,
+                group_fraction: 0.3,
+                ..WorldConfig::default()
+            },
+            ego: EgoConfig {
+                mean_speed: [3.0, 6.0],
+                speed_variation: 1.0,
+            },
+            sensor: SensorConfig {
+                elevations_deg: pandar40_elevations(),
+                azimuth_offsets_deg: pandar40_azimuth_offsets(),
+                azimuth_steps: 1800,
+                mount_height: 1.73,
+                mount_pitch_deg: 0.0,
+                max_range: 200.0,
+                ..SensorConfig::default()
+            },
+            truth: VoxelizeConfig::semantic_poss(),
+            ..SynthConfig::default()
+        }
+    }
+
     /// Parses a TOML configuration (missing keys take their defaults); every style's
     /// overrides are checked against the keys they replace.
     pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
-        let cfg: Self = toml::from_str(text)?;
+        Self::from_toml_for(text, None)
+    }
+
+    /// Parses a TOML configuration for `dataset` (`None`: the file's `dataset` key, default
+    /// semantic-kitti): keys the file leaves out take that dataset's defaults
+    /// ([`SynthConfig::for_dataset`]). A file whose `dataset` differs from `dataset` is an
+    /// error.
+    pub fn from_toml_for(text: &str, dataset: Option<DatasetKind>) -> Result<Self, toml::de::Error> {
+        use serde::de::Error as _;
+        let file: toml::Table = toml::from_str(text)?;
+        let in_file: Option<DatasetKind> = match file.get("dataset") {
+            Some(v) => Some(v.clone().try_into()?),
+            None => None,
+        };
+        let kind = match (in_file, dataset) {
+            (Some(f), Some(d)) if f != d => {
+                return Err(toml::de::Error::custom(format!(
+                    "the file says dataset = {f:?}, but {d:?} was asked for"
+                )));
+            }
+            (f, d) => d.or(f).unwrap_or_default(),
+        };
+        let mut table = toml::Table::try_from(SynthConfig::for_dataset(kind)).map_err(toml::de::Error::custom)?;
+        merge(&mut table, file);
+        let cfg: Self = toml::Value::Table(table).try_into()?;
         cfg.check_truth()
+            .map_err(<toml::de::Error as serde::de::Error>::custom)?;
+        cfg.check_sensor()
             .map_err(<toml::de::Error as serde::de::Error>::custom)?;
         for i in 0..cfg.styles.len() {
             cfg.with_style(i)
@@ -135,6 +250,36 @@ impl SynthConfig {
             return Err(format!(
                 "truth: the grid is {} x {} x {} voxels; synthetic ground truth must be on SemanticKITTI's {} x {} x {} (min_extent, max_extent, voxel_size)",
                 size[0], size[1], size[2], want[0], want[1], want[2]
+            ));
+        }
+        Ok(())
+    }
+
+    /// Checks `[sensor]` against the dataset: one azimuth offset per line (or none), and for
+    /// SemanticPOSS the 40 x 1800 range image its `.tag` files hold.
+    pub fn check_sensor(&self) -> Result<(), String> {
+        let s = &self.sensor;
+        if s.elevations_deg.is_empty() || s.azimuth_steps == 0 || s.azimuth_steps > u16::MAX as usize {
+            return Err(format!(
+                "sensor: {} elevations and {} azimuth steps: need at least one line and 1..=65535 firings",
+                s.elevations_deg.len(),
+                s.azimuth_steps
+            ));
+        }
+        if !s.azimuth_offsets_deg.is_empty() && s.azimuth_offsets_deg.len() != s.elevations_deg.len() {
+            return Err(format!(
+                "sensor: {} azimuth offsets for {} lines (give one per line, or none)",
+                s.azimuth_offsets_deg.len(),
+                s.elevations_deg.len()
+            ));
+        }
+        if self.dataset == DatasetKind::SemanticPoss
+            && (s.elevations_deg.len() != crate::poss::POSS_ROWS || s.azimuth_steps != crate::poss::POSS_COLUMNS)
+        {
+            return Err(format!(
+                "sensor: SemanticPOSS's tag files are a 40 x 1800 range image; this sensor has {} lines and {} firings",
+                s.elevations_deg.len(),
+                s.azimuth_steps
             ));
         }
         Ok(())
@@ -271,6 +416,15 @@ pub struct WorldConfig {
     pub two_wheelers_per_100m: f32,
     /// Small street furniture (bins, boxes: other-object) per 100 m of sidewalk.
     pub objects_per_100m: f32,
+    /// Trash cans per 100 m of sidewalk (SemanticPOSS's trashcan; other-object in
+    /// SemanticKITTI). None by default.
+    pub trash_cans_per_100m: f32,
+    /// Traffic cones and stones per 100 m of road edge (SemanticPOSS's cone/stone;
+    /// other-object in SemanticKITTI). None by default.
+    pub cones_per_100m: f32,
+    /// Fraction of the standing pedestrians that stand in groups of 2-4 (SemanticPOSS's
+    /// "2+ person"; person in SemanticKITTI). None by default.
+    pub group_fraction: f32,
 }
 
 impl Default for WorldConfig {
@@ -311,6 +465,9 @@ impl Default for WorldConfig {
             cyclists_per_100m: 0.5,
             two_wheelers_per_100m: 1.5,
             objects_per_100m: 2.0,
+            trash_cans_per_100m: 0.0,
+            cones_per_100m: 0.0,
+            group_fraction: 0.0,
         }
     }
 }
@@ -343,6 +500,11 @@ pub struct SensorConfig {
     /// lasers, +2.0 to -8.33 degrees in 1/3-degree steps and -8.83 to -24.9 degrees in about
     /// 1/2-degree steps (26.9 degrees vertical field of view).
     pub elevations_deg: Vec<f32>,
+    /// Azimuth offset of each line, degrees, clockwise seen from above (the sense the head
+    /// spins, as Hesai's calibration files give them): line k of firing j points
+    /// `offset[k]` later in the sweep than the firing's nominal azimuth. Empty: none (the
+    /// HDL-64E's lines are modelled as aligned).
+    pub azimuth_offsets_deg: Vec<f32>,
     /// Firings per revolution (10 Hz; 0.167 degrees azimuth resolution).
     pub azimuth_steps: usize,
     /// Height of the sensor above the road under the car, metres. KITTI's nominal mount is
@@ -395,10 +557,32 @@ pub fn hdl64e_elevations() -> Vec<f32> {
     upper.chain(lower).collect()
 }
 
+/// The Hesai Pandar40's (SemanticPOSS's Pandora) line elevations, degrees, line 1 (top)
+/// to 40, from Hesai's published calibration.
+pub fn pandar40_elevations() -> Vec<f32> {
+    vec![
+        6.96, 5.976, 4.988, 3.996, 2.999, 2.001, 1.667, 1.333, 1.001, 0.667, 0.333, 0.0, -0.334, -0.667,
+        -1.001, -1.334, -1.667, -2.001, -2.331, -2.667, -3.0, -3.327, -3.663, -3.996, -4.321, -4.657,
+        -4.986, -5.311, -5.647, -5.974, -6.957, -7.934, -8.908, -9.871, -10.826, -11.772, -12.705,
+        -13.63, -14.543, -15.444,
+    ]
+}
+
+/// The Pandar40's azimuth offsets of lines 1 to 40, degrees (Hesai's calibration).
+pub fn pandar40_azimuth_offsets() -> Vec<f32> {
+    vec![
+        0.005, 0.006, 0.006, 0.006, -2.479, -2.479, 2.491, -4.953, -2.479, 2.492, -4.953, -2.479, 2.492,
+        -4.953, 0.007, 2.491, -4.953, 0.006, 4.961, -2.479, 0.006, 4.96, -2.478, 0.006, 4.958, -2.478,
+        2.488, 4.956, -2.477, 2.487, 2.485, 2.483, 0.004, 0.004, 0.003, 0.003, -2.466, -2.463, -2.46,
+        -2.457,
+    ]
+}
+
 impl Default for SensorConfig {
     fn default() -> Self {
         Self {
             elevations_deg: hdl64e_elevations(),
+            azimuth_offsets_deg: Vec::new(),
             azimuth_steps: 2160,
             mount_height: 1.87,
             mount_pitch_deg: 0.5,

@@ -1,5 +1,11 @@
-//! Synthetic SemanticKITTI: procedural streets, a simulated Velodyne HDL-64E, and completion
-//! ground truth made by SemanticKITTI's voxelizer (the port in [`crate::voxelize`]).
+//! Synthetic SemanticKITTI and SemanticPOSS: procedural streets (or campus roads), a
+//! simulated Velodyne HDL-64E (or Hesai Pandar40), and completion ground truth made by
+//! SemanticKITTI's voxelizer (the port in [`crate::voxelize`]).
+//!
+//! `cfg.dataset` picks the dataset: the world's generator classes become that dataset's raw
+//! ids ([`dataset_label`]), and a SemanticPOSS sequence also gets `tag/NNNNNN.tag`, the
+//! range-image mask of each scan ([`crate::poss`]); [`SynthConfig::semantic_poss`] is the
+//! campus and sensor preset. Everything else (poses, calibration, voxels) is the same code.
 //!
 //! [`generate`] writes each sequence as a SemanticKITTI sequence, `OUT/sequences/XX/` with
 //! `velodyne/`, `labels/`, `poses.txt` (camera frame), `calib.txt` (with `Tr`: lidar pose =
@@ -39,8 +45,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-pub use classes::{base_remission, class, is_moving, moving_class};
-pub use config::{EgoConfig, Range, SensorConfig, SynthConfig, WorldConfig, hdl64e_elevations};
+pub use classes::{base_remission, class, dataset_label, is_moving, moving_class, poss};
+pub use config::{
+    EgoConfig, Range, SensorConfig, SynthConfig, WorldConfig, hdl64e_elevations, pandar40_azimuth_offsets,
+    pandar40_elevations,
+};
 pub use render::{Picture, birds_eye, class_colour};
 pub use sensor::{EGO_BODY, SimScan, simulate_scan};
 pub use world::{Crown, Material, Mover, Route, RoutePoint, World};
@@ -48,6 +57,7 @@ pub use world::{Crown, Material, Mover, Route, RoutePoint, World};
 use crate::error::{DataError, Result};
 use crate::index::{DatasetConfig, Splits};
 use crate::labelmap::DatasetKind;
+use crate::poss::{tag_of_pixels, write_tag};
 use crate::poses::{Calib, calib_text, camera_pose_from_lidar, poses_text, write_times};
 use crate::scan::{PointLabels, write_point_labels, write_scan};
 use crate::voxelize::{FrameVoxels, LabelledScan, ScanSource, SequencePoses, voxelize_frame_in_memory};
@@ -257,16 +267,22 @@ impl SequenceSim {
         car * tilt(pitch, roll)
     }
 
-    /// Simulates scan `frame` (at time `frame * 0.1` s).
+    /// Simulates scan `frame` (at time `frame * 0.1` s), labelled with the raw ids of
+    /// `cfg.dataset`.
     pub fn scan(&self, frame: usize) -> SimScan {
         let dynamic = Bvh::new(self.world.movers_at(frame as f64 * SCAN_PERIOD));
-        simulate_scan(
+        let mut scan = simulate_scan(
             &self.world,
             &dynamic,
             &self.lidar_pose(frame),
             &self.cfg.sensor,
             sensor::mix(self.seed ^ sensor::mix(frame as u64 + 1)),
-        )
+        );
+        let kind = self.cfg.dataset;
+        for l in &mut scan.semantic {
+            *l = dataset_label(kind, *l);
+        }
+        scan
     }
 }
 
@@ -431,6 +447,7 @@ pub fn generate(
         message,
     };
     cfg.check_truth().map_err(config_error)?;
+    cfg.check_sensor().map_err(config_error)?;
     if cfg.frames == 0 {
         return Err(config_error("frames must be at least 1".into()));
     }
@@ -461,7 +478,7 @@ pub fn generate(
         None => (vec![], vec![]),
     };
     DatasetConfig {
-        kind: DatasetKind::SemanticKitti,
+        kind: cfg.dataset,
         splits: Splits {
             train,
             valid,
@@ -518,6 +535,12 @@ fn write_sequence(
                         instance: scan.instance.clone(),
                     },
                 )?;
+                if cfg.dataset == DatasetKind::SemanticPoss {
+                    write_tag(
+                        dir.join("tag").join(format!("{f:06}.tag")),
+                        &tag_of_pixels(&scan.pixels),
+                    )?;
+                }
             }
             summary.scans += 1;
             summary.points += scan.points.len();

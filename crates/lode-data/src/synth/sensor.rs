@@ -1,5 +1,7 @@
-//! The simulated Velodyne HDL-64E: 64 beams at the sensor's elevations, one revolution per
-//! scan, exact ray casting against the world, range noise, dropouts and remission.
+//! The simulated spinning LiDAR: the Velodyne HDL-64E of SemanticKITTI or the Hesai Pandar40
+//! of SemanticPOSS, as [`SensorConfig`] sets it (the lines' elevations and azimuth offsets,
+//! firings per revolution): one revolution per scan, exact ray casting against the world,
+//! range noise, dropouts and remission.
 
 use lode_geom::{Aabb, Bvh, Ray, Transform};
 use rand::{Rng, SeedableRng};
@@ -21,6 +23,11 @@ pub struct SimScan {
     pub semantic: Vec<u16>,
     /// Instance id per point (0 for stuff).
     pub instance: Vec<u16>,
+    /// (row, column) of each point in the sensor's range image: row = line (0 = the first
+    /// of `elevations_deg`, the top one), column = firing (0 = the first of the revolution,
+    /// behind the car). Points come in row-major order of their pixels, as SemanticPOSS's
+    /// `.tag` files require.
+    pub pixels: Vec<[u16; 2]>,
     /// Rays cast for this scan (beams times azimuth steps).
     pub rays: usize,
 }
@@ -64,13 +71,18 @@ pub fn simulate_scan(
     let origin = pose.translation().map(|v| v as f32);
     let rot: [[f32; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|c| pose.m[r][c] as f32));
     // Azimuth table: the head spins clockwise seen from above, starting behind the car, as
-    // the HDL-64E's packets do.
-    let az: Vec<(f32, f32)> = (0..n_az)
-        .map(|j| {
-            let a = std::f32::consts::PI - std::f32::consts::TAU * (j as f32 + 0.5) / n_az as f32;
-            a.sin_cos()
-        })
-        .collect();
+    // the HDL-64E's packets do. A line's azimuth offset (clockwise) turns its rays further
+    // along the sweep; with no offsets every line shares one table.
+    let azimuths = |offset_deg: f32| -> Vec<(f32, f32)> {
+        let off = offset_deg.to_radians();
+        (0..n_az)
+            .map(|j| {
+                let a = std::f32::consts::PI - std::f32::consts::TAU * (j as f32 + 0.5) / n_az as f32;
+                (a - off).sin_cos()
+            })
+            .collect()
+    };
+    let shared = azimuths(0.0);
     let beams: Vec<SimScan> = cfg
         .elevations_deg
         .par_iter()
@@ -78,8 +90,16 @@ pub fn simulate_scan(
         .map(|(k, &el)| {
             let mut rng = ChaCha8Rng::seed_from_u64(mix(seed ^ mix(k as u64 + 1)));
             let (se, ce) = el.to_radians().sin_cos();
+            let own;
+            let az = match cfg.azimuth_offsets_deg.get(k) {
+                Some(&off) if off != 0.0 => {
+                    own = azimuths(off);
+                    &own
+                }
+                _ => &shared,
+            };
             let mut out = SimScan::default();
-            for &(sa, ca) in &az {
+            for (j, &(sa, ca)) in az.iter().enumerate() {
                 let d = [ce * ca, ce * sa, se];
                 let inv = d.map(|v| 1.0 / v);
                 let blocked = cfg.ego_body
@@ -127,6 +147,7 @@ pub fn simulate_scan(
                 out.remission.push(rem);
                 out.semantic.push(mat.class);
                 out.instance.push(mat.instance);
+                out.pixels.push([k as u16, j as u16]);
             }
             out
         })
@@ -137,6 +158,7 @@ pub fn simulate_scan(
         remission: Vec::with_capacity(total),
         semantic: Vec::with_capacity(total),
         instance: Vec::with_capacity(total),
+        pixels: Vec::with_capacity(total),
         rays: n_az * cfg.elevations_deg.len(),
     };
     for b in beams {
@@ -144,6 +166,7 @@ pub fn simulate_scan(
         scan.remission.extend(b.remission);
         scan.semantic.extend(b.semantic);
         scan.instance.extend(b.instance);
+        scan.pixels.extend(b.pixels);
     }
     scan
 }

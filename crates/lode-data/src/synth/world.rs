@@ -189,7 +189,8 @@ struct Side {
 #[derive(Debug, Clone)]
 pub struct Mover {
     parts: Vec<Shape>,
-    material: u32,
+    /// Material of each part.
+    materials: Vec<u32>,
     s0: f64,
     lateral: f64,
     /// Metres per second along the route (negative: against the route direction).
@@ -270,6 +271,14 @@ impl Builder<'_> {
             instance,
             remission: remission.clamp(0.02, 1.0),
         });
+        (self.materials.len() - 1) as u32
+    }
+
+    /// A material of another class with the remission and instance of `m` (no random draw):
+    /// a second part of the same object.
+    fn material_like(&mut self, m: u32, class: u16) -> u32 {
+        let like = self.materials[m as usize];
+        self.materials.push(Material { class, ..like });
         (self.materials.len() - 1) as u32
     }
 
@@ -501,9 +510,9 @@ impl World {
             let p = self.route.at(s);
             let yaw = (p.heading + if m.speed < 0.0 { std::f64::consts::PI } else { 0.0 }) as f32;
             let origin = self.route.point(s, m.lateral, m.dz + self.crown.dz(m.lateral));
-            out.extend(m.parts.iter().map(|part| Primitive {
+            out.extend(m.parts.iter().zip(&m.materials).map(|(part, &id)| Primitive {
                 shape: transform_shape(part, yaw, origin),
-                id: m.material,
+                id,
             }));
         }
         out
@@ -913,6 +922,50 @@ fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rng: &mut Cha
             let l = ls - rng.random_range(0.4..0.8);
             b.place(&[lbox([-hx, hx], [-hy, hy], [0.0, hz])], m, s, sg * l, h, 0.0);
         }
+        // Trash cans along the back of the sidewalk and cones or stones by the curb. Only
+        // drawn when asked for (zero by default), so other worlds keep their random streams.
+        if cfg.trash_cans_per_100m > 0.0 {
+            let n = (walk_len / 100.0 * cfg.trash_cans_per_100m as f64 * rng.random_range(0.5..1.5)) as usize;
+            for _ in 0..n {
+                let s = rng.random_range(st.s0..s_end.max(st.s0 + 1.0));
+                if b.in_crossing(s, 1.0) {
+                    continue;
+                }
+                let m = b.varied_material(rng, class::TRASH_CAN, 0.3);
+                let r = rng.random_range(0.22..0.35f32);
+                let height = rng.random_range(0.75..1.1f32);
+                let l = ls - rng.random_range(0.3..0.7);
+                let can = Shape::Cylinder {
+                    base: [0.0, 0.0, 0.0],
+                    radius: r,
+                    height,
+                };
+                b.place(&[can], m, s, sg * l, h, 0.0);
+            }
+        }
+        if cfg.cones_per_100m > 0.0 {
+            let n = (walk_len / 100.0 * cfg.cones_per_100m as f64 * rng.random_range(0.5..1.5)) as usize;
+            for _ in 0..n {
+                let s = rng.random_range(st.s0..s_end.max(st.s0 + 1.0));
+                if b.in_crossing(s, 1.0) {
+                    continue;
+                }
+                let m = b.varied_material(rng, class::CONE, 0.3);
+                // A cone's bulk (a cylinder as tall as a cone, half its base radius) or a
+                // low stone post.
+                let part = if rng.random::<bool>() {
+                    Shape::Cylinder {
+                        base: [0.0, 0.0, 0.0],
+                        radius: rng.random_range(0.1..0.16),
+                        height: rng.random_range(0.5..0.75),
+                    }
+                } else {
+                    lbox([-0.25, 0.25], [-0.25, 0.25], [0.0, rng.random_range(0.3..0.6)])
+                };
+                let l = lc + rng.random_range(0.2..0.5);
+                b.place(&[part], m, s, sg * l, h, 0.0);
+            }
+        }
     }
 }
 
@@ -1057,8 +1110,8 @@ fn add_traffic(b: &mut Builder<'_>, sides: &[Side], lanes: u32, road_half: f64, 
         let parts = vehicle(rng, cls);
         let m = b.varied_material(rng, moving_class(cls), 0.6);
         b.movers.push(Mover {
+            materials: vec![m; parts.len()],
             parts,
-            material: m,
             s0: rng.random_range(0.0..len),
             lateral,
             speed,
@@ -1071,9 +1124,13 @@ fn add_traffic(b: &mut Builder<'_>, sides: &[Side], lanes: u32, road_half: f64, 
         let mut parts = vec![lbox([-0.85, 0.85], [-0.05, 0.05], [0.0, 1.0])];
         parts.extend(person(rng, 0.7));
         let m = b.varied_material(rng, class::MOVING_BICYCLIST, 0.3);
+        // The bicycle is its own part: SemanticKITTI labels it with its rider, SemanticPOSS
+        // as a bike.
+        let mut materials = vec![b.material_like(m, class::RIDDEN_BICYCLE)];
+        materials.resize(parts.len(), m);
         b.movers.push(Mover {
             parts,
-            material: m,
+            materials,
             s0: rng.random_range(0.0..len),
             // Along the right-hand edge of their carriageway, clear of the ego car (which
             // spans 0.6-2.4 m right of the centreline).
@@ -1097,13 +1154,24 @@ fn add_traffic(b: &mut Builder<'_>, sides: &[Side], lanes: u32, road_half: f64, 
             let m = b.varied_material(rng, class::MOVING_PERSON, 0.3);
             let dir = if rng.random::<bool>() { 1.0 } else { -1.0 };
             b.movers.push(Mover {
+                materials: vec![m; parts.len()],
                 parts,
-                material: m,
                 s0: s,
                 lateral: l,
                 speed: dir * rng.random_range(0.9..1.6),
                 dz: side.curb_height,
             });
+        } else if cfg.group_fraction > 0.0 && rng.random::<f32>() < cfg.group_fraction {
+            // A group of 2-4 people standing together, one instance (SemanticPOSS's
+            // "2+ person"); the draw only happens when groups are asked for, so a
+            // configuration without them gives the same world as before they existed.
+            let m = b.varied_material(rng, class::PERSON_GROUP, 0.3);
+            b.place(&parts, m, s, l, side.curb_height, 0.0);
+            for _ in 0..rng.random_range(1..4) {
+                let (ds, dl) = (rng.random_range(-1.2..1.2), rng.random_range(-0.6..0.6));
+                let more = person(rng, 0.0);
+                b.place(&more, m, s + ds, l + dl, side.curb_height, 0.0);
+            }
         } else {
             let m = b.varied_material(rng, class::PERSON, 0.3);
             b.place(&parts, m, s, l, side.curb_height, 0.0);

@@ -89,6 +89,29 @@ impl GridSpec {
 }
 
 impl VoxelizeConfig {
+    /// The SemanticPOSS preset (`configs/voxelize-semanticposs.toml`, `lode voxelize
+    /// --dataset semantic-poss`): SemanticKITTI's settings (the same 256 x 256 x 32 grid of
+    /// 0.2 m, 70 following scans, a frame every 5 scans, ranges 2.5-70 m), except:
+    /// - `hide_car = false`: the Pandar40's lowest line (-15.4 degrees) from a roof mount
+    ///   meets the ground 6 m or more away, so no beam returns from the recording car; the
+    ///   box would only drop the pedestrians and riders who pass next to it, and a campus
+    ///   has many.
+    /// - `join = { 0 = [1, 18, 19, 20] }`: the ids some SemanticPOSS files carry as "unknown
+    ///   / wrong label" are joined into unlabeled (SemanticKITTI joins its outlier, 1).
+    /// - `ignore = []`, as SemanticKITTI's: every point is inserted under its raw id.
+    ///   SemanticPOSS has no moving classes to drop (people and riders are labelled alike
+    ///   whether they move or not, so moving ones leave tubes in the target, as
+    ///   SemanticKITTI's moving classes do); trashcan (14), cone/stone (16) and the unknown
+    ///   ids stay in so that the surfaces they hold are not scored as free space: the
+    ///   learning map sends them to 0, so the metric ignores those voxels (255).
+    pub fn semantic_poss() -> Self {
+        VoxelizeConfig {
+            join: BTreeMap::from([("0".to_string(), vec![1, 18, 19, 20])]),
+            hide_car: false,
+            ..VoxelizeConfig::default()
+        }
+    }
+
     /// The values the original uses for a key its `.cfg` file does not set (`Config` in its
     /// `voxelize_utils.h`). Not what SemanticKITTI used: see [`Default`].
     pub fn original_fallbacks() -> Self {
@@ -291,6 +314,20 @@ mod tests {
             "keys missing from {}: {missing:?}",
             path.display()
         );
+    }
+
+    /// `configs/voxelize-semanticposs.toml` is the SemanticPOSS preset, every key named.
+    #[test]
+    fn shipped_poss_config_is_the_preset() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/voxelize-semanticposs.toml");
+        let cfg = VoxelizeConfig::load(&path).unwrap();
+        assert_eq!(cfg, VoxelizeConfig::semantic_poss());
+        assert!(!cfg.hide_car && cfg.ignore.is_empty());
+        assert_eq!(cfg.grid().unwrap().size, [256, 256, 32]);
+        let file: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let all = toml::Table::try_from(VoxelizeConfig::default()).unwrap();
+        let missing: Vec<&String> = all.keys().filter(|k| !file.contains_key(*k)).collect();
+        assert!(missing.is_empty(), "keys missing from {}: {missing:?}", path.display());
     }
 
     #[test]
