@@ -49,6 +49,7 @@ pub use poses::{
     Calib, calib_text, camera_pose_from_lidar, lidar_poses, poses_text, read_calib, read_poses, read_times,
     write_calib, write_poses, write_times,
 };
+pub use poss::{PossFrame, PossSequence};
 pub use samples::{
     FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,
 };
@@ -56,7 +57,6 @@ pub use scan::{
     PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan, read_scan_xyz,
     write_point_labels, write_scan,
 };
-pub use poss::{PossFrame, PossSequence};
 pub use score::score_predictions;
 pub use synth::{SequenceSim, SynthConfig, SynthSummary};
 pub use voxels::{

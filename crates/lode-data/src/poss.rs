@@ -41,7 +41,12 @@ pub const POSS_UNKNOWN_IDS: [u16; 4] = [1, 18, 19, 20];
 pub fn read_tag(path: impl AsRef<Path>) -> Result<Vec<bool>> {
     let path = path.as_ref();
     let bytes = read_all(path, "range-image tag")?;
-    expect_len(path, "a SemanticPOSS tag (40 x 1800 one-byte pixels)", &bytes, TAG_BYTES)?;
+    expect_len(
+        path,
+        "a SemanticPOSS tag (40 x 1800 one-byte pixels)",
+        &bytes,
+        TAG_BYTES,
+    )?;
     if let Some(i) = bytes.iter().position(|&b| b > 1) {
         return Err(DataError::invalid(
             path,
@@ -80,9 +85,7 @@ pub fn point_pixels(tag_path: &Path, mask: &[bool], points: usize) -> Result<Vec
     if set != points {
         return Err(DataError::invalid(
             tag_path,
-            format!(
-                "tag/scan count mismatch: {set} pixels are set for a scan of {points} points"
-            ),
+            format!("tag/scan count mismatch: {set} pixels are set for a scan of {points} points"),
         ));
     }
     Ok(mask
@@ -172,7 +175,10 @@ impl PossSequence {
         }
         stems.sort();
         if stems.is_empty() {
-            return Err(DataError::invalid(&vel, "no scans (*.bin) in the velodyne directory"));
+            return Err(DataError::invalid(
+                &vel,
+                "no scans (*.bin) in the velodyne directory",
+            ));
         }
         let seq = PossSequence { dir, stems };
         for i in 0..seq.len() {
@@ -411,6 +417,9 @@ mod tests {
         let m = seq.read_frame(0).unwrap_err().to_string();
         assert!(m.contains("199 labels for the 200 points"), "{m}");
         let m = seq.require_poses().unwrap_err().to_string();
-        assert!(m.contains("poses.txt") && m.contains("no KITTI-style poses"), "{m}");
+        assert!(
+            m.contains("poses.txt") && m.contains("no KITTI-style poses"),
+            "{m}"
+        );
     }
 }

@@ -219,7 +219,8 @@ impl SynthConfig {
             }
             (f, d) => d.or(f).unwrap_or_default(),
         };
-        let mut table = toml::Table::try_from(SynthConfig::for_dataset(kind)).map_err(toml::de::Error::custom)?;
+        let mut table =
+            toml::Table::try_from(SynthConfig::for_dataset(kind)).map_err(toml::de::Error::custom)?;
         merge(&mut table, file);
         let cfg: Self = toml::Value::Table(table).try_into()?;
         cfg.check_truth()
@@ -274,7 +275,8 @@ impl SynthConfig {
             ));
         }
         if self.dataset == DatasetKind::SemanticPoss
-            && (s.elevations_deg.len() != crate::poss::POSS_ROWS || s.azimuth_steps != crate::poss::POSS_COLUMNS)
+            && (s.elevations_deg.len() != crate::poss::POSS_ROWS
+                || s.azimuth_steps != crate::poss::POSS_COLUMNS)
         {
             return Err(format!(
                 "sensor: SemanticPOSS's tag files are a 40 x 1800 range image; this sensor has {} lines and {} firings",
@@ -562,9 +564,9 @@ pub fn hdl64e_elevations() -> Vec<f32> {
 pub fn pandar40_elevations() -> Vec<f32> {
     vec![
         6.96, 5.976, 4.988, 3.996, 2.999, 2.001, 1.667, 1.333, 1.001, 0.667, 0.333, 0.0, -0.334, -0.667,
-        -1.001, -1.334, -1.667, -2.001, -2.331, -2.667, -3.0, -3.327, -3.663, -3.996, -4.321, -4.657,
-        -4.986, -5.311, -5.647, -5.974, -6.957, -7.934, -8.908, -9.871, -10.826, -11.772, -12.705,
-        -13.63, -14.543, -15.444,
+        -1.001, -1.334, -1.667, -2.001, -2.331, -2.667, -3.0, -3.327, -3.663, -3.996, -4.321, -4.657, -4.986,
+        -5.311, -5.647, -5.974, -6.957, -7.934, -8.908, -9.871, -10.826, -11.772, -12.705, -13.63, -14.543,
+        -15.444,
     ]
 }
 
@@ -572,9 +574,8 @@ pub fn pandar40_elevations() -> Vec<f32> {
 pub fn pandar40_azimuth_offsets() -> Vec<f32> {
     vec![
         0.005, 0.006, 0.006, 0.006, -2.479, -2.479, 2.491, -4.953, -2.479, 2.492, -4.953, -2.479, 2.492,
-        -4.953, 0.007, 2.491, -4.953, 0.006, 4.961, -2.479, 0.006, 4.96, -2.478, 0.006, 4.958, -2.478,
-        2.488, 4.956, -2.477, 2.487, 2.485, 2.483, 0.004, 0.004, 0.003, 0.003, -2.466, -2.463, -2.46,
-        -2.457,
+        -4.953, 0.007, 2.491, -4.953, 0.006, 4.961, -2.479, 0.006, 4.96, -2.478, 0.006, 4.958, -2.478, 2.488,
+        4.956, -2.477, 2.487, 2.485, 2.483, 0.004, 0.004, 0.003, 0.003, -2.466, -2.463, -2.46, -2.457,
     ]
 }
 

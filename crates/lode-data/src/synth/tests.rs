@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use super::*;
+use crate::labelmap::DatasetKind;
 use crate::voxelize::{VoxelizeConfig, voxelize_sequence};
 use crate::{
     DatasetConfig, VoxelFrame, lidar_poses, read_calib, read_point_labels, read_poses, read_scan, read_times,
@@ -468,4 +469,249 @@ fn styles_override_keys_and_are_checked() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("frames must be at least 1"), "{e}");
+}
+
+#[test]
+#[ignore = "prints the SemanticPOSS preset as TOML"]
+fn print_poss_config() {
+    println!("{}", SynthConfig::semantic_poss().to_toml());
+}
+
+/// `configs/synth-semanticposs.toml` is the SemanticPOSS preset, and a file that only says
+/// `dataset = "semantic-poss"` gets it too.
+#[test]
+fn configs_synth_semanticposs_toml_is_the_preset() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/synth-semanticposs.toml");
+    assert_eq!(SynthConfig::load(&path).unwrap(), SynthConfig::semantic_poss());
+    let short =
+        SynthConfig::from_toml("dataset = \"semantic-poss\"\nframes = 7\n[sensor]\nmount_height = 1.9\n")
+            .unwrap();
+    let mut want = SynthConfig::semantic_poss();
+    want.frames = 7;
+    want.sensor.mount_height = 1.9;
+    assert_eq!(short, want);
+    assert_eq!(
+        SynthConfig::from_toml_for("frames = 7", Some(DatasetKind::SemanticPoss))
+            .unwrap()
+            .sensor,
+        SynthConfig::semantic_poss().sensor
+    );
+    // A file for one dataset asked for as the other, and a POSS sensor that is not 40 x 1800.
+    assert!(
+        SynthConfig::from_toml_for("dataset = \"semantic-kitti\"", Some(DatasetKind::SemanticPoss)).is_err()
+    );
+    let e =
+        SynthConfig::from_toml("dataset = \"semantic-poss\"\n[sensor]\nazimuth_steps = 2000\n").unwrap_err();
+    assert!(e.to_string().contains("40 x 1800"), "{e}");
+    let e = SynthConfig::from_toml("[sensor]\nazimuth_offsets_deg = [0.5]\n").unwrap_err();
+    assert!(e.to_string().contains("1 azimuth offsets for 64 lines"), "{e}");
+}
+
+/// A small SemanticPOSS configuration: the preset with 5 following scans.
+fn small_poss_config(seed: u64) -> SynthConfig {
+    let mut cfg = SynthConfig::semantic_poss();
+    cfg.seed = seed;
+    cfg.sequences = 1;
+    cfg.frames = 6;
+    cfg.truth.past_scans = 5;
+    cfg
+}
+
+/// Wraps an angle difference in degrees to [-180, 180).
+fn wrap_deg(a: f64) -> f64 {
+    (a + 180.0).rem_euclid(360.0) - 180.0
+}
+
+/// The simulated Pandar40, measured from its points alone (directions in the sensor frame)
+/// and the tag's pixels: each row's elevation is one of the 40 calibrated lines, each row's
+/// azimuths sit at the line's offset from its firing's nominal azimuth, at most 72,000
+/// points in row-major pixel order; every label is a SemanticPOSS id.
+#[test]
+fn poss_scan_recovers_the_pandar40() {
+    let cfg = small_poss_config(11);
+    let sim = SequenceSim::new(&cfg, 0);
+    let scan = sim.scan(0);
+    let n = scan.points.len();
+    assert!(n > 30_000 && n <= 72_000, "{n} points");
+    assert_eq!(scan.pixels.len(), n);
+    assert!(
+        scan.pixels.windows(2).all(|w| w[0] < w[1]),
+        "pixels not in row-major order"
+    );
+    let elevations = pandar40_elevations();
+    let offsets = pandar40_azimuth_offsets();
+    for (row, (&el, &off)) in elevations.iter().zip(&offsets).enumerate() {
+        let pts: Vec<(usize, [f32; 3])> = scan
+            .pixels
+            .iter()
+            .zip(&scan.points)
+            .filter(|(px, _)| px[0] as usize == row)
+            .map(|(px, p)| (px[1] as usize, *p))
+            .collect();
+        assert!(pts.len() > 200, "line {row}: {} points", pts.len());
+        for &(col, [x, y, z]) in &pts {
+            let (x, y, z) = (x as f64, y as f64, z as f64);
+            let e = z.atan2(x.hypot(y)).to_degrees();
+            assert!((e - el as f64).abs() < 2e-3, "line {row}: elevation {e} vs {el}");
+            // Nominal azimuth of firing `col`, counter-clockwise from x: 180 - 360 (j + 0.5) / 1800.
+            let nominal = 180.0 - 360.0 * (col as f64 + 0.5) / 1800.0;
+            let measured = wrap_deg(nominal - y.atan2(x).to_degrees());
+            assert!(
+                (measured - off as f64).abs() < 2e-3,
+                "line {row}: offset {measured} vs {off}"
+            );
+        }
+    }
+    // Consecutive lines 0.33-1 degree apart, as the calibration says.
+    let gaps: Vec<f32> = elevations.windows(2).map(|w| w[0] - w[1]).collect();
+    assert!(gaps.iter().all(|&g| (0.32..1.0).contains(&g)), "{gaps:?}");
+    let map = crate::LabelMap::semantic_poss();
+    assert!(
+        scan.semantic.iter().all(|&l| map.raw_name(l).is_some()),
+        "a non-POSS label"
+    );
+    for id in [poss::PERSON, poss::GROUND, poss::PLANTS, poss::BUILDING] {
+        assert!(scan.semantic.contains(&id), "no point of class {id}");
+    }
+}
+
+/// POSS labels through the learning map, checked against the map file itself: trash can
+/// and cone/stone become ignored (255), the generator's other classes land on the 11 named
+/// completion classes, and SemanticKITTI's labelling of the same world is unchanged by the
+/// generator-only ids.
+#[test]
+fn poss_labels_through_the_learning_map() {
+    let file: toml::Table = toml::from_str(include_str!("../../data/semantic-poss.toml")).unwrap();
+    let lm = file["learning_map"].as_table().unwrap();
+    assert_eq!(lm["14"].as_integer(), Some(0));
+    assert_eq!(lm["16"].as_integer(), Some(0));
+    let lut = crate::LabelMap::semantic_poss().completion_lut();
+    let poss_of = |c: u16| dataset_label(DatasetKind::SemanticPoss, c);
+    assert_eq!(lut.map(poss_of(class::TRASH_CAN)), crate::IGNORED);
+    assert_eq!(lut.map(poss_of(class::CONE)), crate::IGNORED);
+    assert_eq!(
+        lut.map(poss_of(class::OTHER_OBJECT)),
+        0,
+        "other-object is unlabeled in POSS"
+    );
+    let expect = [
+        (class::MOVING_PERSON, 1),
+        (class::PERSON_GROUP, 1),
+        (class::MOVING_BICYCLIST, 2),
+        (class::MOVING_CAR, 3),
+        (class::TRUCK, 3),
+        (class::TRUNK, 4),
+        (class::VEGETATION, 5),
+        (class::TRAFFIC_SIGN, 6),
+        (class::POLE, 7),
+        (class::BUILDING, 8),
+        (class::FENCE, 9),
+        (class::RIDDEN_BICYCLE, 10),
+        (class::MOTORCYCLE, 10),
+        (class::SIDEWALK, 11),
+        (class::LANE_MARKING, 11),
+    ];
+    for (c, want) in expect {
+        let raw = poss_of(c);
+        assert_eq!(
+            lm[&raw.to_string()].as_integer(),
+            Some(want),
+            "class {c} -> raw {raw}"
+        );
+        assert_eq!(lut.map(raw), want as u8);
+    }
+    let kitti = |c: u16| dataset_label(DatasetKind::SemanticKitti, c);
+    assert_eq!(
+        [
+            kitti(class::TRASH_CAN),
+            kitti(class::CONE),
+            kitti(class::PERSON_GROUP),
+            kitti(class::RIDDEN_BICYCLE),
+            kitti(class::CAR)
+        ],
+        [
+            class::OTHER_OBJECT,
+            class::OTHER_OBJECT,
+            class::PERSON,
+            class::MOVING_BICYCLIST,
+            class::CAR
+        ]
+    );
+}
+
+/// A simulated SemanticPOSS dataset: tags that the reader accepts and that rebuild each
+/// scan's range image, `kind = "semantic-poss"`, and ground truth equal to what the
+/// voxelizer makes of the written files with the same configuration; with trash cans and
+/// cones ignored instead, the files and the in-memory path still agree, and no voxel keeps
+/// those ids.
+#[test]
+fn poss_dataset_reads_back_and_its_truth_is_the_voxelizers() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = small_poss_config(4);
+    let summary = generate(&cfg, dir.path(), &mut |_| {}).unwrap();
+    assert_eq!(summary.voxel_frames.len(), 2);
+    let seq_dir = dir.path().join("sequences/00");
+    let seq = crate::PossSequence::open(&seq_dir).unwrap();
+    assert_eq!(seq.len(), 11);
+    seq.check().unwrap();
+    seq.require_poses().unwrap();
+    let sim = SequenceSim::new(&cfg, 0);
+    let f = seq.read_frame(3).unwrap();
+    assert_eq!(
+        f.pixels,
+        sim.scan(3).pixels,
+        "the tag rebuilds the simulated pixels"
+    );
+    let index = crate::DatasetIndex::open(dir.path()).unwrap();
+    assert_eq!(index.config.kind, DatasetKind::SemanticPoss);
+    assert_eq!(index.config.kind.label_map().num_classes(), 12);
+
+    let out = tempfile::tempdir().unwrap();
+    voxelize_sequence(&seq_dir, out.path(), &cfg.truth, &|_, _| {}).unwrap();
+    for t in [0u32, 5] {
+        for ext in ["bin", "label", "invalid", "occluded"] {
+            let a = std::fs::read(voxel_path(&seq_dir, t, ext)).unwrap();
+            let b = std::fs::read(voxel_path(out.path(), t, ext)).unwrap();
+            assert!(a == b, "frame {t} .{ext} differs between memory and files");
+        }
+    }
+    // The ignore list is what is applied: with 14 and 16 ignored, files and memory agree,
+    // and those ids vanish from the labels where the preset kept them.
+    let ignoring = VoxelizeConfig {
+        ignore: vec![poss::TRASHCAN as u32, poss::CONE_STONE as u32],
+        ..cfg.truth.clone()
+    };
+    let poses = sim.voxelizer_poses().unwrap();
+    let mut kept = 0;
+    for t in [0usize, 5] {
+        let scans = window_scans(&sim, t);
+        let mem = voxelize_frame_in_memory(&poses, &scans, &ignoring, t)
+            .unwrap()
+            .unwrap();
+        let input = crate::voxelize::VoxelizerInput::open(&seq_dir).unwrap();
+        let files = crate::voxelize::voxelize_frame(&input, &ignoring, t)
+            .unwrap()
+            .unwrap();
+        assert!(
+            mem == files,
+            "frame {t}: memory and files differ with the ignore list"
+        );
+        assert!(
+            !mem.labels
+                .iter()
+                .any(|&l| l == poss::TRASHCAN || l == poss::CONE_STONE)
+        );
+        let preset = crate::VoxelFrame::read(&seq_dir, t as u32)
+            .unwrap()
+            .labels
+            .unwrap();
+        kept += preset
+            .iter()
+            .filter(|&&l| l == poss::TRASHCAN || l == poss::CONE_STONE)
+            .count();
+    }
+    assert!(
+        kept > 0,
+        "the preset should keep trash-can or cone voxels in these frames"
+    );
 }

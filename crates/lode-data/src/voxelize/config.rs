@@ -327,7 +327,11 @@ mod tests {
         let file: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
         let all = toml::Table::try_from(VoxelizeConfig::default()).unwrap();
         let missing: Vec<&String> = all.keys().filter(|k| !file.contains_key(*k)).collect();
-        assert!(missing.is_empty(), "keys missing from {}: {missing:?}", path.display());
+        assert!(
+            missing.is_empty(),
+            "keys missing from {}: {missing:?}",
+            path.display()
+        );
     }
 
     #[test]
