@@ -123,9 +123,27 @@ pub fn run(a: Args) -> Result<()> {
             print_histogram("raw classes", &s.histogram);
             print_histogram("completion classes", &s.learning_histogram);
         }
+        Inspection::Tag { path, stats: s } => {
+            println!("SemanticPOSS tag {}", path.display());
+            println!(
+                "  set pixels            {} of 72000 (40 lines x 1800 firings)",
+                s.pixels
+            );
+            if let Some(n) = s.scan_points {
+                println!("  scan points           {n} (matches)");
+            }
+            let lines: Vec<String> = s.per_line.iter().map(|n| n.to_string()).collect();
+            println!("  per line (top first)  {}", lines.join(" "));
+        }
         Inspection::Sequence { stats } => print_sequence(stats),
         Inspection::Dataset { path, stats } => {
-            println!("dataset {} ({:?})", path.display(), stats.config.kind);
+            let map = stats.config.kind.label_map();
+            println!(
+                "dataset {} ({}, {} classes)",
+                path.display(),
+                map.name,
+                map.num_classes()
+            );
             println!("  train {:?}", stats.config.splits.train);
             println!("  valid {:?}", stats.config.splits.valid);
             println!("  test  {:?}", stats.config.splits.test);

@@ -1,11 +1,14 @@
-//! `lode synth`: write a synthetic SemanticKITTI-format dataset.
+//! `lode synth`: write a synthetic SemanticKITTI or SemanticPOSS dataset.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use lode_data::DatasetKind;
 use lode_data::synth::{self, SynthConfig};
+
+use crate::score::KindArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -22,7 +25,13 @@ pub struct Args {
     /// Seed: the same seed and configuration give the same bytes.
     #[arg(long)]
     seed: Option<u64>,
-    /// TOML configuration (see configs/synth.toml); flags override its values.
+    /// The dataset simulated: semantic-kitti (an HDL-64E in streets, configs/synth.toml) or
+    /// semantic-poss (a Pandar40 on a campus, configs/synth-semanticposs.toml, with tag/
+    /// files). Default: the configuration's `dataset`, else semantic-kitti.
+    #[arg(long, value_enum)]
+    dataset: Option<KindArg>,
+    /// TOML configuration (see configs/synth.toml); flags override its values, and keys it
+    /// leaves out take the defaults of its dataset.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Also write a bird's-eye PNG of the first voxel frame of each sequence (its input
@@ -39,9 +48,10 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
+    let dataset = a.dataset.map(DatasetKind::from);
     let mut cfg = match &a.config {
-        Some(p) => SynthConfig::load(p)?,
-        None => SynthConfig::default(),
+        Some(p) => SynthConfig::load_for(p, dataset)?,
+        None => SynthConfig::for_dataset(dataset.unwrap_or_default()),
     };
     cfg.sequences = a.sequences.unwrap_or(cfg.sequences);
     cfg.frames = a.frames.unwrap_or(cfg.frames);
@@ -71,7 +81,7 @@ pub fn run(a: Args) -> Result<()> {
     if a.preview {
         for name in &summary.sequences {
             let png = a.out.join("preview").join(format!("{name}_000000.png"));
-            write_preview(&a.out.join("sequences").join(name), &png)?;
+            write_preview(&a.out.join("sequences").join(name), &png, cfg.dataset)?;
             if !a.json {
                 println!("preview {}", png.display());
             }
@@ -89,7 +99,12 @@ pub fn run(a: Args) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
-    println!("wrote {} (seed {})", a.out.display(), cfg.seed);
+    println!(
+        "wrote {} ({}, seed {})",
+        a.out.display(),
+        cfg.dataset.label_map().name,
+        cfg.seed
+    );
     println!(
         "  sequences        {} ({}; validation: {})",
         summary.sequences.len(),
@@ -145,9 +160,13 @@ pub fn run(a: Args) -> Result<()> {
 
 /// Bird's-eye PNG of frame 0 of a sequence: input voxels (coloured by their ground-truth
 /// class) beside the ground truth.
-fn write_preview(seq_dir: &std::path::Path, png: &std::path::Path) -> Result<()> {
+fn write_preview(seq_dir: &std::path::Path, png: &std::path::Path, kind: DatasetKind) -> Result<()> {
     let frame = lode_data::VoxelFrame::read(seq_dir, 0)?;
-    let gt = frame.labels.context("frame 0 has no ground truth")?;
+    let mut gt = frame.labels.context("frame 0 has no ground truth")?;
+    // The picture's palette is SemanticKITTI's.
+    for l in &mut gt {
+        *l = synth::palette_id(kind, *l);
+    }
     let input: Vec<u16> = frame
         .input
         .iter()

@@ -1,5 +1,6 @@
 //! `lode voxelize`: SemanticKITTI's completion ground truth from a labelled sequence (an
-//! exact port of the original tool; see `lode_data::voxelize`).
+//! exact port of the original tool; see `lode_data::voxelize`), or SemanticPOSS's with its
+//! preset (`--dataset semantic-poss`).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -7,6 +8,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::voxelize::{VoxelizeConfig, voxelize_sequence};
+use lode_data::{DatasetKind, PossSequence};
+
+use crate::score::KindArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -16,10 +20,15 @@ pub struct Args {
     /// occluded}`. Must not be inside the input sequence.
     #[arg(long)]
     out: PathBuf,
-    /// TOML configuration (see configs/voxelize-semantickitti.toml); default: the settings
-    /// of SemanticKITTI's released ground truth.
+    /// TOML configuration (see configs/voxelize-semantickitti.toml and
+    /// configs/voxelize-semanticposs.toml); default: the dataset's preset.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The dataset: semantic-kitti (default: the settings of SemanticKITTI's released ground
+    /// truth) or semantic-poss (its preset: no car box, unknown ids joined into unlabeled;
+    /// the sequence's tag/ files, labels and poses are checked first).
+    #[arg(long, value_enum)]
+    dataset: Option<KindArg>,
     /// Frames voxelized at once (default: one per core). The output is the same for any N.
     #[arg(long, value_name = "N")]
     jobs: Option<usize>,
@@ -29,10 +38,20 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let cfg = match &a.config {
-        Some(p) => VoxelizeConfig::load(p)?,
-        None => VoxelizeConfig::default(),
+    let dataset = a.dataset.map(DatasetKind::from).unwrap_or_default();
+    let cfg = match (&a.config, dataset) {
+        (Some(p), _) => VoxelizeConfig::load(p)?,
+        (None, DatasetKind::SemanticKitti) => VoxelizeConfig::default(),
+        (None, DatasetKind::SemanticPoss) => VoxelizeConfig::semantic_poss(),
     };
+    if dataset == DatasetKind::SemanticPoss {
+        // A SemanticPOSS sequence as it ships: every scan with its labels (POSS ids) and
+        // tag (as many set pixels as points), and the poses the accumulation needs.
+        let seq = PossSequence::open(&a.sequence)?;
+        seq.require_poses()?;
+        seq.check()
+            .with_context(|| format!("checking the SemanticPOSS sequence {}", a.sequence.display()))?;
+    }
     anyhow::ensure!(a.jobs != Some(0), "--jobs must be at least 1");
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.jobs.unwrap_or(0))
@@ -60,6 +79,7 @@ pub fn run(a: Args) -> Result<()> {
         let v = serde_json::json!({
             "sequence": a.sequence,
             "out": a.out,
+            "dataset": dataset,
             "config": cfg,
             "threads": pool.current_num_threads(),
             "summary": summary,

@@ -230,6 +230,14 @@ pub enum Inspection {
         #[serde(flatten)]
         stats: VoxelLabelStats,
     },
+    /// A SemanticPOSS range-image tag (`tag/NNNNNN.tag`).
+    Tag {
+        /// The file.
+        path: PathBuf,
+        /// Its statistics.
+        #[serde(flatten)]
+        stats: TagStats,
+    },
     /// A sequence directory.
     Sequence {
         /// Its summary.
@@ -407,7 +415,51 @@ fn parent_name(path: &Path) -> Option<&str> {
     path.parent()?.file_name()?.to_str()
 }
 
-/// Inspects `path`: a scan, a point-label file, a voxel file, a sequence directory or a
+/// What a SemanticPOSS `.tag` holds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TagStats {
+    /// Set pixels (points of its scan).
+    pub pixels: usize,
+    /// Set pixels of each of the 40 lines, top line first.
+    pub per_line: Vec<usize>,
+    /// Points of the scan of the same name (`../velodyne/NNNNNN.bin`), if it exists; the
+    /// tag is checked against it.
+    pub scan_points: Option<usize>,
+}
+
+/// Statistics of a `.tag` file, checked against its scan when `../velodyne/` has it.
+pub fn tag_stats(path: impl AsRef<Path>) -> Result<TagStats> {
+    let path = path.as_ref();
+    let mask = crate::poss::read_tag(path)?;
+    let per_line: Vec<usize> = mask
+        .chunks(crate::poss::POSS_COLUMNS)
+        .map(|row| row.iter().filter(|&&b| b).count())
+        .collect();
+    let pixels = per_line.iter().sum();
+    let scan = path
+        .parent()
+        .and_then(Path::parent)
+        .zip(path.file_stem())
+        .map(|(seq, stem)| seq.join("velodyne").join(stem).with_extension("bin"));
+    let scan_points = match scan {
+        Some(s) if s.is_file() => {
+            let bytes = std::fs::metadata(&s)
+                .map_err(|e| DataError::io(&s, "velodyne scan", e))?
+                .len();
+            let n = bytes as usize / crate::scan::SCAN_POINT_BYTES;
+            crate::poss::point_pixels(path, &mask, n)?;
+            Some(n)
+        }
+        _ => None,
+    };
+    Ok(TagStats {
+        pixels,
+        per_line,
+        scan_points,
+    })
+}
+
+/// Inspects `path`: a scan, a point-label file, a voxel file, a SemanticPOSS tag, a sequence directory or a
 /// dataset root. The file kind comes from the extension and the parent directory
 /// (`velodyne/`, `labels/`, `voxels/`, `predictions/`), then from the size. Class names
 /// come from the label map of `kind`.
@@ -474,10 +526,14 @@ pub fn inspect(path: impl AsRef<Path>, kind: DatasetKind) -> Result<Inspection> 
             stats: point_label_stats(path, map)?,
             path: p,
         }),
+        "tag" => Ok(Inspection::Tag {
+            stats: tag_stats(path)?,
+            path: p,
+        }),
         _ => Err(DataError::invalid(
             path,
-            "unknown file kind: expected a .bin scan or voxel volume, a .label, .invalid or \
-             .occluded file, or a sequence or dataset directory",
+            "unknown file kind: expected a .bin scan or voxel volume, a .label, .invalid, \
+             .occluded or .tag file, or a sequence or dataset directory",
         )),
     }
 }

@@ -39,8 +39,8 @@ pub use error::{DataError, Result};
 pub use fsutil::write_atomic;
 pub use index::{DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits};
 pub use inspect::{
-    ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats,
-    VoxelBitsStats, VoxelLabelStats, inspect, point_label_stats, scan_stats, sequence_stats,
+    ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats, TagStats,
+    VoxelBitsStats, VoxelLabelStats, inspect, point_label_stats, scan_stats, sequence_stats, tag_stats,
     voxel_bits_stats, voxel_label_stats,
 };
 pub use labelmap::{CompletionLut, DatasetKind, IGNORED, LabelMap};

@@ -300,12 +300,9 @@ impl PossSequence {
             if !p.is_file() {
                 return Err(DataError::invalid(
                     &p,
-                    format!(
-                        "missing: this SemanticPOSS sequence has no KITTI-style poses \
-                         (poses.txt with one 3x4 camera pose per scan, and calib.txt with its Tr \
-                         line); the completion ground truth accumulates scans and cannot be made \
-                         without them"
-                    ),
+                    "missing: this SemanticPOSS sequence has no KITTI-style poses (poses.txt with \
+                     one 3x4 camera pose per scan, and calib.txt with its Tr line); the completion \
+                     ground truth accumulates scans and cannot be made without them",
                 ));
             }
         }

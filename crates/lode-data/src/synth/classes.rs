@@ -154,6 +154,31 @@ pub fn moving_class(raw: u16) -> u16 {
     }
 }
 
+/// The SemanticKITTI id whose colour [`super::class_colour`] gives a raw label of `kind`
+/// (the pictures use SemanticKITTI's palette): SemanticPOSS ids go to the SemanticKITTI
+/// class of the same meaning.
+pub fn palette_id(kind: DatasetKind, raw: u16) -> u16 {
+    use class::*;
+    match kind {
+        DatasetKind::SemanticKitti => raw,
+        DatasetKind::SemanticPoss => match raw {
+            0 => 0,
+            poss::PERSON | poss::PERSONS => PERSON,
+            poss::RIDER => BICYCLIST,
+            poss::CAR => CAR,
+            poss::TRUNK => TRUNK,
+            poss::PLANTS => VEGETATION,
+            10..=12 => TRAFFIC_SIGN,
+            poss::POLE => POLE,
+            poss::BUILDING => BUILDING,
+            poss::FENCE => FENCE,
+            poss::BIKE => BICYCLE,
+            poss::GROUND => SIDEWALK,
+            _ => OTHER_OBJECT,
+        },
+    }
+}
+
 /// Typical HDL-64E remission (0..1) of a material at normal incidence. Calibrated by eye
 /// against KITTI's scans: asphalt is dark, vegetation and concrete medium, lane paint and
 /// retro-reflective signs bright. Each object instance varies around this.

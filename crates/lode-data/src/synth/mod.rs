@@ -45,7 +45,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-pub use classes::{base_remission, class, dataset_label, is_moving, moving_class, poss};
+pub use classes::{base_remission, class, dataset_label, is_moving, moving_class, palette_id, poss};
 pub use config::{
     EgoConfig, Range, SensorConfig, SynthConfig, WorldConfig, hdl64e_elevations, pandar40_azimuth_offsets,
     pandar40_elevations,
@@ -75,12 +75,15 @@ const LEAD_OUT: f64 = 110.0;
 impl SynthConfig {
     /// Reads a TOML configuration file.
     pub fn load(path: impl AsRef<Path>) -> Result<SynthConfig> {
+        Self::load_for(path, None)
+    }
+
+    /// Reads a TOML configuration file for `dataset` ([`SynthConfig::from_toml_for`]).
+    pub fn load_for(path: impl AsRef<Path>, dataset: Option<DatasetKind>) -> Result<SynthConfig> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| DataError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        })?;
-        SynthConfig::from_toml(&text).map_err(|e| DataError::Config {
+        let text =
+            std::fs::read_to_string(path).map_err(|e| DataError::io(path, "synth configuration", e))?;
+        SynthConfig::from_toml_for(&text, dataset).map_err(|e| DataError::Config {
             path: path.to_path_buf(),
             message: e.to_string(),
         })
