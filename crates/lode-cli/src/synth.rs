@@ -35,7 +35,9 @@ pub struct Args {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Also write a bird's-eye PNG of the first voxel frame of each sequence (its input
-    /// voxels and its ground truth, invalid columns grey) to `OUT/preview/XX_000000.png`.
+    /// voxels and its ground truth, invalid columns grey) to `OUT/preview/XX_000000.png`,
+    /// in SemanticKITTI's colours and ids (SemanticPOSS classes as their SemanticKITTI
+    /// counterparts).
     #[arg(long)]
     preview: bool,
     /// Write only what training and evaluation read (`voxels/`, poses, calibration), not

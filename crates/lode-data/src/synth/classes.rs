@@ -5,7 +5,8 @@
 
 use crate::labelmap::DatasetKind;
 
-/// Raw SemanticKITTI class ids (the values written to `.label` files).
+/// The generator's class ids: SemanticKITTI's raw ids (the values a SemanticKITTI `.label`
+/// file gets) and the generator-only ids at 1001 and above.
 pub mod class {
     /// car
     pub const CAR: u16 = 10;

@@ -7,8 +7,8 @@
 //! range-image mask of each scan ([`crate::poss`]); [`SynthConfig::semantic_poss`] is the
 //! campus and sensor preset. Everything else (poses, calibration, voxels) is the same code.
 //!
-//! [`generate`] writes each sequence as a SemanticKITTI sequence, `OUT/sequences/XX/` with
-//! `velodyne/`, `labels/`, `poses.txt` (camera frame), `calib.txt` (with `Tr`: lidar pose =
+//! [`generate`] writes each sequence as a SemanticKITTI (or SemanticPOSS) sequence,
+//! `OUT/sequences/XX/` with `velodyne/`, `labels/` (and `tag/`), `poses.txt` (camera frame), `calib.txt` (with `Tr`: lidar pose =
 //! `inv(Tr) * P * Tr`), `times.txt`, and `voxels/` (`.bin`, `.label`, `.invalid`,
 //! `.occluded`) made from those scans by the voxelizer with `cfg.truth` (SemanticKITTI's
 //! configuration: the frame's scan and the 70 following ones); `OUT/lode-dataset.toml` names

@@ -19,7 +19,8 @@ pub struct SimScan {
     pub points: Vec<[f32; 3]>,
     /// Remission, 0..1.
     pub remission: Vec<f32>,
-    /// Raw SemanticKITTI class per point.
+    /// Class per point: a generator class id ([`super::class`]) from [`simulate_scan`], the
+    /// dataset's raw id from [`super::SequenceSim::scan`].
     pub semantic: Vec<u16>,
     /// Instance id per point (0 for stuff).
     pub instance: Vec<u16>,

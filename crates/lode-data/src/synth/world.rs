@@ -15,7 +15,8 @@ use super::config::{Range, WorldConfig};
 /// What a primitive is made of: the label the sensor reports for it and how bright it is.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Material {
-    /// Raw SemanticKITTI class id.
+    /// Generator class id ([`super::class`]; the dataset's raw id comes from
+    /// [`super::dataset_label`]).
     pub class: u16,
     /// Instance id (0 for stuff classes).
     pub instance: u16,
