@@ -23,6 +23,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{DataError, Result};
 use crate::fsutil::{expect_len, read_all, write_atomic};
 use crate::labelmap::LabelMap;
+use crate::poses::{lidar_poses, read_calib, read_poses};
 use crate::scan::{PointLabels, SCAN_POINT_BYTES, read_point_labels, read_scan_xyz};
 
 /// Rows of SemanticPOSS's range image: the Pandar40's 40 laser lines, top line first.
@@ -290,6 +291,26 @@ impl PossSequence {
     /// Whether the sequence has KITTI-style poses (`poses.txt` and `calib.txt`).
     pub fn has_poses(&self) -> bool {
         self.dir.join("poses.txt").is_file() && self.dir.join("calib.txt").is_file()
+    }
+
+    /// The lidar pose of every scan, from KITTI-style `poses.txt` (camera frame) and
+    /// `calib.txt`'s `Tr` (`inv(Tr) * P * Tr`); errors as [`PossSequence::require_poses`]
+    /// without them, and when there are fewer poses than scans.
+    pub fn lidar_poses(&self) -> Result<Vec<lode_geom::Transform>> {
+        self.require_poses()?;
+        let calib = self.dir.join("calib.txt");
+        let tr = *read_calib(&calib)?
+            .get("Tr")
+            .ok_or_else(|| crate::poses::missing_tr(&calib))?;
+        let poses_path = self.dir.join("poses.txt");
+        let poses = read_poses(&poses_path)?;
+        if poses.len() < self.len() {
+            return Err(DataError::invalid(
+                &poses_path,
+                format!("{} poses for {} scans", poses.len(), self.len()),
+            ));
+        }
+        Ok(lidar_poses(&poses, &tr))
     }
 
     /// Errors, naming the missing file, when the sequence has no KITTI-style poses: what a

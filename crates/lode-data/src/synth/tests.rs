@@ -656,6 +656,19 @@ fn poss_dataset_reads_back_and_its_truth_is_the_voxelizers() {
     seq.check().unwrap();
     seq.require_poses().unwrap();
     let sim = SequenceSim::new(&cfg, 0);
+    let poses = seq.lidar_poses().unwrap();
+    assert_eq!(poses.len(), 11);
+    // Relative to the first scan, as the recorded poses (within the text's rounding).
+    let want = sim.recorded_pose(0).inverse() * sim.recorded_pose(7);
+    for (r, row) in poses[7].m.iter().enumerate() {
+        for (c, v) in row.iter().enumerate() {
+            assert!(
+                (v - want.m[r][c]).abs() < 1e-9,
+                "pose 7 [{r}][{c}]: {v} vs {}",
+                want.m[r][c]
+            );
+        }
+    }
     let f = seq.read_frame(3).unwrap();
     assert_eq!(
         f.pixels,
