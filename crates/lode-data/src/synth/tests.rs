@@ -562,6 +562,17 @@ fn poss_scan_recovers_the_pandar40() {
             );
         }
     }
+    // The first ground ring ahead: the lowest line (-15.444 degrees) from 1.73 m meets flat
+    // ground at 1.73 / tan(15.444 degrees) = 6.26 m (the mount's tilt and the road's grade
+    // move it by a few decimetres).
+    let first = scan
+        .points
+        .iter()
+        .zip(&scan.semantic)
+        .filter(|(p, l)| **l == poss::GROUND && p[0] > 0.0 && p[1].abs() < 0.5)
+        .map(|(p, _)| p[0])
+        .fold(f32::INFINITY, f32::min);
+    assert!((5.8..6.8).contains(&first), "first ground ring ahead at {first} m");
     // Consecutive lines 0.33-1 degree apart, as the calibration says.
     let gaps: Vec<f32> = elevations.windows(2).map(|w| w[0] - w[1]).collect();
     assert!(gaps.iter().all(|&g| (0.32..1.0).contains(&g)), "{gaps:?}");
