@@ -78,6 +78,23 @@ fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
     assert_eq!(tag["pixels"], tag["scan_points"], "{tag}");
     assert_eq!(tag["per_line"].as_array().unwrap().len(), 40);
     assert!(tag["pixels"].as_u64().unwrap() > 30_000, "{tag}");
+    // Class names from the dataset's own label map, found through its lode-dataset.toml.
+    let labels: Value = serde_json::from_str(&lode_ok(&[
+        "inspect",
+        "--json",
+        seq.join("labels/000000.label").to_str().unwrap(),
+    ]))
+    .unwrap();
+    let names: Vec<&str> = labels["histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        names.contains(&"ground") && names.contains(&"1-person"),
+        "{names:?}"
+    );
     let poss = PossSequence::open(&seq).unwrap();
     assert_eq!(poss.len(), 11);
     poss.check().unwrap();

@@ -11,7 +11,8 @@ use crate::score::KindArg;
 pub struct Args {
     /// A velodyne scan, point-label file, voxel file, sequence or dataset directory.
     path: PathBuf,
-    /// Label map for class names (default semantic-kitti).
+    /// Label map for class names (default: the `kind` of the dataset the path lies in, from
+    /// its lode-dataset.toml, else semantic-kitti).
     #[arg(long, value_enum)]
     kind: Option<KindArg>,
     /// Print one JSON object instead of text.
@@ -51,7 +52,10 @@ fn print_sequence(s: &SequenceStats) {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let kind = a.kind.map(DatasetKind::from).unwrap_or_default();
+    let kind = match a.kind {
+        Some(k) => DatasetKind::from(k),
+        None => lode_data::dataset_kind_of(&a.path)?.unwrap_or_default(),
+    };
     let ins = inspect(&a.path, kind)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&ins)?);

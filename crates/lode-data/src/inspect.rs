@@ -415,6 +415,19 @@ fn parent_name(path: &Path) -> Option<&str> {
     path.parent()?.file_name()?.to_str()
 }
 
+/// The kind of the dataset `path` lies in: the `lode-dataset.toml` of the nearest directory
+/// above it (or `path` itself) that has one, up to a dataset root's depth
+/// (`ROOT/sequences/XX/labels/NNNNNN.label`); `None` when there is none.
+pub fn dataset_kind_of(path: impl AsRef<Path>) -> Result<Option<DatasetKind>> {
+    for dir in path.as_ref().ancestors().take(5) {
+        let cfg = dir.join(crate::index::DATASET_CONFIG_FILE);
+        if cfg.is_file() {
+            return Ok(Some(DatasetConfig::load(&cfg)?.kind));
+        }
+    }
+    Ok(None)
+}
+
 /// What a SemanticPOSS `.tag` holds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TagStats {

@@ -40,8 +40,8 @@ pub use fsutil::write_atomic;
 pub use index::{DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits};
 pub use inspect::{
     ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats, TagStats,
-    VoxelBitsStats, VoxelLabelStats, inspect, point_label_stats, scan_stats, sequence_stats, tag_stats,
-    voxel_bits_stats, voxel_label_stats,
+    VoxelBitsStats, VoxelLabelStats, dataset_kind_of, inspect, point_label_stats, scan_stats, sequence_stats,
+    tag_stats, voxel_bits_stats, voxel_label_stats,
 };
 pub use labelmap::{CompletionLut, DatasetKind, IGNORED, LabelMap};
 pub use metric::{CompletionEvaluator, CompletionScores, MetricInputError};
