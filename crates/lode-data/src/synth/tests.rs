@@ -572,7 +572,10 @@ fn poss_scan_recovers_the_pandar40() {
         .filter(|(p, l)| **l == poss::GROUND && p[0] > 0.0 && p[1].abs() < 0.5)
         .map(|(p, _)| p[0])
         .fold(f32::INFINITY, f32::min);
-    assert!((5.8..6.8).contains(&first), "first ground ring ahead at {first} m");
+    assert!(
+        (5.8..6.8).contains(&first),
+        "first ground ring ahead at {first} m"
+    );
     // Consecutive lines 0.33-1 degree apart, as the calibration says.
     let gaps: Vec<f32> = elevations.windows(2).map(|w| w[0] - w[1]).collect();
     assert!(gaps.iter().all(|&g| (0.32..1.0).contains(&g)), "{gaps:?}");
