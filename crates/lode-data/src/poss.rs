@@ -38,6 +38,9 @@ pub const TAG_BYTES: usize = POSS_ROWS * POSS_COLUMNS;
 /// them, as every id its learning map does not define).
 pub const POSS_UNKNOWN_IDS: [u16; 4] = [1, 18, 19, 20];
 
+/// The largest SemanticPOSS raw id (22, ground).
+pub const POSS_MAX_ID: u16 = 22;
+
 /// Reads a `.tag` file: exactly [`TAG_BYTES`] bytes, each 0 or 1; pixel `row * 1800 + col`.
 pub fn read_tag(path: impl AsRef<Path>) -> Result<Vec<bool>> {
     let path = path.as_ref();
@@ -112,12 +115,12 @@ pub fn tag_of_pixels(pixels: &[[u16; 2]]) -> Vec<bool> {
     range_image(pixels, false, |_| true)
 }
 
-/// Checks that every raw id of a SemanticPOSS label file is a SemanticPOSS id (its label
-/// map's, or one of [`POSS_UNKNOWN_IDS`]); an id above 22 is another dataset's (SemanticKITTI's
-/// road is 40, its vegetation 70), and the error says so.
+/// Checks that every raw id of a SemanticPOSS label file lies in SemanticPOSS's range, 0-22
+/// (its label map's ids, [`POSS_UNKNOWN_IDS`], and the unassigned 2 and 3, which no file is
+/// known to hold but which no other dataset's labels would give away either). An id above 22
+/// is another dataset's (SemanticKITTI's road is 40, its vegetation 70), and the error says so.
 pub fn check_poss_labels(path: &Path, semantic: &[u16]) -> Result<()> {
-    let map = LabelMap::semantic_poss();
-    let known = |id: u16| map.raw_name(id).is_some() || POSS_UNKNOWN_IDS.contains(&id);
+    let known = |id: u16| id <= POSS_MAX_ID;
     let Some(&bad) = semantic.iter().find(|&&id| !known(id)) else {
         return Ok(());
     };
@@ -423,6 +426,7 @@ mod tests {
         // The "unknown / wrong label" ids are accepted.
         let ok = [0u16, 1, 4, 14, 16, 18, 19, 20, 21, 22];
         check_poss_labels(Path::new("x.label"), &ok).unwrap();
+        assert!(check_poss_labels(Path::new("x.label"), &[22, 23]).is_err());
         // A label file of another length.
         write_point_labels(
             d.path().join("labels/000000.label"),
