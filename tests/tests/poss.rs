@@ -136,11 +136,15 @@ fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
         seq.to_str().unwrap(),
         "--out",
         out70.to_str().unwrap(),
-        "--dataset",
-        "semantic-poss",
         "--json",
     ]))
     .unwrap();
+    // No --dataset: the kind comes from the dataset's lode-dataset.toml.
+    assert_eq!(v["dataset"], "semantic-poss");
+    assert_eq!(
+        v["config"],
+        serde_json::to_value(lode_data::voxelize::VoxelizeConfig::semantic_poss()).unwrap()
+    );
     assert_eq!(v["config"]["past_scans"], 70);
     assert_eq!(v["summary"]["frames"][0]["scans"], 11);
     let a = std::fs::read(out.join("voxels/000000.label")).unwrap();

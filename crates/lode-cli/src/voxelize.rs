@@ -24,8 +24,9 @@ pub struct Args {
     /// configs/voxelize-semanticposs.toml); default: the dataset's preset.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// The dataset: semantic-kitti (default: the settings of SemanticKITTI's released ground
-    /// truth) or semantic-poss (its preset: no car box, unknown ids joined into unlabeled;
+    /// The dataset (default: the `kind` of the lode-dataset.toml of the dataset the sequence
+    /// lies in, else semantic-kitti): semantic-kitti (the settings of SemanticKITTI's
+    /// released ground truth) or semantic-poss (its preset: no car box, unknown ids joined into unlabeled;
     /// the sequence's tag/ files, labels and poses are checked first).
     #[arg(long, value_enum)]
     dataset: Option<KindArg>,
@@ -38,7 +39,11 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let dataset = a.dataset.map(DatasetKind::from).unwrap_or_default();
+    // The dataset: the flag, else the `kind` of the lode-dataset.toml above the sequence.
+    let dataset = match a.dataset {
+        Some(k) => DatasetKind::from(k),
+        None => lode_data::dataset_kind_of(&a.sequence)?.unwrap_or_default(),
+    };
     let cfg = match (&a.config, dataset) {
         (Some(p), _) => VoxelizeConfig::load(p)?,
         (None, DatasetKind::SemanticKitti) => VoxelizeConfig::default(),
