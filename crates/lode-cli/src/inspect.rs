@@ -11,7 +11,8 @@ use crate::score::KindArg;
 pub struct Args {
     /// A velodyne scan, point-label file, voxel file, sequence or dataset directory.
     path: PathBuf,
-    /// Label map for class names (default semantic-kitti).
+    /// Label map for class names (default: the `kind` of the dataset the path lies in, from
+    /// its lode-dataset.toml, else semantic-kitti).
     #[arg(long, value_enum)]
     kind: Option<KindArg>,
     /// Print one JSON object instead of text.
@@ -51,7 +52,10 @@ fn print_sequence(s: &SequenceStats) {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let kind = a.kind.map(DatasetKind::from).unwrap_or_default();
+    let kind = match a.kind {
+        Some(k) => DatasetKind::from(k),
+        None => lode_data::dataset_kind_of(&a.path)?.unwrap_or_default(),
+    };
     let ins = inspect(&a.path, kind)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&ins)?);
@@ -123,9 +127,27 @@ pub fn run(a: Args) -> Result<()> {
             print_histogram("raw classes", &s.histogram);
             print_histogram("completion classes", &s.learning_histogram);
         }
+        Inspection::Tag { path, stats: s } => {
+            println!("SemanticPOSS tag {}", path.display());
+            println!(
+                "  set pixels            {} of 72000 (40 lines x 1800 firings)",
+                s.pixels
+            );
+            if let Some(n) = s.scan_points {
+                println!("  scan points           {n} (matches)");
+            }
+            let lines: Vec<String> = s.per_line.iter().map(|n| n.to_string()).collect();
+            println!("  per line (top first)  {}", lines.join(" "));
+        }
         Inspection::Sequence { stats } => print_sequence(stats),
         Inspection::Dataset { path, stats } => {
-            println!("dataset {} ({:?})", path.display(), stats.config.kind);
+            let map = stats.config.kind.label_map();
+            println!(
+                "dataset {} ({}, {} classes)",
+                path.display(),
+                map.name,
+                map.num_classes()
+            );
             println!("  train {:?}", stats.config.splits.train);
             println!("  valid {:?}", stats.config.splits.valid);
             println!("  test  {:?}", stats.config.splits.test);

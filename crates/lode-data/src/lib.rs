@@ -27,6 +27,7 @@ mod inspect;
 mod labelmap;
 mod metric;
 mod poses;
+pub mod poss;
 mod samples;
 mod scan;
 mod score;
@@ -38,9 +39,9 @@ pub use error::{DataError, Result};
 pub use fsutil::write_atomic;
 pub use index::{DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits};
 pub use inspect::{
-    ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats,
-    VoxelBitsStats, VoxelLabelStats, inspect, point_label_stats, scan_stats, sequence_stats,
-    voxel_bits_stats, voxel_label_stats,
+    ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats, TagStats,
+    VoxelBitsStats, VoxelLabelStats, dataset_kind_of, inspect, point_label_stats, scan_stats, sequence_stats,
+    tag_stats, voxel_bits_stats, voxel_label_stats,
 };
 pub use labelmap::{CompletionLut, DatasetKind, IGNORED, LabelMap};
 pub use metric::{CompletionEvaluator, CompletionScores, MetricInputError};
@@ -48,6 +49,7 @@ pub use poses::{
     Calib, calib_text, camera_pose_from_lidar, lidar_poses, poses_text, read_calib, read_poses, read_times,
     write_calib, write_poses, write_times,
 };
+pub use poss::{PossFrame, PossSequence};
 pub use samples::{
     FrameGeometry, NormalOrient, SampleConfig, TrainingSample, draw_sample, normalise_index, rotate_frame,
 };
