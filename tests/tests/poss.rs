@@ -99,6 +99,61 @@ fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
     assert_eq!(poss.len(), 11);
     poss.check().unwrap();
 
+    // lode eval without --checkpoint takes the shipped SemanticPOSS model for a POSS dataset,
+    // scores with POSS's 12-class map, and agrees with `lode score` on its predictions.
+    let split = if index.config.splits.valid.is_empty() {
+        "train"
+    } else {
+        "valid"
+    };
+    let pred = d.path().join("pred");
+    let plot = d.path().join("iou.png");
+    let e: Value = serde_json::from_str(&lode_ok(&[
+        "eval",
+        "--data",
+        data.to_str().unwrap(),
+        "--split",
+        split,
+        "--json",
+        "--write-predictions",
+        pred.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert!(
+        e["checkpoint"]
+            .as_str()
+            .unwrap()
+            .ends_with("models/lode-cpu-small-semanticposs.safetensors"),
+        "{e}"
+    );
+    assert_eq!(e["frames"], 2);
+    let best = e["best_threshold"].as_f64().unwrap();
+    let best_iou = e["thresholds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["threshold"].as_f64().unwrap() == best)
+        .unwrap()["iou"]
+        .as_f64()
+        .unwrap();
+    let sc: Value = serde_json::from_str(&lode_ok(&[
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--split",
+        split,
+        "--predictions",
+        pred.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    assert!(
+        (sc["iou"].as_f64().unwrap() - best_iou).abs() < 1e-12,
+        "{sc} vs {best_iou}"
+    );
+
     // `lode voxelize` with the POSS preset (window as above) over the written files.
     let cfg = poss_preset_with_past_scans(d.path(), 5);
     let out = d.path().join("voxelized");

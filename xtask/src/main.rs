@@ -16,6 +16,7 @@ use anyhow::{Context, Result, bail};
 
 /// The shipped model.
 const SHIPPED: &str = "models/lode-cpu-small.safetensors";
+const SHIPPED_POSS: &str = "models/lode-cpu-small-semanticposs.safetensors";
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -94,6 +95,55 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
+        Some("train-poss") => {
+            // The shipped SemanticPOSS model: the CPU recipe on simulated SemanticPOSS.
+            if !root().join("data/poss-synth/lode-dataset.toml").is_file() {
+                run(&mut lode(&[
+                    "synth",
+                    "--dataset",
+                    "semantic-poss",
+                    "--voxels-only",
+                    "--out",
+                    "data/poss-synth",
+                ]))?;
+            }
+            let base = [
+                "train",
+                "--config",
+                "configs/cpu-small.toml",
+                "--data",
+                "data/poss-synth",
+                "--run",
+                "runs/cpu-small-poss",
+            ];
+            run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
+            if rest.contains(&"--until") {
+                eprintln!(
+                    "xtask: stopped with --until; `cargo xtask train-poss --resume` continues, models/ unchanged"
+                );
+                return Ok(());
+            }
+            std::fs::copy(
+                root().join("runs/cpu-small-poss/model.safetensors"),
+                root().join(SHIPPED_POSS),
+            )
+            .context("copying the trained weights to models/")?;
+            // No real SemanticPOSS frames here: the operating point is chosen on the
+            // simulated training split.
+            run(&mut lode(&[
+                "eval",
+                "--checkpoint",
+                SHIPPED_POSS,
+                "--data",
+                "data/poss-synth",
+                "--split",
+                "train",
+                "--carve",
+                "--save-operating-point",
+            ]))?;
+            eprintln!("xtask: {SHIPPED_POSS} updated");
+            Ok(())
+        }
         Some("eval") => {
             if !root().join("data/synth/lode-dataset.toml").is_file() {
                 run(&mut lode(&["synth", "--out", "data/synth"]))?;
@@ -110,10 +160,12 @@ fn main() -> Result<()> {
             Ok(())
         }
         Some(other) => {
-            bail!("unknown xtask command {other:?}; expected one of: ci, bench, demo, train, eval")
+            bail!(
+                "unknown xtask command {other:?}; expected one of: ci, bench, demo, train, train-poss, eval"
+            )
         }
         None => {
-            eprintln!("usage: cargo xtask <ci|bench|demo|train|eval> [ARGS...]");
+            eprintln!("usage: cargo xtask <ci|bench|demo|train|train-poss|eval> [ARGS...]");
             Ok(())
         }
     }

@@ -17,7 +17,9 @@ pub struct Args {
     /// Output directory.
     #[arg(long)]
     out: PathBuf,
-    /// Model checkpoint; default the shipped model (models/lode-cpu-small.safetensors).
+    /// Model checkpoint; default the shipped model of the input's dataset (the `kind` of the
+    /// lode-dataset.toml above it: models/lode-cpu-small-semanticposs.safetensors for
+    /// SemanticPOSS, else models/lode-cpu-small.safetensors).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Mesh lattice resolution: samples per voxel edge (1: 256x256x32, 2: 512x512x64, ...).
@@ -27,9 +29,10 @@ pub struct Args {
     /// the checkpoint's own (the best threshold of the validation that selected it), else 0.015.
     #[arg(long)]
     threshold: Option<f32>,
-    /// Raw label id written for occupied voxels.
-    #[arg(long, default_value_t = 40)]
-    occupied_label: u16,
+    /// Raw label id written for occupied voxels by a geometry-only model; default one the
+    /// input's dataset keeps (SemanticKITTI 40 road, SemanticPOSS 22 ground).
+    #[arg(long)]
+    occupied_label: Option<u16>,
     #[command(flatten)]
     region: crate::RegionArgs,
     #[command(flatten)]
@@ -39,10 +42,20 @@ pub struct Args {
     device: crate::DeviceArg,
 }
 
-/// The shipped model: `models/lode-cpu-small.safetensors` next to the working directory or in
-/// the source tree this binary was built from.
+/// The shipped SemanticKITTI model: `models/lode-cpu-small.safetensors` next to the working
+/// directory or in the source tree this binary was built from.
 pub fn shipped_model() -> Result<PathBuf> {
-    let name = "models/lode-cpu-small.safetensors";
+    shipped_model_for(lode_data::DatasetKind::SemanticKitti)
+}
+
+/// The shipped model for a dataset: `models/lode-cpu-small.safetensors` for SemanticKITTI,
+/// `models/lode-cpu-small-semanticposs.safetensors` for SemanticPOSS (trained on the
+/// simulated Pandar40), next to the working directory or in the source tree.
+pub fn shipped_model_for(kind: lode_data::DatasetKind) -> Result<PathBuf> {
+    let name = match kind {
+        lode_data::DatasetKind::SemanticKitti => "models/lode-cpu-small.safetensors",
+        lode_data::DatasetKind::SemanticPoss => "models/lode-cpu-small-semanticposs.safetensors",
+    };
     let candidates = [
         PathBuf::from(name),
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(name),
@@ -152,10 +165,14 @@ fn read_input(path: &Path) -> Result<Vec<bool>> {
 
 pub fn run(a: Args) -> Result<()> {
     let device = crate::device(a.device)?;
+    let kind = lode_data::dataset_kind_of(&a.input)?.unwrap_or_default();
     let ckpt = match &a.checkpoint {
         Some(p) => p.clone(),
-        None => shipped_model()?,
+        None => shipped_model_for(kind)?,
     };
+    let occupied_label = a
+        .occupied_label
+        .unwrap_or_else(|| kind.label_map().default_occupied_raw());
     let model = load_model(&ckpt, &device)?;
     let (threshold, origin) = match a.threshold {
         Some(t) => (t, "--threshold"),
@@ -200,7 +217,7 @@ pub fn run(a: Args) -> Result<()> {
     };
     let pred = match (&classes, map) {
         (Some(c), Some(map)) => semantic_prediction_volume(&sdf, c, threshold, map),
-        _ => prediction_volume(&sdf, threshold, a.occupied_label),
+        _ => prediction_volume(&sdf, threshold, occupied_label),
     };
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
@@ -248,7 +265,7 @@ pub fn run(a: Args) -> Result<()> {
     let input_labels: Vec<u16> = frame
         .input
         .iter()
-        .map(|&b| if b { a.occupied_label } else { 0 })
+        .map(|&b| if b { occupied_label } else { 0 })
         .collect();
     let before = a.out.join(format!("{stem}_input.png"));
     let after = a.out.join(format!("{stem}_completed.png"));

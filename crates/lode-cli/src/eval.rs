@@ -42,7 +42,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "lode")]
     method: EvalMethod,
     /// Model checkpoint (`run/model.safetensors` or any training checkpoint) for `--method
-    /// lode`; default the shipped model (models/).
+    /// lode`; default the shipped model of the dataset's kind (models/).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Baselines: where each frame's fitted SDF is cached (a rerun skips cached frames);
@@ -79,9 +79,11 @@ pub struct Args {
     #[arg(long, value_name = "DIR", num_args = 0..=1, default_missing_value = "predictions")]
     write_predictions: Option<PathBuf>,
     /// Raw label id written for predicted-occupied voxels of a geometry-only model (the
-    /// completion IoU does not look at the class; a semantic model writes each voxel's class).
-    #[arg(long, default_value_t = 40)]
-    occupied_label: u16,
+    /// completion IoU does not look at the class; a semantic model writes each voxel's class);
+    /// default one the dataset's learning map keeps (SemanticKITTI 40 road, SemanticPOSS 22
+    /// ground).
+    #[arg(long)]
+    occupied_label: Option<u16>,
     /// Where to write the IoU-versus-threshold PNG.
     #[arg(long, default_value = "eval-iou.png")]
     plot: PathBuf,
@@ -147,7 +149,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let checkpoint = match (&a.checkpoint, a.method) {
         (Some(c), _) => Some(c.clone()),
-        (None, EvalMethod::Lode) => Some(crate::complete::shipped_model()?),
+        (None, EvalMethod::Lode) => Some(crate::complete::shipped_model_for(index.config.kind)?),
         (None, _) => None,
     };
     let carving = a.carve.carving(checkpoint.as_deref())?;
@@ -225,7 +227,11 @@ pub fn run(a: Args) -> Result<()> {
             let seq = dir.file_name().and_then(|n| n.to_str()).unwrap_or("00");
             let volume = match classes {
                 Some(c) => semantic_prediction_volume(sdf, c, best.threshold, map),
-                None => prediction_volume(sdf, best.threshold, a.occupied_label),
+                None => prediction_volume(
+                    sdf,
+                    best.threshold,
+                    a.occupied_label.unwrap_or_else(|| map.default_occupied_raw()),
+                ),
             };
             write_voxel_labels(prediction_path(root, seq, *f), &volume)?;
         }
@@ -254,6 +260,9 @@ pub fn run(a: Args) -> Result<()> {
         }
         if report.semantic {
             v["semantic"] = crate::fit::semantic_json(&report, map);
+        }
+        if let Some(ck) = &checkpoint {
+            v["checkpoint"] = serde_json::Value::String(ck.display().to_string());
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());

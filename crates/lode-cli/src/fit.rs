@@ -38,9 +38,10 @@ pub struct Args {
     /// Occupancy threshold v_th on abs(f) of the written prediction and mesh.
     #[arg(long, default_value_t = 0.015)]
     threshold: f32,
-    /// Raw label id written for occupied voxels.
-    #[arg(long, default_value_t = 40)]
-    occupied_label: u16,
+    /// Raw label id written for occupied voxels; default one the input's dataset keeps
+    /// (SemanticKITTI 40 road, SemanticPOSS 22 ground).
+    #[arg(long)]
+    occupied_label: Option<u16>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -271,7 +272,14 @@ pub fn run(a: Args) -> Result<()> {
     let sdf = predict_grid(&net, &grid, 65_536, &device)?;
     let predict_s = t.elapsed().as_secs_f64();
 
-    let pred = prediction_volume(&sdf, a.threshold, a.occupied_label);
+    let occupied_label = match a.occupied_label {
+        Some(l) => l,
+        None => lode_data::dataset_kind_of(&a.input)?
+            .unwrap_or_default()
+            .label_map()
+            .default_occupied_raw(),
+    };
+    let pred = prediction_volume(&sdf, a.threshold, occupied_label);
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
     write_voxel_labels(&label_path, &pred)?;

@@ -154,6 +154,21 @@ impl LabelMap {
             .map_or(0, |(&raw, _)| raw)
     }
 
+    /// The raw id a geometry-only prediction writes for an occupied voxel: one the learning
+    /// map keeps, so that the official evaluation scores it (SemanticKITTI's road, 40; else
+    /// the raw id of a class named "road" or "ground", else of class 1).
+    pub fn default_occupied_raw(&self) -> u16 {
+        let named = |name: &str| {
+            self.raw_names
+                .iter()
+                .find(|(raw, n)| n.as_str() == name && self.learning(**raw).is_some_and(|l| l != 0))
+                .map(|(&raw, _)| raw)
+        };
+        named("road")
+            .or_else(|| named("ground"))
+            .unwrap_or_else(|| self.raw_of_class(1))
+    }
+
     /// The lookup table of the official completion evaluation, over all 65,536 raw ids:
     /// raw ids through the learning map, then every id that maps to 0 becomes [`IGNORED`]
     /// except raw 0 itself, which stays 0 (empty). Ids the map does not define are also
@@ -196,6 +211,10 @@ mod tests {
         assert_eq!(k.raw_of_class(9), 40);
         assert_eq!(k.raw_of_class(19), 81);
         assert_eq!(k.raw_of_class(0), 0);
+        assert_eq!(k.default_occupied_raw(), 40);
+        let p = LabelMap::semantic_poss();
+        assert_eq!(p.default_occupied_raw(), 22);
+        assert_ne!(p.completion_lut().map(p.default_occupied_raw()), IGNORED);
         assert_eq!(k.learning(60), Some(9));
         let p = LabelMap::semantic_poss();
         assert_eq!(p.num_classes(), 12);
