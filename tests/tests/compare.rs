@@ -46,4 +46,23 @@ fn compare_tabulates_methods_and_refuses_mismatched_runs() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("same frames"));
     let o = lode(&["compare", a.to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("NAME=FILE"));
+
+    // A semantic model adds the mIoU and per-class table; the geometry-only method has no row.
+    let sem = d.path().join("sem.json");
+    let text = eval_json(0.2, &[0.31, 0.40, 0.33]);
+    let text = format!(
+        r#"{}, "semantic": {{"miou": 0.125, "class_iou": [{{"class": 1, "name": "car", "iou": 0.2}}, {{"class": 2, "name": "road", "iou": 0.05}}]}}}}"#,
+        &text[..text.len() - 1]
+    );
+    std::fs::write(&sem, text).unwrap();
+    let out = lode_ok(&[
+        "compare",
+        &format!("LODE={}", a.display()),
+        &format!("LODE-B={}", sem.display()),
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
+    assert!(out.contains("| method | mIoU | car | road |"), "{out}");
+    assert!(out.contains("| LODE-B | 12.5 | 20.0 | 5.0 |"), "{out}");
+    assert!(!out.contains("| LODE | 12.5"), "{out}");
 }

@@ -1,6 +1,7 @@
 //! `lode compare`: several `lode eval --json` results side by side (the paper's Table I and
 //! its IoU-versus-threshold figure): a Markdown table of IoU per threshold with each method's
-//! best, the input's own row, and one PNG with a curve per method.
+//! best, the input's own row, and one PNG with a curve per method; for semantic models also
+//! mIoU and per-class IoU (the paper's Table VII).
 
 use std::path::PathBuf;
 
@@ -29,10 +30,25 @@ struct PerThreshold {
 }
 
 #[derive(Debug, Deserialize)]
+struct ClassIou {
+    name: String,
+    iou: f64,
+}
+
+/// `lode eval --json`'s `semantic` object (a semantic model): at its best threshold.
+#[derive(Debug, Deserialize)]
+struct Semantic {
+    miou: f64,
+    class_iou: Vec<ClassIou>,
+}
+
+#[derive(Debug, Deserialize)]
 struct EvalJson {
     frames: usize,
     input: Scores,
     thresholds: Vec<PerThreshold>,
+    #[serde(default)]
+    semantic: Option<Semantic>,
 }
 
 pub fn run(a: Args) -> Result<()> {
@@ -98,6 +114,30 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
         md.push_str(&format!(" {:.1} |\n", 100.0 * best));
+    }
+    // Semantic models: mIoU and per-class IoU at each one's best threshold (the paper's
+    // Table VII); geometry-only methods have no row.
+    if let Some(classes) = methods.iter().find_map(|(_, e)| e.semantic.as_ref()) {
+        let names: Vec<&str> = classes.class_iou.iter().map(|c| c.name.as_str()).collect();
+        md.push_str("\nSemantic completion, IoU % at each model's best threshold\n\n| method | mIoU |");
+        for n in &names {
+            md.push_str(&format!(" {n} |"));
+        }
+        md.push_str("\n|---|---|");
+        md.push_str(&"---|".repeat(names.len()));
+        md.push('\n');
+        for (name, e) in &methods {
+            let Some(sem) = &e.semantic else { continue };
+            let these: Vec<&str> = sem.class_iou.iter().map(|c| c.name.as_str()).collect();
+            if these != names {
+                bail!("{name} has other classes than the first semantic model: {these:?} vs {names:?}");
+            }
+            md.push_str(&format!("| {name} | {:.1} |", 100.0 * sem.miou));
+            for c in &sem.class_iou {
+                md.push_str(&format!(" {:.1} |", 100.0 * c.iou));
+            }
+            md.push('\n');
+        }
     }
     print!("{md}");
 
