@@ -16,6 +16,7 @@ use anyhow::{Context, Result, bail};
 
 /// The shipped model.
 const SHIPPED: &str = "models/lode-cpu-small.safetensors";
+const SHIPPED_SEMANTIC: &str = "models/lode-cpu-small-semantic.safetensors";
 const SHIPPED_POSS: &str = "models/lode-cpu-small-semanticposs.safetensors";
 
 fn root() -> PathBuf {
@@ -95,6 +96,48 @@ fn main() -> Result<()> {
             }
             Ok(())
         }
+        Some("train-semantic") => {
+            // The shipped semantic model (extension B): configs/cpu-small-b.toml on the
+            // default synthetic dataset, its operating point chosen on the real frames.
+            if !root().join("data/synth/lode-dataset.toml").is_file() {
+                run(&mut lode(&["synth", "--out", "data/synth"]))?;
+            }
+            let base = [
+                "train",
+                "--config",
+                "configs/cpu-small-b.toml",
+                "--data",
+                "data/synth",
+                "--run",
+                "runs/cpu-small-b",
+            ];
+            run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
+            if rest.contains(&"--until") {
+                eprintln!(
+                    "xtask: stopped with --until; `cargo xtask train-semantic --resume` continues, models/ unchanged"
+                );
+                return Ok(());
+            }
+            std::fs::copy(
+                root().join("runs/cpu-small-b/model.safetensors"),
+                root().join(SHIPPED_SEMANTIC),
+            )
+            .context("copying the trained weights to models/")?;
+            let proxy = "../shared/data/semantickitti-proxy";
+            if root().join(proxy).join("lode-dataset.toml").is_file() {
+                run(&mut lode(&[
+                    "eval",
+                    "--checkpoint",
+                    SHIPPED_SEMANTIC,
+                    "--data",
+                    proxy,
+                    "--carve",
+                    "--save-operating-point",
+                ]))?;
+            }
+            eprintln!("xtask: {SHIPPED_SEMANTIC} updated");
+            Ok(())
+        }
         Some("train-poss") => {
             // The shipped SemanticPOSS model: the CPU recipe on simulated SemanticPOSS.
             if !root().join("data/poss-synth/lode-dataset.toml").is_file() {
@@ -161,11 +204,11 @@ fn main() -> Result<()> {
         }
         Some(other) => {
             bail!(
-                "unknown xtask command {other:?}; expected one of: ci, bench, demo, train, train-poss, eval"
+                "unknown xtask command {other:?}; expected one of: ci, bench, demo, train, train-semantic, train-poss, eval"
             )
         }
         None => {
-            eprintln!("usage: cargo xtask <ci|bench|demo|train|train-poss|eval> [ARGS...]");
+            eprintln!("usage: cargo xtask <ci|bench|demo|train|train-semantic|train-poss|eval> [ARGS...]");
             Ok(())
         }
     }
