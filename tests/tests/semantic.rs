@@ -198,3 +198,41 @@ fn semantic_train_eval_score_agree() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("mode"));
 }
+
+/// The shipped semantic model completes a real scan into several classes, written as raw
+/// SemanticKITTI ids, with a class-coloured mesh.
+#[test]
+fn shipped_semantic_model_labels_a_real_scan() {
+    let Some(mini) = lode_e2e::kitti_mini() else {
+        return;
+    };
+    let d = tempfile::tempdir().unwrap();
+    let model = lode_e2e::workspace_root().join("models/lode-cpu-small-semantic.safetensors");
+    let scan = mini.join("sequences/00/velodyne/000000.bin");
+    let o = lode(&[
+        "complete",
+        scan.to_str().unwrap(),
+        "--checkpoint",
+        model.to_str().unwrap(),
+        "--out",
+        d.path().to_str().unwrap(),
+    ]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("classes in the completion: "), "{log}");
+    let p = lode_data::read_voxel_labels(d.path().join("000000.label")).unwrap();
+    let mut ids: Vec<u16> = p.iter().copied().filter(|&l| l != 0).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert!(ids.len() >= 3, "{ids:?}");
+    let map = lode_data::LabelMap::semantic_kitti();
+    assert!(
+        ids.iter()
+            .all(|&l| map.raw_of_class(map.learning(l).unwrap()) == l),
+        "{ids:?}"
+    );
+    // Road and building among them: the classes that dominate a street.
+    assert!(ids.contains(&40) && ids.contains(&50), "{ids:?}");
+    let mesh = lode_geom::read_ply(d.path().join("000000.ply")).unwrap();
+    assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
+}
