@@ -43,6 +43,99 @@ fn lode(args: &[&str]) -> Command {
     c
 }
 
+/// A shipped model: how its data is made, how it is trained, and where its operating point
+/// (threshold and carving) is chosen.
+struct ShippedRecipe {
+    /// `lode synth` arguments (after `synth`) that make the training data when it is missing.
+    synth: &'static [&'static str],
+    /// The dataset root.
+    data: &'static str,
+    config: &'static str,
+    run: &'static str,
+    shipped: &'static str,
+    /// `lode eval` arguments choosing the operating point (`--data DIR` first; skipped where
+    /// DIR is absent).
+    operating_point: &'static [&'static str],
+}
+
+const PROXY: &str = "../shared/data/semantickitti-proxy";
+
+/// The default geometry model: its operating point on the real frames.
+const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
+    synth: &["--out", "data/synth"],
+    data: "data/synth",
+    config: "configs/cpu-small.toml",
+    run: "runs/cpu-small",
+    shipped: SHIPPED,
+    operating_point: &["--data", PROXY],
+};
+
+/// The semantic model (extension B): the same data, its operating point on the real frames.
+const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
+    synth: &["--out", "data/synth"],
+    data: "data/synth",
+    config: "configs/cpu-small-b.toml",
+    run: "runs/cpu-small-b",
+    shipped: SHIPPED_SEMANTIC,
+    operating_point: &["--data", PROXY],
+};
+
+/// The SemanticPOSS model: no real POSS frames here, so its operating point is chosen on the
+/// simulated training split.
+const POSS_GEOMETRY: ShippedRecipe = ShippedRecipe {
+    synth: &[
+        "--dataset",
+        "semantic-poss",
+        "--voxels-only",
+        "--out",
+        "data/poss-synth",
+    ],
+    data: "data/poss-synth",
+    config: "configs/cpu-small.toml",
+    run: "runs/cpu-small-poss",
+    shipped: SHIPPED_POSS,
+    operating_point: &["--data", "data/poss-synth", "--split", "train"],
+};
+
+/// Makes the data if missing, trains (`rest`: e.g. `--resume`, `--until N`), copies the
+/// selected weights to `models/` and writes their operating point into them.
+fn train_and_ship(r: &ShippedRecipe, name: &str, rest: &[&str]) -> Result<()> {
+    if !root().join(r.data).join("lode-dataset.toml").is_file() {
+        run(&mut lode(&[["synth"].as_slice(), r.synth].concat()))?;
+    }
+    let base = ["train", "--config", r.config, "--data", r.data, "--run", r.run];
+    run(&mut lode(&[base.as_slice(), rest].concat()))?;
+    if rest.contains(&"--until") {
+        eprintln!("xtask: stopped with --until; `cargo xtask {name} --resume` continues, models/ unchanged");
+        return Ok(());
+    }
+    std::fs::create_dir_all(root().join("models"))?;
+    std::fs::copy(
+        root().join(r.run).join("model.safetensors"),
+        root().join(r.shipped),
+    )
+    .context("copying the trained weights to models/")?;
+    eprintln!("xtask: {} updated", r.shipped);
+    // The operating point `lode complete`, `eval` and `demo` use by default.
+    let op_data = r.operating_point[1];
+    if root().join(op_data).join("lode-dataset.toml").is_file() {
+        let eval = [
+            "eval",
+            "--checkpoint",
+            r.shipped,
+            "--carve",
+            "--save-operating-point",
+        ];
+        run(&mut lode(&[eval.as_slice(), r.operating_point].concat()))?;
+    } else {
+        eprintln!(
+            "xtask: {op_data} not found: {} keeps the threshold of its synthetic validation and no carving",
+            r.shipped
+        );
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let rest: Vec<&str> = args.iter().skip(1).map(String::as_str).collect();
@@ -52,141 +145,9 @@ fn main() -> Result<()> {
             .args(["bench", "--workspace"])
             .args(&rest)),
         Some("demo") => run(&mut lode(&[&["demo"], rest.as_slice()].concat())),
-        Some("train") => {
-            if !root().join("data/synth/lode-dataset.toml").is_file() {
-                run(&mut lode(&["synth", "--out", "data/synth"]))?;
-            }
-            let base = [
-                "train",
-                "--config",
-                "configs/cpu-small.toml",
-                "--data",
-                "data/synth",
-                "--run",
-                "runs/cpu-small",
-            ];
-            run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
-            let done = root().join("runs/cpu-small/model.safetensors");
-            if rest.contains(&"--until") {
-                eprintln!(
-                    "xtask: stopped with --until; `cargo xtask train --resume` continues, models/ unchanged"
-                );
-                return Ok(());
-            }
-            std::fs::create_dir_all(root().join("models"))?;
-            std::fs::copy(&done, root().join(SHIPPED)).context("copying the trained weights to models/")?;
-            eprintln!("xtask: {SHIPPED} updated");
-            // Its operating point (threshold and carving) chosen on the real frames, where
-            // they are: what `lode complete` and `lode demo` use by default.
-            let proxy = "../shared/data/semantickitti-proxy";
-            if root().join(proxy).join("lode-dataset.toml").is_file() {
-                run(&mut lode(&[
-                    "eval",
-                    "--checkpoint",
-                    SHIPPED,
-                    "--data",
-                    proxy,
-                    "--carve",
-                    "--save-operating-point",
-                ]))?;
-            } else {
-                eprintln!(
-                    "xtask: {proxy} not found: {SHIPPED} keeps the threshold of its synthetic validation and no carving"
-                );
-            }
-            Ok(())
-        }
-        Some("train-semantic") => {
-            // The shipped semantic model (extension B): configs/cpu-small-b.toml on the
-            // default synthetic dataset, its operating point chosen on the real frames.
-            if !root().join("data/synth/lode-dataset.toml").is_file() {
-                run(&mut lode(&["synth", "--out", "data/synth"]))?;
-            }
-            let base = [
-                "train",
-                "--config",
-                "configs/cpu-small-b.toml",
-                "--data",
-                "data/synth",
-                "--run",
-                "runs/cpu-small-b",
-            ];
-            run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
-            if rest.contains(&"--until") {
-                eprintln!(
-                    "xtask: stopped with --until; `cargo xtask train-semantic --resume` continues, models/ unchanged"
-                );
-                return Ok(());
-            }
-            std::fs::copy(
-                root().join("runs/cpu-small-b/model.safetensors"),
-                root().join(SHIPPED_SEMANTIC),
-            )
-            .context("copying the trained weights to models/")?;
-            let proxy = "../shared/data/semantickitti-proxy";
-            if root().join(proxy).join("lode-dataset.toml").is_file() {
-                run(&mut lode(&[
-                    "eval",
-                    "--checkpoint",
-                    SHIPPED_SEMANTIC,
-                    "--data",
-                    proxy,
-                    "--carve",
-                    "--save-operating-point",
-                ]))?;
-            }
-            eprintln!("xtask: {SHIPPED_SEMANTIC} updated");
-            Ok(())
-        }
-        Some("train-poss") => {
-            // The shipped SemanticPOSS model: the CPU recipe on simulated SemanticPOSS.
-            if !root().join("data/poss-synth/lode-dataset.toml").is_file() {
-                run(&mut lode(&[
-                    "synth",
-                    "--dataset",
-                    "semantic-poss",
-                    "--voxels-only",
-                    "--out",
-                    "data/poss-synth",
-                ]))?;
-            }
-            let base = [
-                "train",
-                "--config",
-                "configs/cpu-small.toml",
-                "--data",
-                "data/poss-synth",
-                "--run",
-                "runs/cpu-small-poss",
-            ];
-            run(&mut lode(&[base.as_slice(), rest.as_slice()].concat()))?;
-            if rest.contains(&"--until") {
-                eprintln!(
-                    "xtask: stopped with --until; `cargo xtask train-poss --resume` continues, models/ unchanged"
-                );
-                return Ok(());
-            }
-            std::fs::copy(
-                root().join("runs/cpu-small-poss/model.safetensors"),
-                root().join(SHIPPED_POSS),
-            )
-            .context("copying the trained weights to models/")?;
-            // No real SemanticPOSS frames here: the operating point is chosen on the
-            // simulated training split.
-            run(&mut lode(&[
-                "eval",
-                "--checkpoint",
-                SHIPPED_POSS,
-                "--data",
-                "data/poss-synth",
-                "--split",
-                "train",
-                "--carve",
-                "--save-operating-point",
-            ]))?;
-            eprintln!("xtask: {SHIPPED_POSS} updated");
-            Ok(())
-        }
+        Some("train") => train_and_ship(&KITTI_GEOMETRY, "train", &rest),
+        Some("train-semantic") => train_and_ship(&KITTI_SEMANTIC, "train-semantic", &rest),
+        Some("train-poss") => train_and_ship(&POSS_GEOMETRY, "train-poss", &rest),
         Some("eval") => {
             if !root().join("data/synth/lode-dataset.toml").is_file() {
                 run(&mut lode(&["synth", "--out", "data/synth"]))?;
