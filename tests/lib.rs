@@ -4,6 +4,19 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
+/// The IoU at the best threshold of a `lode eval --json` report (its `best_threshold` row).
+pub fn best_iou(report: &serde_json::Value) -> f64 {
+    let best = report["best_threshold"].as_f64().expect("best_threshold");
+    report["thresholds"]
+        .as_array()
+        .expect("thresholds")
+        .iter()
+        .find(|t| t["threshold"].as_f64() == Some(best))
+        .expect("the best threshold's row")["iou"]
+        .as_f64()
+        .expect("iou")
+}
+
 /// The workspace root.
 pub fn workspace_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

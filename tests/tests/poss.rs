@@ -129,15 +129,7 @@ fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
         "{e}"
     );
     assert_eq!(e["frames"], 2);
-    let best = e["best_threshold"].as_f64().unwrap();
-    let best_iou = e["thresholds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["threshold"].as_f64().unwrap() == best)
-        .unwrap()["iou"]
-        .as_f64()
-        .unwrap();
+    let best_iou = lode_e2e::best_iou(&e);
     let sc: Value = serde_json::from_str(&lode_ok(&[
         "score",
         "--data",

@@ -125,15 +125,7 @@ fn semantic_train_eval_score_agree() {
         "score {} vs eval {miou}",
         sc["miou"]
     );
-    let best = v["best_threshold"].as_f64().unwrap();
-    let best_iou = v["thresholds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["threshold"].as_f64().unwrap() == best)
-        .unwrap()["iou"]
-        .as_f64()
-        .unwrap();
+    let best_iou = lode_e2e::best_iou(&v);
     assert!((sc["iou"].as_f64().unwrap() - best_iou).abs() < 1e-12);
     // The prediction file holds raw ids of learning classes (0 where empty), not one id.
     let p = lode_data::read_voxel_labels(pred.join("sequences/01/predictions/000000.label")).unwrap();

@@ -142,14 +142,7 @@ fn train_eval_score_agree() {
     assert!(v["input"]["iou"].as_f64().unwrap() > 0.0);
     assert!(plot.exists());
     let best = v["best_threshold"].as_f64().unwrap();
-    let best_iou = v["thresholds"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["threshold"].as_f64().unwrap() == best)
-        .unwrap()["iou"]
-        .as_f64()
-        .unwrap();
+    let best_iou = lode_e2e::best_iou(&v);
     let sc: Value = serde_json::from_str(&lode_ok(&[
         "score",
         "--data",

@@ -206,14 +206,15 @@ pub fn run(a: Args) -> Result<()> {
     // A semantic model writes each kept voxel's class (raw ids of the dataset its class count
     // names); a geometry-only one `--occupied-label`.
     let classes = volume_classes(&model, &encoded, &sdf, &[threshold])?;
-    let map = match (&classes, model.config().semantic.classes) {
-        (None, _) => None,
-        (Some(_), 20) => Some(lode_data::LabelMap::semantic_kitti()),
-        (Some(_), 12) => Some(lode_data::LabelMap::semantic_poss()),
-        (Some(_), n) => bail!(
-            "{}: a label head of {n} classes is neither SemanticKITTI's (20) nor SemanticPOSS's (12)",
-            ckpt.display()
-        ),
+    let map = match &classes {
+        None => None,
+        Some(_) => {
+            let map = kind.label_map();
+            model
+                .check_classes(map)
+                .with_context(|| format!("{} on {}", ckpt.display(), a.input.display()))?;
+            Some(map)
+        }
     };
     let pred = match (&classes, map) {
         (Some(c), Some(map)) => semantic_prediction_volume(&sdf, c, threshold, map),

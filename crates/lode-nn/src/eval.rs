@@ -349,6 +349,7 @@ pub fn evaluate_frames(
     carving: Option<&Carving>,
     mut on_frame: impl FnMut(&Path, u32, &VoxelFrame, &[f32], Option<&[u8]>) -> Result<()>,
 ) -> Result<EvalReport> {
+    model.check_classes(map)?;
     let mut ev = ThresholdEvaluator::new(thresholds, map);
     for (dir, f) in frames {
         let frame = VoxelFrame::read(dir, *f).map_err(|e| candle_core::Error::Msg(e.to_string()))?;

@@ -431,6 +431,20 @@ impl Lode {
         self.label_head.as_ref()
     }
 
+    /// Checks that a semantic model's classes are those of a dataset's label map (a geometry
+    /// model fits every map).
+    pub fn check_classes(&self, map: &lode_data::LabelMap) -> Result<()> {
+        let n = self.config.semantic.classes;
+        if self.label_head.is_some() && n != map.num_classes() {
+            candle_core::bail!(
+                "the model's label head has {n} classes, the {} label map {}",
+                map.name,
+                map.num_classes()
+            );
+        }
+        Ok(())
+    }
+
     /// Sets the class weights of the label cross-entropy (`lode train` computes them from the
     /// training split when the configuration gives none); uniform until set.
     pub fn set_class_weights(&self, weights: &[f64]) -> Result<()> {
