@@ -3,11 +3,13 @@
 //! - `ci`: exactly what CI runs (`.ci/run`: fmt check, clippy, the README test command).
 //! - `bench`: every criterion bench of the workspace.
 //! - `demo`: `lode demo` in a release build.
-//! - `train`: the shipped model: the synthetic demo dataset (`data/synth`, made if absent),
-//!   `lode train --config configs/cpu-small.toml`, then the weights copied to the shipped
-//!   model (`SHIPPED`). Extra arguments go to `lode train` (`--resume`, `--until N`).
-//! - `eval`: `lode eval` of the shipped model on the real-frame proxy and on the synthetic
-//!   validation split (`data/synth`, made if absent).
+//! - `train`: the shipped model: its synthetic training data (`data/synth-campus`, made by
+//!   `lode synth --config configs/synth-kitti-campus.toml` if absent), `lode train --config
+//!   configs/cpu-small.toml`, then the weights copied to the shipped model (`SHIPPED`) and its
+//!   operating point chosen on the real frames. Extra arguments go to `lode train`
+//!   (`--resume`, `--until N`).
+//! - `eval`: `lode eval` of the shipped model on the real-frame proxy, on its own synthetic
+//!   validation split and on the default streets' (`data/synth`); data made if absent.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -60,10 +62,17 @@ struct ShippedRecipe {
 
 const PROXY: &str = "../shared/data/semantickitti-proxy";
 
-/// The default geometry model: its operating point on the real frames.
+/// The default geometry model: trained on the campus-like streets (which judged best on the
+/// real frames, docs/RESULTS.md), its operating point on the real frames.
 const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
-    synth: &["--out", "data/synth"],
-    data: "data/synth",
+    synth: &[
+        "--config",
+        "configs/synth-kitti-campus.toml",
+        "--voxels-only",
+        "--out",
+        "data/synth-campus",
+    ],
+    data: "data/synth-campus",
     config: "configs/cpu-small.toml",
     run: "runs/cpu-small",
     shipped: SHIPPED,
@@ -149,10 +158,15 @@ fn main() -> Result<()> {
         Some("train-semantic") => train_and_ship(&KITTI_SEMANTIC, "train-semantic", &rest),
         Some("train-poss") => train_and_ship(&POSS_GEOMETRY, "train-poss", &rest),
         Some("eval") => {
-            if !root().join("data/synth/lode-dataset.toml").is_file() {
-                run(&mut lode(&["synth", "--out", "data/synth"]))?;
+            for (data, synth) in [
+                (KITTI_GEOMETRY.data, KITTI_GEOMETRY.synth),
+                ("data/synth", ["--out", "data/synth"].as_slice()),
+            ] {
+                if !root().join(data).join("lode-dataset.toml").is_file() {
+                    run(&mut lode(&[["synth"].as_slice(), synth].concat()))?;
+                }
             }
-            for data in ["../shared/data/semantickitti-proxy", "data/synth"] {
+            for data in [PROXY, KITTI_GEOMETRY.data, "data/synth"] {
                 run(&mut lode(
                     &[
                         ["eval", "--checkpoint", SHIPPED, "--data", data].as_slice(),

@@ -419,6 +419,18 @@ fn styles_override_keys_and_are_checked() {
     assert!((0..level.styles.len()).all(|i| level.with_style(i).unwrap().sensor.mount_tilt_deg == 0.0));
     let kitti = SynthConfig::load(path.with_file_name("synth-kitti-400.toml")).unwrap();
     assert!(kitti.styles.is_empty() && kitti.sequences == 20 && !kitti.write_scans);
+    // The shipped model's training data: SemanticKITTI's sensor, labels and ground truth in
+    // the simulated SemanticPOSS's campus world, nothing else changed.
+    let campus = SynthConfig::load(path.with_file_name("synth-kitti-campus.toml")).unwrap();
+    let (default, poss) = (SynthConfig::default(), SynthConfig::semantic_poss());
+    assert_eq!(campus.dataset, default.dataset);
+    assert_eq!((&campus.sensor, &campus.truth), (&default.sensor, &default.truth));
+    assert_eq!((&campus.world, &campus.ego), (&poss.world, &poss.ego));
+    assert_eq!(
+        (campus.seed, campus.sequences, campus.frames),
+        (default.seed, default.sequences, default.frames)
+    );
+    assert!(campus.styles.is_empty());
 
     // Without scans: voxels/ and poses, no velodyne/ or labels/; the same voxel files as
     // with them (the scans are simulated for the voxelizer all the same).
