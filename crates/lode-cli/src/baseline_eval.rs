@@ -9,7 +9,9 @@ use anyhow::{Context, Result, bail};
 use indicatif::ProgressBar;
 use lode_data::{VOLUME_VOXELS, VoxelFrame, write_atomic};
 use lode_geom::VoxelGrid;
-use lode_nn::{BaselineConfig, EvalReport, ScanPoints, ThresholdEvaluator, fit_scan, predict_grid};
+use lode_nn::{
+    BaselineConfig, EvalReport, PREDICT_CHUNK, ScanPoints, ThresholdEvaluator, fit_scan, predict_grid,
+};
 
 /// What the baseline evaluation needs from `lode eval`'s arguments.
 #[derive(Debug)]
@@ -104,7 +106,7 @@ pub fn evaluate(
                         bail!("{} frame {f}: the input has no occupied voxel", dir.display());
                     }
                     let net = fit_scan(&scan, &e.config, e.seed, &device, |_| {})?;
-                    let sdf = predict_grid(&net, &grid, 65_536, &device)?;
+                    let sdf = predict_grid(&net, &grid, PREDICT_CHUNK, &device)?;
                     let bytes: Vec<u8> = sdf.iter().flat_map(|v| v.to_le_bytes()).collect();
                     write_atomic(&cache, &bytes)?;
                     fitted.fetch_add(1, Ordering::SeqCst);

@@ -10,7 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{BITS_BYTES, VoxelFrame, read_scan, read_voxel_bits, synth, voxel_path, write_voxel_labels};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{
-    BaselineConfig, EvalReport, FitProgress, Method, REFERENCE_THRESHOLDS, ScanPoints, ThresholdEvaluator,
+    BaselineConfig, EvalReport, FitProgress, Method, PREDICT_CHUNK, REFERENCE_THRESHOLDS, ScanPoints,
+    ThresholdEvaluator,
     fit_scan, predict_grid, prediction_volume,
 };
 
@@ -269,7 +270,7 @@ pub fn run(a: Args) -> Result<()> {
     let fit_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let grid = VoxelGrid::SEMANTIC_KITTI;
-    let sdf = predict_grid(&net, &grid, 65_536, &device)?;
+    let sdf = predict_grid(&net, &grid, PREDICT_CHUNK, &device)?;
     let predict_s = t.elapsed().as_secs_f64();
 
     let occupied_label = match a.occupied_label {

@@ -27,7 +27,8 @@ mod unet;
 pub use adam::ResumableAdam;
 pub use baselines::{
     Bacon, BaconConfig, BaselineConfig, BaselineLoss, BaselineNet, DigsConfig, FieldDerivatives, FitBatch,
-    FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, ScanPoints, SineNet, SirenConfig,
+    FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, PREDICT_CHUNK, ScanPoints, SineNet,
+    SirenConfig,
     baseline_loss, fit_scan, grid_box, predict_grid, sensor_position,
 };
 pub use checkpoint::{

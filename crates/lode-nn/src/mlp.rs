@@ -445,13 +445,38 @@ impl Mlp {
     }
 }
 
+/// `sin(omega (p + b))` for p (N, W) and b (W,): the fused CPU kernel for contiguous f32/f64
+/// tensors on the CPU, stock candle ops otherwise; differentiable in `p` and `b` either way.
+/// Shared with the BACON baseline, whose filters `sin(Omega x + phi)` are this with omega 1.
+pub(crate) fn sine_affine(p: &Tensor, b: &Tensor, omega: f64) -> Result<Tensor> {
+    if fusable(p) {
+        p.apply_op2(b, SineAct { omega })
+    } else {
+        (p.broadcast_add(b)? * omega)?.sin()
+    }
+}
+
+/// `u * omega cos(omega (p + b))` for p (N, W), b (W,) and u (N, W) or (1, W): the vector-Jacobian
+/// product of [`sine_affine`], fused like it; differentiable in `p`, `b` and `u`.
+pub(crate) fn sine_affine_vjp(p: &Tensor, b: &Tensor, u: &Tensor, omega: f64) -> Result<Tensor> {
+    if fusable(p) && u.is_contiguous() {
+        p.apply_op3(b, u, SineVjp { omega })
+    } else {
+        (((p.broadcast_add(b)? * omega)?.cos()? * omega)?).broadcast_mul(u)
+    }
+}
+
+fn fusable(p: &Tensor) -> bool {
+    p.device().is_cpu() && matches!(p.dtype(), DType::F32 | DType::F64) && p.is_contiguous()
+}
+
 // ---------------------------------------------------------------------------------------------
 // Fused CPU kernels for the sine layers.
 // ---------------------------------------------------------------------------------------------
 
 /// Rows per parallel task; fixed (not derived from the thread count) so that the bias-gradient
 /// sums are added in the same order on every machine.
-const ROWS_PER_TASK: usize = 64;
+pub(crate) const ROWS_PER_TASK: usize = 64;
 
 pub(crate) trait Real: candle_core::WithDType {
     fn sin_cos_fast(self) -> (Self, Self);
@@ -518,7 +543,7 @@ pub(crate) fn contiguous<'a, T: candle_core::WithDType>(s: &'a CpuStorage, l: &L
     }
 }
 
-fn rows_cols(l: &Layout) -> Result<(usize, usize)> {
+pub(crate) fn rows_cols(l: &Layout) -> Result<(usize, usize)> {
     match l.dims() {
         [r, c] => Ok((*r, *c)),
         d => candle_core::bail!("fused MLP op: expected a matrix, got {d:?}"),
@@ -629,7 +654,7 @@ fn write_rows<T: Copy>(spare: &mut [MaybeUninit<T>], rows: &[T]) {
 /// A `len`-element output filled by `fill`, which must initialise every element of the slice
 /// it is given; the buffer is never zeroed first (a full pass over 33 MB per op at the
 /// reference size).
-fn filled_vec<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
+pub(crate) fn filled_vec<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
     let mut out = Vec::with_capacity(len);
     fill(&mut out.spare_capacity_mut()[..len]);
     // SAFETY: `fill` initialised all `len` elements (every caller writes each output row; the

@@ -18,6 +18,7 @@
 //! Everything is deterministic for a seed: sampling and initialisation use ChaCha8.
 
 mod jet;
+mod kernels;
 mod nets;
 
 use std::fmt;
@@ -403,7 +404,7 @@ impl BaselineNet {
     }
 
     /// The fields the loss looks at (one, or one per BACON output scale), with grad_x f and,
-    /// with `laplacian`, Laplace f. Without a Laplacian SIREN and FF use their fast reverse
+    /// with `laplacian`, Laplace f. Without a Laplacian every network uses its fast reverse
     /// pass; otherwise everything goes through jets.
     pub fn fields(&self, x: &Tensor, laplacian: bool) -> Result<Vec<FieldDerivatives>> {
         Ok(match (self, laplacian) {
@@ -411,7 +412,8 @@ impl BaselineNet {
             (BaselineNet::Siren(n) | BaselineNet::Digs(n), true) => vec![n.jet(x, true)?],
             (BaselineNet::Ff(n), false) => vec![n.field(x)?],
             (BaselineNet::Ff(n), true) => vec![n.jet(x, true)?],
-            (BaselineNet::Bacon(n), lap) => n.jets(x, lap)?,
+            (BaselineNet::Bacon(n), false) => n.fields(x)?,
+            (BaselineNet::Bacon(n), true) => n.jets(x, true)?,
         })
     }
 
@@ -502,17 +504,29 @@ pub fn baseline_loss(
     }
     let laplacian = digs && divergence_weight > 0.0;
     let fields = net.fields(&batch.x, laplacian)?;
+    fields_loss(&fields, batch, config, &weights, divergence_weight)
+}
+
+/// The loss of [`baseline_loss`] on fields already computed (by the fast path or the jets).
+fn fields_loss(
+    fields: &[FieldDerivatives],
+    batch: &FitBatch,
+    config: &BaselineConfig,
+    weights: &SdfLossWeights,
+    divergence_weight: f64,
+) -> Result<BaselineLoss> {
+    let laplacian = config.method == Method::Digs && divergence_weight > 0.0;
     let scale = 1.0 / fields.len() as f64;
     let mut total: Option<Tensor> = None;
     let mut terms = SdfLossValues::default();
     let mut divergence = None;
-    for field in &fields {
+    for field in fields {
         let losses = sdf_losses(
             &field.f,
             &field.grad_x,
             &batch.normals,
             &batch.on_surface,
-            &weights,
+            weights,
         )?;
         let v = losses.values()?;
         terms.sdf += scale * v.sdf;
@@ -592,6 +606,12 @@ pub fn fit_scan(
     }
     Ok(net)
 }
+
+/// Points per chunk of [`predict_grid`] in `lode fit` and `lode eval`: a (16,384, 256) f32
+/// activation is 16 MiB, under the 32 MiB up to which `lode` has glibc serve blocks from its
+/// heap, so the chunks reuse memory instead of faulting in fresh pages (65,536-point chunks,
+/// 64 MiB each, spent a fifth of a BACON prediction in page faults; `perf`, 15 Dec 2026).
+pub const PREDICT_CHUNK: usize = 16_384;
 
 /// f at every voxel centre of `grid` (z fastest, the order of the voxel files), in
 /// normalised coordinates, `chunk` points at a time (2,097,152 values for SemanticKITTI).

@@ -10,8 +10,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::jet::{FieldDerivatives, Jet};
+use super::kernels;
 use super::{BaconConfig, FourierConfig, SirenConfig};
-use crate::mlp::{InputGradMode, Mlp, MlpActivation, MlpConfig};
+use crate::mlp::{InputGradMode, Mlp, MlpActivation, MlpConfig, sine_affine, sine_affine_vjp};
 use crate::pe::PositionalEncodingConfig;
 
 /// A standard normal draw by Box-Muller (the workspace's `rand_distr` is not a dependency of
@@ -337,20 +338,112 @@ impl Bacon {
         v
     }
 
-    /// f (N, 1) of the finest output at `x` (N, 3).
+    /// The filter `g_i(x) = sin(Omega_i x + phi_i)` (N, width) of layer `i` and its argument
+    /// without the phase, `p_i = x Omega_i^T` (the fused kernels add the phase themselves).
+    fn filter(&self, x: &Tensor, i: usize) -> Result<(Tensor, Tensor)> {
+        let p = x.matmul(&self.omegas[i].t()?)?;
+        let g = sine_affine(&p, self.phases[i].as_tensor(), 1.0)?;
+        Ok((p, g))
+    }
+
+    /// f (N, 1) of the finest output at `x` (N, 3), for inference: on the CPU each layer is
+    /// one fused pass ([`super::kernels`]), which has no backward; elsewhere stock ops.
     pub fn value(&self, x: &Tensor) -> Result<Tensor> {
-        let filter = |i: usize| -> Result<Tensor> {
-            x.matmul(&self.omegas[i].t()?)?
-                .broadcast_add(self.phases[i].as_tensor())?
-                .sin()
+        let (_, w_out, b_out) = self.outputs.last().expect("at least one output");
+        let mut z = if kernels::fusable(x) {
+            // [Omega_i^T; phi_i] (4, width), with b_i below it (5, width) for i > 0.
+            let params = |i: usize, bias: Option<&Var>| -> Result<Tensor> {
+                let mut rows = vec![
+                    self.omegas[i].t()?,
+                    self.phases[i].as_tensor().detach().unsqueeze(0)?,
+                ];
+                if let Some(b) = bias {
+                    rows.push(b.as_tensor().detach().unsqueeze(0)?);
+                }
+                Tensor::cat(&rows, 0)?.contiguous()
+            };
+            let mut z = kernels::filter_first(x, &params(0, None)?)?;
+            for (i, (w, b)) in self.hidden.iter().enumerate() {
+                let m = z.matmul(&w.as_tensor().detach().t()?)?;
+                z = kernels::filter_product(x, &m, &params(i + 1, Some(b))?)?;
+            }
+            z
+        } else {
+            let mut z = self.filter(x, 0)?.1;
+            for (i, (w, b)) in self.hidden.iter().enumerate() {
+                let u = z.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
+                z = self.filter(x, i + 1)?.1.mul(&u)?;
+            }
+            z
         };
-        let mut z = filter(0)?;
-        for (i, (w, b)) in self.hidden.iter().enumerate() {
-            let u = z.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
-            z = filter(i + 1)?.mul(&u)?;
+        z = z.matmul(&w_out.as_tensor().t()?)?;
+        z.broadcast_add(b_out.as_tensor())
+    }
+
+    /// Every output (coarse to fine) with grad_x f by a hand-written reverse pass, all in the
+    /// graph (no Laplacian; [`Bacon::jets`] is the reference it is tested against). With
+    /// `a_i = Omega_i x + phi_i`, `u_i = W_i z_{i-1} + b_i` and `s = dy/dz_i` (starting from
+    /// `s = W^out` at the output's layer):
+    ///
+    /// ```text
+    /// z_i = sin(a_i) u_i:   dy/da_i = s q_i,   q_i = u_i cos(a_i),   dy/dz_{i-1} = (s sin(a_i)) W_i
+    /// z_0 = sin(a_0):       dy/da_0 = s q_0,   q_0 = cos(a_0)
+    /// grad_x y = sum_i (dy/da_i) Omega_i
+    /// ```
+    ///
+    /// `q_i` does not depend on the output, so it is made once (one fused pass, [`crate::mlp`]'s
+    /// kernel with omega 1) and shared by every output's reverse pass. An output after layer L
+    /// costs L (N, width) x (width, width) GEMMs here, where the jets carry three derivative
+    /// columns through every layer (3 GEMMs per layer).
+    pub fn fields(&self, x: &Tensor) -> Result<Vec<FieldDerivatives>> {
+        let last = self.outputs.last().map_or(0, |o| o.0);
+        // Forward, keeping g_i = sin(a_i) and q_i.
+        let mut filters = Vec::with_capacity(last + 1);
+        let mut slopes = Vec::with_capacity(last + 1);
+        let mut zs: Vec<Tensor> = Vec::with_capacity(last + 1);
+        for i in 0..=last {
+            let (p, g) = self.filter(x, i)?;
+            let phase = self.phases[i].as_tensor();
+            let (z, q) = if i == 0 {
+                let ones = Tensor::ones((1, g.dim(1)?), g.dtype(), g.device())?;
+                (g.clone(), sine_affine_vjp(&p, phase, &ones, 1.0)?)
+            } else {
+                let (w, b) = &self.hidden[i - 1];
+                let u = zs[i - 1]
+                    .matmul(&w.as_tensor().t()?)?
+                    .broadcast_add(b.as_tensor())?;
+                (g.mul(&u)?, sine_affine_vjp(&p, phase, &u, 1.0)?)
+            };
+            filters.push(g);
+            slopes.push(q);
+            zs.push(z);
         }
-        let (_, w, b) = self.outputs.last().expect("at least one output");
-        z.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())
+        let mut fields = Vec::with_capacity(self.outputs.len());
+        for (layer, w_out, b_out) in &self.outputs {
+            let f = zs[*layer]
+                .matmul(&w_out.as_tensor().t()?)?
+                .broadcast_add(b_out.as_tensor())?;
+            // Reverse pass from dy/dz_layer = W^out (1, width).
+            let mut s = w_out.as_tensor().clone();
+            let mut grad_x: Option<Tensor> = None;
+            for i in (0..=*layer).rev() {
+                let term = s.broadcast_mul(&slopes[i])?.matmul(&self.omegas[i])?;
+                grad_x = Some(match grad_x {
+                    Some(acc) => (acc + term)?,
+                    None => term,
+                });
+                if i > 0 {
+                    let (w, _) = &self.hidden[i - 1];
+                    s = s.broadcast_mul(&filters[i])?.matmul(w.as_tensor())?;
+                }
+            }
+            fields.push(FieldDerivatives {
+                f,
+                grad_x: grad_x.expect("at least one layer"),
+                laplacian: None,
+            });
+        }
+        Ok(fields)
     }
 
     /// Every output (coarse to fine) with grad_x f and (with `laplacian`) Laplace f.

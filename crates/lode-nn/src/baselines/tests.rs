@@ -98,22 +98,55 @@ fn network_derivatives_match_finite_differences() {
 
 #[test]
 fn fast_paths_match_jets() {
-    for method in [Method::Siren, Method::Ff, Method::Digs] {
+    for method in Method::ALL {
         let net = BaselineNet::new(&small_config(method), 5, DType::F64, &Device::Cpu).unwrap();
         let n = 9;
         let x = Tensor::from_vec(points(n, 2), (n, 3), &Device::Cpu).unwrap();
-        let fast = net.fields(&x, false).unwrap().pop().unwrap();
-        let jet = net.jet_fields(&x, false).unwrap().pop().unwrap();
+        let fast = net.fields(&x, false).unwrap();
+        let jet = net.jet_fields(&x, false).unwrap();
+        // BACON: every output scale, not only the finest.
+        assert_eq!(fast.len(), jet.len(), "{method}: number of outputs");
+        for (fast, jet) in fast.iter().zip(&jet) {
+            assert!(fast.laplacian.is_none(), "{method}: the fast path has no Laplacian");
+            for (a, b) in [(&fast.f, &jet.f), (&fast.grad_x, &jet.grad_x)] {
+                assert_eq!(a.dims(), b.dims(), "{method}: shapes");
+                let d = (a - b)
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .max_all()
+                    .unwrap()
+                    .to_scalar::<f64>()
+                    .unwrap();
+                assert!(d < 1e-9, "{method}: fast path differs from the jet by {d}");
+            }
+        }
+    }
+}
+
+/// The f32 fast path (the fused sine kernels, as `lode fit` runs it) against the f64 jets, at
+/// the shipped BACON size: the approximate f32 sine must not move f or grad_x f visibly.
+#[test]
+fn bacon_f32_fast_path_matches_f64_jets() {
+    let config = BaselineConfig::for_method(Method::Bacon);
+    let net64 = BaselineNet::new(&config, 9, DType::F64, &Device::Cpu).unwrap();
+    let net32 = BaselineNet::new(&config, 9, DType::F32, &Device::Cpu).unwrap();
+    let n = 64;
+    let x64 = Tensor::from_vec(points(n, 4), (n, 3), &Device::Cpu).unwrap();
+    let x32 = x64.to_dtype(DType::F32).unwrap();
+    let fast = net32.fields(&x32, false).unwrap();
+    let jet = net64.jet_fields(&x64, false).unwrap();
+    assert_eq!(fast.len(), config.bacon.outputs);
+    for (fast, jet) in fast.iter().zip(&jet) {
         for (a, b) in [(&fast.f, &jet.f), (&fast.grad_x, &jet.grad_x)] {
-            let d = (a - b)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f64>()
-                .unwrap();
-            assert!(d < 1e-9, "{method}: fast path differs from the jet by {d}");
+            let (a, b) = (rows(a), rows(b));
+            let scale = b.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            let d = a
+                .iter()
+                .flatten()
+                .zip(b.iter().flatten())
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(d < 1e-4 * (1.0 + scale), "f32 fast path off by {d} (scale {scale})");
         }
     }
 }
@@ -188,6 +221,45 @@ fn loss_parameter_gradients_match_finite_differences() {
             }
         }
         assert!(checked >= 9, "{method}: checked {checked} entries");
+    }
+}
+
+/// ONE `backward()` through the fast path's grad_x f gives the same parameter gradients as
+/// through the jets' (every method without a Laplacian; BACON over all its output scales).
+#[test]
+fn fast_path_parameter_gradients_match_jets() {
+    for method in Method::ALL {
+        let mut config = small_config(method);
+        config.fit.on_surface = 7;
+        config.fit.off_surface = 9;
+        let net = BaselineNet::new(&config, 8, DType::F64, &Device::Cpu).unwrap();
+        let scan = ScanPoints {
+            points: (0..20).map(|i| [0.05 * i as f32 - 0.5, 0.3, -0.8]).collect(),
+            normals: (0..20).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+            lower: [-1.0, -1.0, -1.0],
+            upper: [1.0, 1.0, -0.5],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F64, &Device::Cpu).unwrap();
+        let weights = config.fit.loss.clone();
+        let grads = |fields: Vec<FieldDerivatives>| {
+            let loss = fields_loss(&fields, &batch, &config, &weights, 0.0).unwrap();
+            let g = loss.total.backward().unwrap();
+            net.vars()
+                .iter()
+                .map(|v| g.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap())
+                .collect::<Vec<_>>()
+        };
+        let fast = grads(net.fields(&batch.x, false).unwrap());
+        let jet = grads(net.jet_fields(&batch.x, false).unwrap());
+        for (a, b) in fast.iter().zip(&jet) {
+            for (a, b) in a.iter().zip(b) {
+                assert!(
+                    (a - b).abs() < 1e-9 * (1.0 + b.abs()),
+                    "{method}: parameter gradient {a} by the fast path, {b} by the jets"
+                );
+            }
+        }
     }
 }
 
