@@ -13,7 +13,8 @@
 //!   off-surface points, `w` = 100 annealed linearly to 0 between 20 % and 40 % of the
 //!   iterations; the Laplacian comes from forward-mode jets ([`jet`]) so that ONE `backward()`
 //!   gives exact parameter gradients (candle's `backward()` detaches the gradients it makes).
-//! - BACON: the same loss on every output scale, averaged.
+//! - BACON: the same loss on every output scale, averaged; f and grad_x f of every scale from
+//!   one forward and a hand-written reverse pass ([`Bacon::fields`]), not jets.
 //!
 //! Everything is deterministic for a seed: sampling and initialisation use ChaCha8.
 
