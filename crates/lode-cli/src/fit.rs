@@ -11,8 +11,7 @@ use lode_data::{BITS_BYTES, VoxelFrame, read_scan, read_voxel_bits, synth, voxel
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{
     BaselineConfig, EvalReport, FitProgress, Method, PREDICT_CHUNK, REFERENCE_THRESHOLDS, ScanPoints,
-    ThresholdEvaluator,
-    fit_scan, predict_grid, prediction_volume,
+    ThresholdEvaluator, fit_scan, predict_grid, prediction_volume,
 };
 
 #[derive(Debug, clap::Args)]

@@ -28,8 +28,7 @@ pub use adam::ResumableAdam;
 pub use baselines::{
     Bacon, BaconConfig, BaselineConfig, BaselineLoss, BaselineNet, DigsConfig, FieldDerivatives, FitBatch,
     FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, PREDICT_CHUNK, ScanPoints, SineNet,
-    SirenConfig,
-    baseline_loss, fit_scan, grid_box, predict_grid, sensor_position,
+    SirenConfig, baseline_loss, fit_scan, grid_box, predict_grid, sensor_position,
 };
 pub use checkpoint::{
     CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint, update_checkpoint_extras,

@@ -49,7 +49,11 @@ fn filter<T: Real>(x: &[T], m: &[T], params: &[T], w: usize) -> Vec<T> {
             .zip(x.par_chunks(ROWS_PER_TASK * 3))
             .enumerate()
             .for_each(|(t, (o, x))| {
-                let m = if m.is_empty() { m } else { &m[t * rows..t * rows + o.len()] };
+                let m = if m.is_empty() {
+                    m
+                } else {
+                    &m[t * rows..t * rows + o.len()]
+                };
                 filter_rows(o, x, m, params)
             })
     })
@@ -63,7 +67,11 @@ struct Filter;
 #[derive(Clone, Copy, Debug)]
 struct FilterProduct;
 
-fn run(x: (&CpuStorage, &Layout), m: Option<(&CpuStorage, &Layout)>, p: (&CpuStorage, &Layout)) -> Result<(CpuStorage, Shape)> {
+fn run(
+    x: (&CpuStorage, &Layout),
+    m: Option<(&CpuStorage, &Layout)>,
+    p: (&CpuStorage, &Layout),
+) -> Result<(CpuStorage, Shape)> {
     let (n, three) = rows_cols(x.1)?;
     let (rows, w) = rows_cols(p.1)?;
     let want = if m.is_some() { 5 } else { 4 };
@@ -77,11 +85,17 @@ fn run(x: (&CpuStorage, &Layout), m: Option<(&CpuStorage, &Layout)>, p: (&CpuSto
     }
     let out = match x.0.dtype() {
         DType::F32 => {
-            let mv = m.map(|(s, l)| contiguous::<f32>(s, l)).transpose()?.unwrap_or(&[]);
+            let mv = m
+                .map(|(s, l)| contiguous::<f32>(s, l))
+                .transpose()?
+                .unwrap_or(&[]);
             CpuStorage::F32(filter(contiguous(x.0, x.1)?, mv, contiguous(p.0, p.1)?, w))
         }
         DType::F64 => {
-            let mv = m.map(|(s, l)| contiguous::<f64>(s, l)).transpose()?.unwrap_or(&[]);
+            let mv = m
+                .map(|(s, l)| contiguous::<f64>(s, l))
+                .transpose()?
+                .unwrap_or(&[]);
             CpuStorage::F64(filter(contiguous(x.0, x.1)?, mv, contiguous(p.0, p.1)?, w))
         }
         d => candle_core::bail!("BACON filter: unsupported dtype {d:?}"),
@@ -94,7 +108,13 @@ impl candle_core::CustomOp2 for Filter {
         "lode-bacon-filter"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         run((s1, l1), None, (s2, l2))
     }
 }
@@ -130,5 +150,6 @@ pub(super) fn filter_first(x: &Tensor, params: &Tensor) -> Result<Tensor> {
 /// `sin(x Omega^T + phi) * (m + b)`, `params` = [Omega^T; phi; b] (5, width). Not
 /// differentiable.
 pub(super) fn filter_product(x: &Tensor, m: &Tensor, params: &Tensor) -> Result<Tensor> {
-    x.contiguous()?.apply_op3_no_bwd(&m.contiguous()?, params, &FilterProduct)
+    x.contiguous()?
+        .apply_op3_no_bwd(&m.contiguous()?, params, &FilterProduct)
 }

@@ -107,7 +107,10 @@ fn fast_paths_match_jets() {
         // BACON: every output scale, not only the finest.
         assert_eq!(fast.len(), jet.len(), "{method}: number of outputs");
         for (fast, jet) in fast.iter().zip(&jet) {
-            assert!(fast.laplacian.is_none(), "{method}: the fast path has no Laplacian");
+            assert!(
+                fast.laplacian.is_none(),
+                "{method}: the fast path has no Laplacian"
+            );
             for (a, b) in [(&fast.f, &jet.f), (&fast.grad_x, &jet.grad_x)] {
                 assert_eq!(a.dims(), b.dims(), "{method}: shapes");
                 let d = (a - b)
@@ -146,7 +149,10 @@ fn bacon_f32_fast_path_matches_f64_jets() {
                 .flatten()
                 .zip(b.iter().flatten())
                 .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-            assert!(d < 1e-4 * (1.0 + scale), "f32 fast path off by {d} (scale {scale})");
+            assert!(
+                d < 1e-4 * (1.0 + scale),
+                "f32 fast path off by {d} (scale {scale})"
+            );
         }
     }
 }
@@ -247,7 +253,14 @@ fn fast_path_parameter_gradients_match_jets() {
             let g = loss.total.backward().unwrap();
             net.vars()
                 .iter()
-                .map(|v| g.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap())
+                .map(|v| {
+                    g.get(v.as_tensor())
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f64>()
+                        .unwrap()
+                })
                 .collect::<Vec<_>>()
         };
         let fast = grads(net.fields(&batch.x, false).unwrap());
