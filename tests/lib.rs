@@ -1,6 +1,6 @@
 //! Helpers for the end-to-end tests: the `lode` binary and the real-data directory.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
@@ -97,4 +97,60 @@ fn shared_data(name: &str) -> Option<PathBuf> {
         dir.display()
     );
     None
+}
+
+/// Writes `lode-dataset.toml` for a SemanticKITTI-kind root with sequence 00 as the training
+/// split and 01 as the validation split (the hand-made datasets of the tests).
+pub fn write_two_split_dataset(data: &Path) {
+    use lode_data::{DatasetConfig, DatasetKind, Splits};
+    DatasetConfig {
+        kind: DatasetKind::SemanticKitti,
+        splits: Splits {
+            train: vec!["00".into()],
+            valid: vec!["01".into()],
+            test: vec![],
+        },
+    }
+    .write(data)
+    .unwrap();
+}
+
+/// The building wall of a [`write_street_frame`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Wall {
+    /// No wall.
+    None,
+    /// A wall in the ground truth that the input does not see.
+    Unseen,
+    /// A wall half of whose voxels (a checkerboard) are in the input.
+    HalfSeen,
+}
+
+/// Writes `voxels/FRAME.{bin,invalid,label}` under `seq`: a 40 x 30 road (raw 40) at z-layer 5,
+/// from y = 100 + `shift`, every third road voxel in the input; a building wall (raw 50,
+/// z-layers 6..12) along its far edge as `wall` says; with `invalid_strip`, the voxels at
+/// z-layer 9 above the road's last 4 rows of x marked invalid.
+pub fn write_street_frame(seq: &Path, frame: u32, shift: usize, wall: Wall, invalid_strip: bool) {
+    use lode_data::{VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
+    let mut labels = vec![0u16; VOLUME_VOXELS];
+    let mut input = vec![false; VOLUME_VOXELS];
+    let mut invalid = vec![false; VOLUME_VOXELS];
+    let k = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
+    for x in 30..70 {
+        for y in (100 + shift)..(130 + shift) {
+            labels[k(x, y, 5)] = 40;
+            input[k(x, y, 5)] = (x + y) % 3 == 0;
+            invalid[k(x, y, 9)] = invalid_strip && x > 65;
+        }
+        if wall != Wall::None {
+            for z in 6..12 {
+                labels[k(x, 130 + shift, z)] = 50;
+                input[k(x, 130 + shift, z)] = wall == Wall::HalfSeen && (x + z) % 2 == 0;
+            }
+        }
+    }
+    let dir = seq.join("voxels");
+    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
+    write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
+    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
 }

@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
-use lode_e2e::{kitti_mini, lode, lode_ok};
+use lode_data::{VOLUME_VOXELS, write_voxel_bits};
+use lode_e2e::{Wall, kitti_mini, lode, lode_ok, write_street_frame, write_two_split_dataset};
 use serde_json::Value;
 
 /// A small network, few points: the tests check plumbing, not quality.
@@ -30,22 +30,7 @@ fn s(p: &Path) -> String {
 }
 
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
-    let mut labels = vec![0u16; VOLUME_VOXELS];
-    let mut input = vec![false; VOLUME_VOXELS];
-    let invalid = vec![false; VOLUME_VOXELS];
-    let k = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
-    for x in 30..70 {
-        for y in (100 + shift)..(130 + shift) {
-            labels[k(x, y, 5)] = 40;
-            if (x + y) % 3 == 0 {
-                input[k(x, y, 5)] = true;
-            }
-        }
-    }
-    let dir = seq.join("voxels");
-    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
-    write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
-    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+    write_street_frame(seq, frame, shift, Wall::None, false);
 }
 
 fn check_outputs(out: &Path, stem: &str) {
@@ -95,16 +80,7 @@ fn fit_writes_valid_files_on_real_inputs() {
 fn fit_scores_with_ground_truth_and_eval_resumes() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
-    DatasetConfig {
-        kind: DatasetKind::SemanticKitti,
-        splits: Splits {
-            train: vec!["00".into()],
-            valid: vec!["01".into()],
-            test: vec![],
-        },
-    }
-    .write(&data)
-    .unwrap();
+    write_two_split_dataset(&data);
     write_frame(&data.join("sequences/01"), 0, 0);
     write_frame(&data.join("sequences/01"), 5, 10);
     let cfg = d.path().join("small.toml");

@@ -25,15 +25,15 @@ fn poss_preset_with_past_scans(dir: &Path, past: u32) -> std::path::PathBuf {
     path
 }
 
-#[test]
-fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
-    let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("poss");
-    // Only the window is changed from the preset (5 following scans); the rest of [truth]
-    // is configs/voxelize-semanticposs.toml's.
-    let synth_cfg = d.path().join("synth.toml");
-    std::fs::write(&synth_cfg, "[truth]\npast_scans = 5\n").unwrap();
-    let v: Value = serde_json::from_str(&lode_ok(&[
+/// `lode synth --dataset semantic-poss` of one sequence of `frames` frames into `dir/poss`,
+/// with the preset's ground-truth window cut to `past` following scans; `extra` arguments
+/// appended. Returns the dataset root and the command's standard output.
+fn synth_poss(dir: &Path, frames: u32, past: u32, extra: &[&str]) -> (std::path::PathBuf, String) {
+    let data = dir.join("poss");
+    let synth_cfg = dir.join("synth.toml");
+    std::fs::write(&synth_cfg, format!("[truth]\npast_scans = {past}\n")).unwrap();
+    let frames = frames.to_string();
+    let mut args = vec![
         "synth",
         "--dataset",
         "semantic-poss",
@@ -44,12 +44,20 @@ fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
         "--sequences",
         "1",
         "--frames",
-        "6",
-        "--seed",
-        "4",
-        "--json",
-    ]))
-    .unwrap();
+        &frames,
+    ];
+    args.extend_from_slice(extra);
+    let out = lode_ok(&args);
+    (data, out)
+}
+
+#[test]
+fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
+    let d = tempfile::tempdir().unwrap();
+    // Only the window is changed from the preset (5 following scans); the rest of [truth]
+    // is configs/voxelize-semanticposs.toml's.
+    let (data, out) = synth_poss(d.path(), 6, 5, &["--seed", "4", "--json"]);
+    let v: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["summary"]["voxel_frames"].as_array().unwrap().len(), 2, "{v}");
     let seq = data.join("sequences/00");
     for f in [
@@ -202,22 +210,7 @@ fn synth_semantic_poss_reads_back_and_voxelize_agrees() {
 #[test]
 fn voxelize_semantic_poss_refuses_bad_sequences() {
     let d = tempfile::tempdir().unwrap();
-    let data = d.path().join("poss");
-    let synth_cfg = d.path().join("synth.toml");
-    std::fs::write(&synth_cfg, "[truth]\npast_scans = 1\n").unwrap();
-    lode_ok(&[
-        "synth",
-        "--dataset",
-        "semantic-poss",
-        "--config",
-        synth_cfg.to_str().unwrap(),
-        "--out",
-        data.to_str().unwrap(),
-        "--sequences",
-        "1",
-        "--frames",
-        "1",
-    ]);
+    let (data, _) = synth_poss(d.path(), 1, 1, &[]);
     let seq = data.join("sequences/00");
     let run = |seq: &Path| {
         let out = lode(&[

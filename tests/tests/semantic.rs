@@ -4,34 +4,12 @@
 
 use std::path::Path;
 
-use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
-use lode_e2e::{lode, lode_ok};
+use lode_e2e::{Wall, lode, lode_ok, write_street_frame, write_two_split_dataset};
 use serde_json::Value;
 
 /// A road (raw 40, class 9) with a building wall (raw 50, class 13) on it.
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
-    let mut labels = vec![0u16; VOLUME_VOXELS];
-    let mut input = vec![false; VOLUME_VOXELS];
-    let invalid = vec![false; VOLUME_VOXELS];
-    let k = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
-    for x in 30..70 {
-        for y in (100 + shift)..(130 + shift) {
-            labels[k(x, y, 5)] = 40;
-            if (x + y) % 3 == 0 {
-                input[k(x, y, 5)] = true;
-            }
-        }
-        for z in 6..12 {
-            labels[k(x, 130 + shift, z)] = 50;
-            if (x + z) % 2 == 0 {
-                input[k(x, 130 + shift, z)] = true;
-            }
-        }
-    }
-    let dir = seq.join("voxels");
-    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
-    write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
-    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+    write_street_frame(seq, frame, shift, Wall::HalfSeen, false);
 }
 
 const CONFIG: &str = r#"
@@ -60,16 +38,7 @@ off_empty = 150
 fn semantic_train_eval_score_agree() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
-    DatasetConfig {
-        kind: DatasetKind::SemanticKitti,
-        splits: Splits {
-            train: vec!["00".into()],
-            valid: vec!["01".into()],
-            test: vec![],
-        },
-    }
-    .write(&data)
-    .unwrap();
+    write_two_split_dataset(&data);
     write_frame(&data.join("sequences/00"), 0, 0);
     write_frame(&data.join("sequences/00"), 5, 12);
     write_frame(&data.join("sequences/01"), 0, 6);
@@ -157,38 +126,26 @@ fn semantic_train_eval_score_agree() {
     }
 
     // A class count that is not the dataset's, and extension A (not built): clear errors.
-    std::fs::write(
-        &cfg,
-        format!("{CONFIG}[model.semantic]\nmode = \"b\"\nclasses = 12\n"),
-    )
-    .unwrap();
-    let out = lode(&[
-        "train",
-        "--config",
-        &s(&cfg),
-        "--data",
-        &s(&data),
-        "--run",
-        &s(&d.path().join("r2")),
-    ]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let train_error = |semantic: &str, run: &str| {
+        std::fs::write(&cfg, format!("{CONFIG}[model.semantic]\n{semantic}")).unwrap();
+        let out = lode(&[
+            "train",
+            "--config",
+            &s(&cfg),
+            "--data",
+            &s(&data),
+            "--run",
+            &s(&d.path().join(run)),
+        ]);
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let err = train_error("mode = \"b\"\nclasses = 12\n", "r2");
     assert!(
         err.contains("classes = 12") && err.contains("20 learning classes"),
         "{err}"
     );
-    std::fs::write(&cfg, format!("{CONFIG}[model.semantic]\nmode = \"a\"\n")).unwrap();
-    let out = lode(&[
-        "train",
-        "--config",
-        &s(&cfg),
-        "--data",
-        &s(&data),
-        "--run",
-        &s(&d.path().join("r3")),
-    ]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("mode"));
+    assert!(train_error("mode = \"a\"\n", "r3").contains("mode"));
 }
 
 /// The shipped semantic model completes a real scan into several classes, written as raw

@@ -4,33 +4,11 @@
 
 use std::path::Path;
 
-use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
-use lode_e2e::{lode, lode_ok};
+use lode_e2e::{Wall, lode, lode_ok, write_street_frame, write_two_split_dataset};
 use serde_json::Value;
 
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
-    let mut labels = vec![0u16; VOLUME_VOXELS];
-    let mut input = vec![false; VOLUME_VOXELS];
-    let mut invalid = vec![false; VOLUME_VOXELS];
-    let k = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
-    for x in 30..70 {
-        for y in (100 + shift)..(130 + shift) {
-            labels[k(x, y, 5)] = 40;
-            if (x + y) % 3 == 0 {
-                input[k(x, y, 5)] = true;
-            }
-            if x > 65 {
-                invalid[k(x, y, 9)] = true;
-            }
-        }
-        for z in 6..12 {
-            labels[k(x, 130 + shift, z)] = 50;
-        }
-    }
-    let dir = seq.join("voxels");
-    write_voxel_bits(dir.join(format!("{frame:06}.bin")), &input).unwrap();
-    write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
-    write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+    write_street_frame(seq, frame, shift, Wall::Unseen, true);
 }
 
 /// The `threshold` entry of a safetensors checkpoint's metadata (JSON header).
@@ -68,16 +46,7 @@ off_empty = 150
 fn train_eval_score_agree() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
-    DatasetConfig {
-        kind: DatasetKind::SemanticKitti,
-        splits: Splits {
-            train: vec!["00".into()],
-            valid: vec!["01".into()],
-            test: vec![],
-        },
-    }
-    .write(&data)
-    .unwrap();
+    write_two_split_dataset(&data);
     write_frame(&data.join("sequences/00"), 0, 0);
     write_frame(&data.join("sequences/00"), 5, 12);
     write_frame(&data.join("sequences/01"), 0, 6);
@@ -220,7 +189,7 @@ fn train_eval_score_agree() {
         "2",
     ]);
     let pred = lode_data::read_voxel_labels(out_dir.join("000000.label")).unwrap();
-    assert_eq!(pred.len(), VOLUME_VOXELS);
+    assert_eq!(pred.len(), lode_data::VOLUME_VOXELS);
     let mesh = lode_geom::read_ply(out_dir.join("000000.ply")).unwrap();
     mesh.validate().unwrap();
     for f in ["000000_input.png", "000000_completed.png"] {
