@@ -146,6 +146,7 @@ fn train_eval_score_agree() {
     assert_eq!(v["per_layer"]["threshold"].as_f64().unwrap(), best);
     let sum = |k: &str| layers.iter().map(|l| l[k].as_u64().unwrap()).sum::<u64>();
     let (tp, fp, fn_) = (sum("true_positive"), sum("false_positive"), sum("false_negative"));
+    assert!(layers.iter().all(|l| l["false_positive_at_ground"].as_u64().unwrap() <= l["false_positive"].as_u64().unwrap()));
     if tp + fp + fn_ > 0 {
         assert!((tp as f64 / (tp + fp + fn_) as f64 - best_iou).abs() < 1e-12);
     }

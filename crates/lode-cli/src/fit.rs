@@ -204,22 +204,29 @@ pub(crate) fn print_report_table(report: &EvalReport) {
 
 /// The per-layer table of a report (`lode eval --per-layer`): per z-layer at the best
 /// threshold, the scored voxels, true and false positives, false negatives and IoU, beside
-/// the input's IoU of the layer. Layers with nothing scored are left out.
+/// the input's IoU of the layer, and the false positives at the ground's level
+/// (`lode_nn::ground_level`). Layers with nothing scored are left out.
 pub(crate) fn print_layer_table(report: &EvalReport) {
     let best = report.thresholds[report.best].threshold;
-    let (fp, fn_): (u64, u64) = report
-        .per_layer
-        .iter()
-        .fold((0, 0), |(a, b), l| (a + l.false_positive, b + l.false_negative));
+    let (fp, fn_, fpg, tp) = report.per_layer.iter().fold((0, 0, 0, 0), |(a, b, c, d), l| {
+        (
+            a + l.false_positive,
+            b + l.false_negative,
+            c + l.false_positive_at_ground,
+            d + l.true_positive,
+        )
+    });
     println!("per z-layer at v_th {best} (z 0 = bottom of the grid, 0.2 m a layer):");
-    println!("   z    scored   true pos   false pos (share)   false neg (share)   IoU %   input IoU %");
+    println!(
+        "   z    scored   true pos   false pos (share)   false neg (share)   IoU %   input IoU %   false pos at ground"
+    );
     let share = |x: u64, t: u64| if t == 0 { 0.0 } else { 100.0 * x as f64 / t as f64 };
     for (l, i) in report.per_layer.iter().zip(&report.input_per_layer) {
         if l.voxels == 0 {
             continue;
         }
         println!(
-            "  {:2}  {:8}   {:8}   {:9} ({:5.1} %)   {:9} ({:5.1} %)   {:5.1}   {:11.1}",
+            "  {:2}  {:8}   {:8}   {:9} ({:5.1} %)   {:9} ({:5.1} %)   {:5.1}   {:11.1}   {:19}",
             l.z,
             l.voxels,
             l.true_positive,
@@ -228,9 +235,16 @@ pub(crate) fn print_layer_table(report: &EvalReport) {
             l.false_negative,
             share(l.false_negative, fn_),
             100.0 * l.iou(),
-            100.0 * i.iou()
+            100.0 * i.iou(),
+            l.false_positive_at_ground
         );
     }
+    println!(
+        "false positives at the ground's level (the lowest occupied layer of the ground truth within {} columns): {fpg} of {fp} ({:.1} %); precision without them {:.2} %",
+        lode_nn::GROUND_RADIUS,
+        share(fpg, fp),
+        share(tp, tp + fp - fpg)
+    );
 }
 
 /// The per-layer counts as JSON.
@@ -240,6 +254,7 @@ pub(crate) fn layers_json(report: &EvalReport) -> serde_json::Value {
         "layers": report.per_layer.iter().zip(&report.input_per_layer).map(|(l, i)| serde_json::json!({
             "z": l.z, "voxels": l.voxels, "true_positive": l.true_positive,
             "false_positive": l.false_positive, "false_negative": l.false_negative,
+            "false_positive_at_ground": l.false_positive_at_ground,
             "iou": l.iou(), "input_iou": i.iou(),
         })).collect::<Vec<_>>(),
     })

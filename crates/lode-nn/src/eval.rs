@@ -43,6 +43,11 @@ pub struct LayerCounts {
     pub false_positive: u64,
     /// Occupied in the ground truth, predicted empty.
     pub false_negative: u64,
+    /// The false positives that lie at the ground's level ([`ground_level`]): in the lowest
+    /// occupied layer of the ground truth within [`GROUND_RADIUS`] columns. On a ground truth
+    /// made of laser evidence (`../shared/data/semantickitti-proxy`) these are mostly ground
+    /// between the scan rings that grazing rays marked empty, which a correct completion fills.
+    pub false_positive_at_ground: u64,
 }
 
 impl LayerCounts {
@@ -70,8 +75,62 @@ pub struct ThresholdEvaluator {
     semantic: bool,
 }
 
-/// Adds a frame's binary prediction to per-layer counts (`z` fastest in the volume).
-fn add_layers(layers: &mut [LayerCounts], pred: impl Iterator<Item = bool>, target: &[u8], invalid: &[bool]) {
+/// How many columns around a voxel's column (Chebyshev distance; 2 = 0.4 m) [`ground_level`]
+/// looks in for the ground.
+pub const GROUND_RADIUS: usize = 2;
+
+/// The voxels at the ground's level (z fastest in a `dims` volume): those in the lowest layer
+/// that holds a scored, occupied ground-truth voxel among the columns within
+/// [`GROUND_RADIUS`] of theirs (none in a neighbourhood without an occupied voxel).
+pub fn ground_level(target: &[u8], invalid: &[bool], dims: [usize; 3]) -> Vec<bool> {
+    let [nx, ny, nz] = dims;
+    let none = usize::MAX;
+    // The lowest occupied layer of every column, then its minimum over the neighbourhood
+    // (separably: along y, then along x).
+    let low: Vec<usize> = (0..nx * ny)
+        .map(|c| {
+            (0..nz)
+                .find(|&z| {
+                    let k = c * nz + z;
+                    target[k] != 0 && target[k] != lode_data::IGNORED && !invalid[k]
+                })
+                .unwrap_or(none)
+        })
+        .collect();
+    let r = GROUND_RADIUS;
+    let mut along_y = vec![none; nx * ny];
+    for x in 0..nx {
+        for y in 0..ny {
+            along_y[x * ny + y] = (y.saturating_sub(r)..(y + r + 1).min(ny))
+                .map(|j| low[x * ny + j])
+                .min()
+                .unwrap_or(none);
+        }
+    }
+    let mut out = vec![false; nx * ny * nz];
+    for x in 0..nx {
+        for y in 0..ny {
+            let z = (x.saturating_sub(r)..(x + r + 1).min(nx))
+                .map(|i| along_y[i * ny + y])
+                .min()
+                .unwrap_or(none);
+            if z != none {
+                out[(x * ny + y) * nz + z] = true;
+            }
+        }
+    }
+    out
+}
+
+/// Adds a frame's binary prediction to per-layer counts (`z` fastest in the volume);
+/// `ground` marks the voxels at the ground's level ([`ground_level`]).
+fn add_layers(
+    layers: &mut [LayerCounts],
+    pred: impl Iterator<Item = bool>,
+    target: &[u8],
+    invalid: &[bool],
+    ground: &[bool],
+) {
     let nz = layers.len();
     for (k, ((p, &t), &inv)) in pred.zip(target).zip(invalid).enumerate() {
         if t == lode_data::IGNORED || inv {
@@ -81,7 +140,10 @@ fn add_layers(layers: &mut [LayerCounts], pred: impl Iterator<Item = bool>, targ
         l.voxels += 1;
         match (p, t != 0) {
             (true, true) => l.true_positive += 1,
-            (true, false) => l.false_positive += 1,
+            (true, false) => {
+                l.false_positive += 1;
+                l.false_positive_at_ground += ground[k] as u64;
+            }
             (false, true) => l.false_negative += 1,
             (false, false) => {}
         }
@@ -164,11 +226,13 @@ impl ThresholdEvaluator {
         }
         self.input = input_ev;
         self.evaluators = evs;
+        let ground = ground_level(&target, &frame.invalid, VoxelGrid::SEMANTIC_KITTI.dims);
         add_layers(
             &mut self.input_layers,
             frame.input.iter().copied(),
             &target,
             &frame.invalid,
+            &ground,
         );
         for (th, l) in self.thresholds.iter().zip(&mut self.layers) {
             add_layers(
@@ -178,6 +242,7 @@ impl ThresholdEvaluator {
                     .map(|(k, f)| f.abs() < *th && class_of(k) != 0),
                 &target,
                 &frame.invalid,
+                &ground,
             );
         }
         Ok(())
@@ -363,4 +428,39 @@ pub fn evaluate_frames(
         on_frame(dir, *f, &frame, &sdf, classes.as_deref())?;
     }
     Ok(ev.report())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ground_level_is_the_lowest_occupied_layer_nearby() {
+        let dims = [8, 8, 4];
+        let k = |x: usize, y: usize, z: usize| (x * 8 + y) * 4 + z;
+        let mut target = vec![0u8; 8 * 8 * 4];
+        let mut invalid = vec![false; target.len()];
+        // Ground at z 1 in column (0, 0), a wall at z 2-3 in column (7, 7); in column (0, 0)
+        // an occupied voxel at z 0 that is invalid and one that is ignored do not count.
+        target[k(0, 0, 1)] = 9;
+        target[k(7, 7, 2)] = 13;
+        target[k(7, 7, 3)] = 13;
+        target[k(0, 0, 0)] = 9;
+        invalid[k(0, 0, 0)] = true;
+        target[k(1, 1, 0)] = lode_data::IGNORED;
+        let g = ground_level(&target, &invalid, dims);
+        let marked = |x: usize, y: usize| -> Vec<usize> { (0..4).filter(|&z| g[k(x, y, z)]).collect() };
+        // Within 2 columns of (0, 0): layer 1 only.
+        for (x, y) in [(0, 0), (2, 2), (0, 2), (2, 0), (1, 1)] {
+            assert_eq!(marked(x, y), vec![1], "column ({x}, {y})");
+        }
+        // Within 2 of (7, 7) only: the wall's lowest layer.
+        for (x, y) in [(5, 5), (7, 5), (5, 7)] {
+            assert_eq!(marked(x, y), vec![2], "column ({x}, {y})");
+        }
+        // Near neither: nothing.
+        for (x, y) in [(3, 0), (0, 3), (4, 4), (7, 0)] {
+            assert!(marked(x, y).is_empty(), "column ({x}, {y})");
+        }
+    }
 }

@@ -34,9 +34,9 @@ pub use checkpoint::{
     CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint, update_checkpoint_extras,
 };
 pub use eval::{
-    CARVED, EvalReport, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator, ThresholdScores,
-    carve_seen_free, evaluate_frames, input_coords, prediction_volume, semantic_prediction_volume,
-    volume_classes,
+    CARVED, EvalReport, GROUND_RADIUS, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator,
+    ThresholdScores, carve_seen_free, evaluate_frames, ground_level, input_coords, prediction_volume,
+    semantic_prediction_volume, volume_classes,
 };
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
