@@ -42,12 +42,9 @@ fn read_field(path: &Path) -> Option<Vec<f32>> {
     })
 }
 
-fn write_field(path: &Path, field: &[f32]) -> std::io::Result<()> {
-    std::fs::create_dir_all(path.parent().expect("cache file has a directory"))?;
-    let tmp = path.with_extension(format!("f32.{}.tmp", std::process::id()));
+fn write_field(path: &Path, field: &[f32]) -> lode_data::Result<()> {
     let bytes: Vec<u8> = field.iter().flat_map(|v| v.to_le_bytes()).collect();
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
+    lode_data::write_atomic(path, &bytes)
 }
 
 /// Makes `model`'s background field at `resolution` available for the support query region:

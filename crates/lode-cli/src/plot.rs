@@ -122,7 +122,7 @@ pub fn stacked_png(path: &Path, panels: &[image::RgbImage]) -> Result<()> {
 
 /// Writes a PNG through a temporary file in the same folder and a rename, so that a reader
 /// never sees a half-written picture.
-fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+pub(crate) fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     if let Some(dir) = path.parent()
         && !dir.as_os_str().is_empty()
     {

@@ -184,10 +184,7 @@ fn write_preview(seq_dir: &std::path::Path, png: &std::path::Path, kind: Dataset
         })
         .collect();
     let pic = synth::birds_eye(&[(&input, None), (&gt, Some(&frame.invalid))], 2);
-    std::fs::create_dir_all(png.parent().expect("preview path has a parent"))?;
-    image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
-        .context("picture buffer size")?
-        .save(png)
-        .with_context(|| format!("writing {}", png.display()))?;
-    Ok(())
+    let img = image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
+        .context("picture buffer size")?;
+    crate::plot::save_png(png, &img)
 }

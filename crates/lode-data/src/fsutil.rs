@@ -25,9 +25,10 @@ pub(crate) fn read_text(path: &Path, what: &'static str) -> Result<String> {
     })
 }
 
-/// Writes `bytes` to `path` atomically: into a temporary file in the same directory, flushed
-/// and synced, then renamed over `path`. A reader never sees a half-written file, and a crash
-/// leaves the old file intact. Creates missing parent directories.
+/// Writes `bytes` to `path` atomically: into a temporary file of a unique name in the same
+/// directory (two threads or processes writing one path do not share it), flushed and synced,
+/// then renamed over `path`. A reader never sees a half-written file, and a crash leaves the
+/// old file intact. Creates missing parent directories.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let parent = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
@@ -37,23 +38,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let file_name = path
         .file_name()
         .ok_or_else(|| DataError::invalid(path, "output path has no file name"))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(file_name);
-    tmp_name.push(format!(".{}.tmp", std::process::id()));
-    let tmp = parent.join(tmp_name);
-    let result = (|| -> std::io::Result<()> {
-        let mut f = fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = fs::remove_file(&tmp);
-        return Err(DataError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        });
-    }
+    let mut prefix = std::ffi::OsString::from(".");
+    prefix.push(file_name);
+    prefix.push(".");
+    let io = |source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(&prefix)
+        .suffix(".tmp")
+        .tempfile_in(parent)
+        .map_err(io)?;
+    tmp.write_all(bytes).map_err(io)?;
+    tmp.as_file().sync_all().map_err(io)?;
+    // Dropping an unpersisted temporary file removes it.
+    tmp.persist(path).map_err(|e| io(e.error))?;
     Ok(())
 }
 
@@ -87,4 +87,46 @@ pub(crate) fn expect_multiple(
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn threads_writing_one_path_each_leave_a_whole_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.bin");
+        let contents: Vec<Vec<u8>> = (0..8u8).map(|t| vec![t; 1 << 18]).collect();
+        std::thread::scope(|s| {
+            for c in &contents {
+                let path = &path;
+                s.spawn(move || {
+                    for _ in 0..10 {
+                        write_atomic(path, c).unwrap();
+                    }
+                });
+            }
+        });
+        let got = fs::read(&path).unwrap();
+        assert!(
+            contents.contains(&got),
+            "the file is not one writer's whole content"
+        );
+        let left: Vec<_> = fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(
+            left,
+            vec![std::ffi::OsString::from("out.bin")],
+            "temporary files left behind"
+        );
+    }
+
+    #[test]
+    fn a_path_without_a_file_name_is_an_error() {
+        let err = write_atomic(Path::new("/"), b"x").unwrap_err();
+        assert!(err.to_string().contains("no file name"), "{err}");
+    }
 }
