@@ -78,7 +78,7 @@ pub(crate) fn expect_multiple(
     unit: usize,
     unit_desc: &str,
 ) -> Result<()> {
-    if bytes.len() % unit != 0 {
+    if !bytes.len().is_multiple_of(unit) {
         return Err(DataError::WrongSize {
             path: path.to_path_buf(),
             what,

@@ -304,10 +304,10 @@ mod tests {
             let got = bvh.intersect(&ray, 100.0);
             let mut want: Option<(f32, u32)> = None;
             for p in &prims {
-                if let Some((t, _)) = p.shape.intersect(&ray, 100.0) {
-                    if want.is_none_or(|(wt, _)| t < wt) {
-                        want = Some((t, p.id));
-                    }
+                if let Some((t, _)) = p.shape.intersect(&ray, 100.0)
+                    && want.is_none_or(|(wt, _)| t < wt)
+                {
+                    want = Some((t, p.id));
                 }
             }
             match (got, want) {

@@ -102,14 +102,14 @@ impl TriangleMesh {
     /// vertices.
     pub fn validate(&self) -> Result<(), GeomError> {
         let n = self.vertices.len();
-        if let Some(colors) = &self.colors {
-            if colors.len() != n {
-                return Err(GeomError::LengthMismatch {
-                    what: "vertex colours",
-                    expected: n,
-                    actual: colors.len(),
-                });
-            }
+        if let Some(colors) = &self.colors
+            && colors.len() != n
+        {
+            return Err(GeomError::LengthMismatch {
+                what: "vertex colours",
+                expected: n,
+                actual: colors.len(),
+            });
         }
         if let Some((k, t)) = self
             .triangles
