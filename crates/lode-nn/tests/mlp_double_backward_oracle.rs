@@ -1,6 +1,8 @@
 //! Second oracle: candle's own double backward, made correct by `CANDLE_GRAD_DO_NOT_DETACH=1`
-//! (LODE.md §10). candle reads that variable once per thread, at the first backward, so every
-//! test of this binary sets it before any candle op, and no other test binary sets it.
+//! (candle's backward detaches the gradients it builds unless that variable is set, so a loss
+//! of grad_x f gets no parameter gradient through them). candle reads that variable once per
+//! thread, at the first backward, so every test of this binary sets it before any candle op,
+//! and no other test binary sets it.
 
 mod mlp_support;
 
@@ -9,9 +11,12 @@ use lode_nn::{InputGradMode, Mlp, MlpActivation, SdfLossWeights, sdf_losses};
 use mlp_support::*;
 
 fn enable_double_backward() {
-    // SAFETY: set before any thread of this test binary reads the environment through candle;
-    // the value is the same for every test, so concurrent sets are benign.
-    unsafe { std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1") };
+    static SET: std::sync::Once = std::sync::Once::new();
+    // SAFETY: every test of this binary calls this before its first candle op, and `Once`
+    // makes the others wait until the one call has returned, so no thread of this binary reads
+    // the environment while it is written (libtest read its own variables before starting the
+    // test threads).
+    SET.call_once(|| unsafe { std::env::set_var("CANDLE_GRAD_DO_NOT_DETACH", "1") });
 }
 
 #[test]
