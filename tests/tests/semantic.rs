@@ -125,7 +125,8 @@ fn semantic_train_eval_score_agree() {
         assert!(log.contains("classes in the completion"), "{log}");
     }
 
-    // A class count that is not the dataset's, and extension A (not built): clear errors.
+    // A class count that is not the dataset's, and extension A with a U-Net that still reads
+    // occupancy: clear errors naming the keys.
     let train_error = |semantic: &str, run: &str| {
         std::fs::write(&cfg, format!("{CONFIG}[model.semantic]\n{semantic}")).unwrap();
         let out = lode(&[
@@ -145,7 +146,11 @@ fn semantic_train_eval_score_agree() {
         err.contains("classes = 12") && err.contains("20 learning classes"),
         "{err}"
     );
-    assert!(train_error("mode = \"a\"\n", "r3").contains("mode"));
+    let err = train_error("mode = \"a\"\n", "r3");
+    assert!(
+        err.contains("in_channels = 1") && err.contains("mode = \"a\""),
+        "{err}"
+    );
 }
 
 /// The shipped semantic model completes a real scan into several classes, written as raw

@@ -125,6 +125,13 @@ pub struct TrainingSample {
     pub labels: Vec<u16>,
     /// `(N,)` whether the point's voxel is `.invalid` (its label is then ignored).
     pub label_invalid: Vec<bool>,
+    /// The (rotated) frame's raw label volume, every voxel of the grid, z fastest: the dense
+    /// targets of semantic extension A (its segmentation and SSC losses); empty when the
+    /// frame has no labels or for a hand-made sample.
+    pub volume_labels: Vec<u16>,
+    /// The (rotated) frame's `.invalid` mask beside `volume_labels` (voxels rotated in from
+    /// outside the grid are invalid); empty with it.
+    pub volume_invalid: Vec<bool>,
 }
 
 /// The rotation of the augmentation: voxel `(x, y)` of the rotated frame takes the value of
@@ -270,6 +277,10 @@ pub fn draw_sample(
         }
     }
     let to_i32 = |v: [usize; 3]| v.map(|i| i as i32);
+    let (volume_labels, volume_invalid) = match &frame.labels {
+        Some(l) => (l.clone(), frame.invalid.clone()),
+        None => (Vec::new(), Vec::new()),
+    };
     TrainingSample {
         input: frame
             .input
@@ -284,6 +295,8 @@ pub fn draw_sample(
         on_surface,
         labels,
         label_invalid,
+        volume_labels,
+        volume_invalid,
     }
 }
 
@@ -340,6 +353,9 @@ mod tests {
         for (&l, &on) in s.labels.iter().zip(&s.on_surface) {
             assert_eq!(l, if on { 40 } else { 0 });
         }
+        // The frame's whole volume rides along (extension A's dense targets).
+        assert_eq!(Some(&s.volume_labels), f.labels.as_ref());
+        assert_eq!(s.volume_invalid, f.invalid);
     }
 
     #[test]

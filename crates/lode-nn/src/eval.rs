@@ -310,7 +310,7 @@ pub fn carve_seen_free(sdf: &mut [f32], input: &[bool], resolution: usize, carvi
     }
 }
 
-/// The label head's class at every voxel whose `abs(f)` is under the largest of `thresholds`
+/// A semantic model's class (extension B's label head, extension A's nearest SSC voxel) at every voxel whose `abs(f)` is under the largest of `thresholds`
 /// (0 elsewhere), for a semantic model; `None` for a geometry-only one.
 pub fn volume_classes(
     model: &Lode,
@@ -318,7 +318,7 @@ pub fn volume_classes(
     sdf: &[f32],
     thresholds: &[f32],
 ) -> Result<Option<Vec<u8>>> {
-    if model.label_head().is_none() {
+    if !model.is_semantic() {
         return Ok(None);
     }
     let top = thresholds.iter().copied().fold(0.0f32, f32::max);

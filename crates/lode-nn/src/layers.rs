@@ -81,6 +81,9 @@ pub enum ConvKind {
     Strided,
     /// Generative transposed convolution kernel 2 stride 2: every voxel creates its 8 children.
     GenerativeTransposed,
+    /// Dilated submanifold convolution (kernel 3), taps `dilation` voxels apart: on a set of
+    /// every voxel of a grid, the dense dilated convolution with zero padding.
+    Dilated(usize),
 }
 
 /// A sparse convolution without bias (the reference's convolutions), optional bias for the
@@ -139,6 +142,12 @@ impl SparseConv {
             ),
             ConvKind::Strided => cache.strided(&x.coords, self.kernel).map_err(err)?,
             ConvKind::GenerativeTransposed => cache.generative_transposed(&x.coords).map_err(err)?,
+            ConvKind::Dilated(d) => (
+                x.coords.clone(),
+                cache
+                    .submanifold_dilated(&x.coords, self.kernel, d)
+                    .map_err(err)?,
+            ),
         };
         let mut f = sparse_conv(&map, &x.features, self.weight.as_tensor())?;
         if let Some(b) = &self.bias {
@@ -221,8 +230,14 @@ impl BatchNorm {
 pub enum Activation {
     /// ELU with alpha 1 (the U-Net).
     Elu,
-    /// LeakyReLU with the given negative slope (the shape-embedding head: 0.01).
+    /// LeakyReLU with the given negative slope (the shape-embedding head: 0.01; 0 is the
+    /// ReLU of extension A's networks, [`Activation::RELU`]).
     LeakyRelu(f64),
+}
+
+impl Activation {
+    /// ReLU, as a leaky ReLU of slope 0 (one fused kernel for both).
+    pub const RELU: Activation = Activation::LeakyRelu(0.0);
 }
 
 impl Activation {

@@ -20,6 +20,7 @@ mod mlp;
 mod optim;
 mod pe;
 mod sampling;
+mod semantic_a;
 mod sparse;
 mod train;
 mod unet;
@@ -43,9 +44,12 @@ pub use layers::{
 };
 pub use lode::{
     Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion, SemanticConfig, SemanticMode,
-    class_weights_from_counts, weighted_cross_entropy,
+    TrainStage, class_weights_from_counts, weighted_cross_entropy,
 };
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
+pub use semantic_a::{
+    ExtAConfig, SegNet, SscDecoder, full_set, nearest_class, pixel_shuffle_3d, scatter_to_grid,
+};
 pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
 pub use train::{
     BestCheckpoint, OptimConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, TrainSummary,

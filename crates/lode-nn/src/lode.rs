@@ -14,6 +14,7 @@ use crate::layers::Params;
 use crate::loss::{SdfLossWeights, SdfLosses, sdf_losses};
 use crate::mlp::{InputGradMode, Mlp, MlpConfig};
 use crate::sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
+use crate::semantic_a::{ExtA, ExtAConfig, nearest_class};
 use crate::sparse::SparseTensor;
 use crate::unet::{UNet, UNetConfig, UNetOutput, prune_loss};
 
@@ -49,6 +50,10 @@ pub enum SemanticMode {
     /// Geometry only: the SDF.
     #[default]
     None,
+    /// Extension A: a sparse segmentation U-Net, a dense SSC decoder, LODE's U-Net fed with
+    /// the segmentation, and nearest-neighbour labelling of the implicit surface
+    /// (`[model.semantic.a]`, [`ExtAConfig`]).
+    A,
     /// Extension B: a parallel implicit label head on the SDF head's input.
     B,
 }
@@ -57,16 +62,21 @@ pub enum SemanticMode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SemanticConfig {
-    /// `"none"` or `"b"`.
+    /// `"none"`, `"a"` or `"b"`.
     pub mode: SemanticMode,
     /// Learning classes, 0 = empty included (20 for SemanticKITTI, 12 for SemanticPOSS;
     /// `lode train` checks it against the dataset's label map).
     pub classes: usize,
-    /// Weight of the label cross-entropy in the total loss (the public config's 100).
+    /// Weight of extension B's label cross-entropy in the total loss (the public config's
+    /// 100); extension A's weights are `a.seg_weight` and `a.ssc_weight`.
     pub weight: f64,
-    /// Per-class weights of the cross-entropy; empty: `lode train` computes the reference's
+    /// Per-class weights of the cross-entropies; empty: `lode train` computes the reference's
     /// (max_c f_c / f_c)^(1/3) from the training split's voxel counts.
     pub class_weights: Vec<f64>,
+    /// Extension A's networks and losses (`[model.semantic.a]`; only with `mode = "a"`,
+    /// which fills in the reference's when it is absent).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub a: Option<ExtAConfig>,
 }
 
 impl Default for SemanticConfig {
@@ -76,6 +86,7 @@ impl Default for SemanticConfig {
             classes: 20,
             weight: 100.0,
             class_weights: Vec::new(),
+            a: None,
         }
     }
 }
@@ -121,6 +132,59 @@ impl LodeConfig {
         self.grid_dims[0] as f32 / 2.0
     }
 
+    /// Checks `[model.semantic]` against the rest of the model (`TrainConfig::load` and
+    /// [`Lode::new`] call it); the error names the offending key.
+    pub fn check_semantic(&self) -> std::result::Result<(), String> {
+        let sem = &self.semantic;
+        if sem.mode == SemanticMode::None {
+            if sem.a.is_some() {
+                return Err("[model.semantic.a] is extension A's section: it needs mode = \"a\"".into());
+            }
+            return Ok(());
+        }
+        if sem.classes < 2 {
+            return Err(format!(
+                "[model.semantic] classes = {}: at least 2 (empty and one class)",
+                sem.classes
+            ));
+        }
+        if !sem.class_weights.is_empty() && sem.class_weights.len() != sem.classes {
+            return Err(format!(
+                "[model.semantic] class_weights: {} weights for {} classes",
+                sem.class_weights.len(),
+                sem.classes
+            ));
+        }
+        if sem.class_weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
+            return Err("[model.semantic] class_weights: must be finite and >= 0".into());
+        }
+        if !(sem.weight.is_finite() && sem.weight >= 0.0) {
+            return Err(format!(
+                "[model.semantic] weight = {}: must be finite and >= 0",
+                sem.weight
+            ));
+        }
+        match sem.mode {
+            SemanticMode::A => {
+                // D_shape reads D_seg's class scores instead of occupancy.
+                if self.unet.in_channels != sem.classes {
+                    return Err(format!(
+                        "[model.unet] in_channels = {}: extension A (mode = \"a\") feeds LODE's U-Net with the segmentation's {} class scores, so in_channels must be {}",
+                        self.unet.in_channels, sem.classes, sem.classes
+                    ));
+                }
+                sem.a
+                    .clone()
+                    .unwrap_or_default()
+                    .validate(sem.classes, self.grid_dims)
+            }
+            _ if sem.a.is_some() => {
+                Err("[model.semantic.a] is extension A's section: it needs mode = \"a\", not \"b\"".into())
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// The coarse (embedding) grid size.
     pub fn coarse_dims(&self) -> [usize; 3] {
         let s = self.unet.embedding_scale as usize;
@@ -150,6 +214,16 @@ pub struct LodeBatch {
     /// `(N,)` learning class targets of the label head (255: ignored), set by
     /// [`LodeBatch::set_classes`].
     pub classes: Option<Vec<u8>>,
+    /// Each frame's raw label volume and `.invalid` mask (z fastest), for extension A's
+    /// targets; empty for hand-made samples without them.
+    pub volumes: Vec<(Vec<u16>, Vec<bool>)>,
+    /// Extension A's segmentation targets: the learning class of each input voxel's
+    /// ground-truth voxel, in `input`'s row order (255: ignored or `.invalid`), set by
+    /// [`LodeBatch::set_classes`] when the batch has volumes.
+    pub input_classes: Option<Vec<u8>>,
+    /// Extension A's SSC targets: the learning class of every voxel of every frame (frame
+    /// after frame, z fastest; 255: ignored or `.invalid`), set with `input_classes`.
+    pub ssc_classes: Option<Vec<u8>>,
 }
 
 fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
@@ -171,6 +245,9 @@ impl LodeBatch {
             labels: Vec::new(),
             label_invalid: Vec::new(),
             classes: None,
+            volumes: Vec::new(),
+            input_classes: None,
+            ssc_classes: None,
         };
         for (b, s) in samples.iter().enumerate() {
             let bi = b as i32;
@@ -187,6 +264,12 @@ impl LodeBatch {
             out.label_invalid
                 .extend((0..n).map(|i| s.label_invalid.get(i).copied().unwrap_or(false)));
         }
+        if samples.iter().all(|s| !s.volume_labels.is_empty()) {
+            out.volumes = samples
+                .iter()
+                .map(|s| (s.volume_labels.clone(), s.volume_invalid.clone()))
+                .collect();
+        }
         out.input = Arc::new(CoordSet::from_unsorted(&input, 1).map_err(sparse_err)?);
         out.ground_truth = CoordSet::from_unsorted(&gt, 1).map_err(sparse_err)?;
         Ok(out)
@@ -194,14 +277,60 @@ impl LodeBatch {
 
     /// The label head's targets: each point's raw label through the dataset's completion
     /// LUT, [`lode_data::IGNORED`] where its voxel is invalid.
+    ///
+    /// With the frames' volumes (a sample drawn from a frame), also extension A's targets
+    /// (`ssc_classes`, `input_classes`) on SemanticKITTI's 256 x 256 x 32 grid; a volume of
+    /// another size leaves them unset (see [`LodeBatch::set_classes_on`]).
     pub fn set_classes(&mut self, lut: &lode_data::CompletionLut) {
+        let _ = self.set_classes_on(lut, lode_geom::VoxelGrid::SEMANTIC_KITTI.dims);
+    }
+
+    /// [`LodeBatch::set_classes`] for volumes on a grid of `dims`: the label head's targets,
+    /// and with volumes `ssc_classes` from every voxel and `input_classes` from the input
+    /// voxels' ground truth. A volume of another size, or an input voxel outside the grid, is
+    /// an error (and leaves extension A's targets unset).
+    pub fn set_classes_on(&mut self, lut: &lode_data::CompletionLut, dims: [usize; 3]) -> Result<()> {
+        let class = |l: u16, inv: bool| if inv { lode_data::IGNORED } else { lut.map(l) };
         self.classes = Some(
             self.labels
                 .iter()
                 .zip(&self.label_invalid)
-                .map(|(&l, &inv)| if inv { lode_data::IGNORED } else { lut.map(l) })
+                .map(|(&l, &inv)| class(l, inv))
                 .collect(),
         );
+        self.input_classes = None;
+        self.ssc_classes = None;
+        if self.volumes.is_empty() {
+            return Ok(());
+        }
+        let per: usize = dims.iter().product();
+        if let Some((l, inv)) = self
+            .volumes
+            .iter()
+            .find(|(l, inv)| l.len() != per || inv.len() != per)
+        {
+            candle_core::bail!(
+                "label volume of {} voxels ({} invalid flags) for a grid of {dims:?}",
+                l.len(),
+                inv.len()
+            );
+        }
+        let ssc: Vec<u8> = self
+            .volumes
+            .iter()
+            .flat_map(|(l, inv)| l.iter().zip(inv).map(|(&l, &i)| class(l, i)))
+            .collect();
+        let [nx, ny, nz] = dims;
+        let mut input = Vec::with_capacity(self.input.len());
+        for c in self.input.iter() {
+            if (1..4).any(|a| c[a] < 0) || c[1] as usize >= nx || c[2] as usize >= ny || c[3] as usize >= nz {
+                candle_core::bail!("input voxel {c:?} outside the grid {dims:?}");
+            }
+            input.push(ssc[c[0] as usize * per + (c[1] as usize * ny + c[2] as usize) * nz + c[3] as usize]);
+        }
+        self.input_classes = Some(input);
+        self.ssc_classes = Some(ssc);
+        Ok(())
     }
 }
 
@@ -213,11 +342,25 @@ pub struct LodeLosses {
     /// The four SDF terms and their weighted sum.
     pub sdf: SdfLosses,
     /// The label head's class-weighted cross-entropy (unweighted by `semantic.weight`), for
-    /// a semantic model.
+    /// an extension-B model.
     pub label: Option<Tensor>,
-    /// `prune_weight * prune + sdf.total (+ semantic.weight * label)`: call `backward()` on
-    /// this.
+    /// Extension A's segmentation cross-entropy on the input voxels (unweighted).
+    pub seg: Option<Tensor>,
+    /// Extension A's SSC cross-entropy on the dense grid (unweighted).
+    pub ssc: Option<Tensor>,
+    /// `prune_weight * prune + sdf.total (+ semantic.weight * label, or seg_weight * seg +
+    /// ssc_weight * ssc)`: call `backward()` on this.
     pub total: Tensor,
+}
+
+/// Which part of the model a training step trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrainStage {
+    /// Everything, with every loss.
+    Full,
+    /// Extension A's first stage (`a.pretrain_steps`): `D_seg` and `D_ssc` with their two
+    /// losses only; LODE is not run (its parameters get no gradient).
+    SscPretrain,
 }
 
 /// Where inference queries the MLP.
@@ -259,6 +402,8 @@ pub struct Lode {
     mlp: Mlp,
     /// Extension B's label head.
     label_head: Option<Mlp>,
+    /// Extension A's segmentation and SSC networks.
+    ext_a: Option<ExtA>,
     /// The label cross-entropy's class weights `(classes,)`.
     class_weights: Mutex<Option<Tensor>>,
     params: Params,
@@ -328,7 +473,7 @@ fn flat3(v: &[[f32; 3]], device: &Device) -> Result<Tensor> {
 
 impl Lode {
     /// Builds the model.
-    pub fn new(config: LodeConfig, device: &Device) -> Result<Self> {
+    pub fn new(mut config: LodeConfig, device: &Device) -> Result<Self> {
         if config.mlp.embed_dim != config.unet.embedding_dim {
             candle_core::bail!(
                 "LodeConfig: mlp.embed_dim ({}) must equal unet.embedding_dim ({})",
@@ -336,39 +481,24 @@ impl Lode {
                 config.unet.embedding_dim
             );
         }
+        config.check_semantic().map_err(candle_core::Error::Msg)?;
+        if config.semantic.mode == SemanticMode::A {
+            // Absent: the reference's networks (and the same configuration JSON either way).
+            config.semantic.a.get_or_insert_with(ExtAConfig::default);
+        }
         let unet = UNet::new(config.unet.clone(), device)?;
         let mlp = Mlp::new(config.mlp.clone(), config.mlp_seed, DType::F32, device)?;
         let sem = &config.semantic;
         let label_head = match sem.mode {
-            SemanticMode::None => None,
-            SemanticMode::B => {
-                if sem.classes < 2 {
-                    candle_core::bail!(
-                        "[model.semantic]: classes = {}: at least 2 (empty and one class)",
-                        sem.classes
-                    );
-                }
-                if !sem.class_weights.is_empty() && sem.class_weights.len() != sem.classes {
-                    candle_core::bail!(
-                        "[model.semantic]: {} class_weights for {} classes",
-                        sem.class_weights.len(),
-                        sem.classes
-                    );
-                }
-                if sem.class_weights.iter().any(|w| !(w.is_finite() && *w >= 0.0))
-                    || !(sem.weight.is_finite() && sem.weight >= 0.0)
-                {
-                    candle_core::bail!("[model.semantic]: weights must be finite and >= 0");
-                }
-                Some(Mlp::with_outputs(
-                    config.mlp.clone(),
-                    config.mlp_seed.wrapping_add(1),
-                    "label",
-                    sem.classes,
-                    DType::F32,
-                    device,
-                )?)
-            }
+            SemanticMode::None | SemanticMode::A => None,
+            SemanticMode::B => Some(Mlp::with_outputs(
+                config.mlp.clone(),
+                config.mlp_seed.wrapping_add(1),
+                "label",
+                sem.classes,
+                DType::F32,
+                device,
+            )?),
         };
         let mut params = Params::new();
         params.extend(unet.params());
@@ -380,6 +510,16 @@ impl Lode {
                 params.add(name, v);
             }
         }
+        let ext_a = match &sem.a {
+            Some(a) => Some(ExtA::new(
+                a.clone(),
+                sem.classes,
+                config.grid_dims,
+                &mut params,
+                device,
+            )?),
+            None => None,
+        };
         let class_weights = if sem.class_weights.is_empty() {
             None
         } else {
@@ -394,6 +534,7 @@ impl Lode {
             unet,
             mlp,
             label_head,
+            ext_a,
             class_weights: Mutex::new(class_weights),
             params,
             device: device.clone(),
@@ -431,13 +572,23 @@ impl Lode {
         self.label_head.as_ref()
     }
 
+    /// Whether the model predicts classes (extension A or B).
+    pub fn is_semantic(&self) -> bool {
+        self.label_head.is_some() || self.ext_a.is_some()
+    }
+
+    /// Extension A's first-stage length (`a.pretrain_steps`; 0 for other models).
+    pub fn ssc_pretrain_steps(&self) -> usize {
+        self.ext_a.as_ref().map_or(0, |a| a.config.pretrain_steps)
+    }
+
     /// Checks that a semantic model's classes are those of a dataset's label map (a geometry
     /// model fits every map).
     pub fn check_classes(&self, map: &lode_data::LabelMap) -> Result<()> {
         let n = self.config.semantic.classes;
-        if self.label_head.is_some() && n != map.num_classes() {
+        if self.is_semantic() && n != map.num_classes() {
             candle_core::bail!(
-                "the model's label head has {n} classes, the {} label map {}",
+                "the model predicts {n} classes, the {} label map {}",
                 map.name,
                 map.num_classes()
             );
@@ -485,7 +636,78 @@ impl Lode {
     /// The training losses of a batch (`train`: batch norm in training mode and teacher
     /// forcing).
     pub fn losses(&self, batch: &LodeBatch, train: bool) -> Result<LodeLosses> {
-        let x = self.input_tensor(&batch.input)?;
+        self.losses_stage(batch, train, TrainStage::Full)
+    }
+
+    /// The stage a training step `step` (0-based) is in: extension A's first
+    /// `a.pretrain_steps` steps train `D_seg` and `D_ssc` alone.
+    pub fn stage_at(&self, step: usize) -> TrainStage {
+        if step < self.ssc_pretrain_steps() {
+            TrainStage::SscPretrain
+        } else {
+            TrainStage::Full
+        }
+    }
+
+    /// Extension A's two cross-entropies (unweighted) and `D_seg`'s output.
+    fn ext_a_losses(
+        &self,
+        a: &ExtA,
+        batch: &LodeBatch,
+        train: bool,
+    ) -> Result<(SparseTensor, Tensor, Tensor)> {
+        let (Some(input_classes), Some(ssc_classes)) = (&batch.input_classes, &batch.ssc_classes) else {
+            candle_core::bail!(
+                "an extension-A model's batch needs segmentation and SSC targets: samples drawn from frames (with their label volumes) and LodeBatch::set_classes"
+            );
+        };
+        let batches = batch.volumes.len();
+        let per: usize = self.config.grid_dims.iter().product();
+        if ssc_classes.len() != batches * per {
+            candle_core::bail!(
+                "{} SSC targets for {batches} frames of grid_dims {:?}",
+                ssc_classes.len(),
+                self.config.grid_dims
+            );
+        }
+        let weights = self.class_weights.lock().expect("class weights lock").clone();
+        let seg = a.segment(&batch.input, train)?;
+        let seg_ce = weighted_cross_entropy(&seg.features, input_classes, weights.as_ref())?;
+        let ssc_logits = a.ssc.forward(&seg, batches, train)?;
+        let ssc_ce = weighted_cross_entropy(&ssc_logits, ssc_classes, weights.as_ref())?;
+        Ok((seg, seg_ce, ssc_ce))
+    }
+
+    /// The training losses of a batch in a training stage ([`Lode::stage_at`]).
+    pub fn losses_stage(&self, batch: &LodeBatch, train: bool, stage: TrainStage) -> Result<LodeLosses> {
+        let mut a_terms = None;
+        if let Some(a) = &self.ext_a {
+            let (seg, seg_ce, ssc_ce) = self.ext_a_losses(a, batch, train)?;
+            let weighted = ((&seg_ce * a.config.seg_weight)? + (&ssc_ce * a.config.ssc_weight)?)?;
+            if stage == TrainStage::SscPretrain {
+                let zero = Tensor::zeros((), DType::F32, &self.device)?;
+                return Ok(LodeLosses {
+                    prune: zero.clone(),
+                    sdf: SdfLosses {
+                        sdf: zero.clone(),
+                        inter: zero.clone(),
+                        normal: zero.clone(),
+                        eikonal: zero.clone(),
+                        total: zero,
+                    },
+                    label: None,
+                    seg: Some(seg_ce),
+                    ssc: Some(ssc_ce),
+                    total: weighted,
+                });
+            }
+            a_terms = Some((seg, seg_ce, ssc_ce, weighted));
+        }
+        let x = match &a_terms {
+            // D_shape reads the segmentation's class scores.
+            Some((seg, ..)) => seg.clone(),
+            None => self.input_tensor(&batch.input)?,
+        };
         let out = self.unet.forward(&x, Some(&batch.ground_truth), train)?;
         // A configuration without pruning heads (an ablation) has no pruning loss.
         let prune = if out.prune.is_empty() {
@@ -520,6 +742,11 @@ impl Lode {
         )?;
         let sdf = sdf_losses(&sdf_out.f, &grad, &normals, &on, &self.config.losses)?;
         let mut total = ((&prune * self.config.prune_weight)? + &sdf.total)?;
+        let (mut seg_ce, mut ssc_ce) = (None, None);
+        if let Some((_, seg, ssc, weighted)) = a_terms {
+            total = (total + weighted)?;
+            (seg_ce, ssc_ce) = (Some(seg), Some(ssc));
+        }
         let label = match &self.label_head {
             None => None,
             Some(head) => {
@@ -540,6 +767,8 @@ impl Lode {
             prune,
             sdf,
             label,
+            seg: seg_ce,
+            ssc: ssc_ce,
             total,
         })
     }
@@ -569,10 +798,18 @@ impl Lode {
         Ok(Some(out))
     }
 
-    /// The label head's class at the centres of fine voxels `voxels` (linear indices, z
-    /// fastest) of one encoded frame; `None` for a geometry-only model.
+    /// The class of fine voxels `voxels` (linear indices, z fastest) of one encoded frame:
+    /// extension B's label head at their centres, or extension A's nearest non-empty voxel
+    /// of the SSC ([`nearest_class`]); `None` for a geometry-only model.
     pub fn classes_at_voxels(&self, encoded: &UNetOutput, voxels: &[u32]) -> Result<Option<Vec<u8>>> {
         let d = self.config.grid_dims;
+        if self.ext_a.is_some() {
+            let Some(ssc) = &encoded.ssc else {
+                candle_core::bail!("an extension-A model's classes need Lode::encode's SSC");
+            };
+            let per: usize = d.iter().product();
+            return Ok(Some(nearest_class(&ssc[..per.min(ssc.len())], d, voxels)));
+        }
         let h = self.config.half_extent();
         let points: Vec<[f32; 3]> = voxels
             .iter()
@@ -586,10 +823,34 @@ impl Lode {
         self.classes(encoded, &points, &batch, 65_536)
     }
 
-    /// Runs the discriminative model on one or more frames' input voxels (evaluation mode).
+    /// Runs the discriminative model on one or more frames' input voxels (evaluation mode);
+    /// for extension A also `D_seg` (whose scores `D_shape` reads) and `D_ssc`, whose
+    /// argmax of every fine voxel is kept in the output's `ssc`.
     pub fn encode(&self, input: &Arc<CoordSet>) -> Result<UNetOutput> {
-        let x = self.input_tensor(input)?;
-        self.unet.forward(&x, None, false)
+        let Some(a) = &self.ext_a else {
+            let x = self.input_tensor(input)?;
+            return self.unet.forward(&x, None, false);
+        };
+        let seg = a.segment(input, false)?;
+        let batches = input.iter().map(|c| c[0] as usize + 1).max().unwrap_or(1);
+        let ssc = a.ssc.forward(&seg, batches, false)?.detach().argmax(1)?;
+        let ssc: Vec<u8> = ssc.to_vec1::<u32>()?.into_iter().map(|c| c as u8).collect();
+        let seg = seg.with_features(seg.features.detach())?;
+        let mut out = self.unet.forward(&seg, None, false)?;
+        out.ssc = Some(Arc::new(ssc));
+        Ok(out)
+    }
+
+    /// Extension A's SSC class logits of every fine voxel, `(B X Y Z, classes)`, and
+    /// `D_seg`'s logits on the input voxels (evaluation mode); `None` for other models.
+    pub fn ssc_logits(&self, input: &Arc<CoordSet>) -> Result<Option<(SparseTensor, Tensor)>> {
+        let Some(a) = &self.ext_a else {
+            return Ok(None);
+        };
+        let seg = a.segment(input, false)?;
+        let batches = input.iter().map(|c| c[0] as usize + 1).max().unwrap_or(1);
+        let ssc = a.ssc.forward(&seg, batches, false)?;
+        Ok(Some((seg, ssc)))
     }
 
     /// SDF values at normalised `points` of batches `batch`, for inference: no graph kept,

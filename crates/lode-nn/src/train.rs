@@ -159,6 +159,10 @@ impl TrainConfig {
             .map_err(|e| format!("{}: invalid training configuration: {e}", path.display()))?;
         // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
         // initial value. Two different numbers would silently train with the schedule's.
+        config
+            .model
+            .check_semantic()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         let (adam, base) = (config.optim.adam.lr, config.optim.schedule.base_lr);
         if adam != base {
             return Err(format!(
@@ -189,6 +193,15 @@ pub struct StepMetrics {
     /// The label head's class-weighted cross-entropy (unweighted), for a semantic model.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub label: Option<f64>,
+    /// Extension A's segmentation cross-entropy (unweighted).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub seg: Option<f64>,
+    /// Extension A's SSC cross-entropy (unweighted).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub ssc: Option<f64>,
+    /// Whether the step was in extension A's first stage (`D_seg` and `D_ssc` alone).
+    #[serde(skip_serializing_if = "std::ops::Not::not", default)]
+    pub pretrain: bool,
     /// Gradient norm before clipping.
     pub grad_norm: f64,
     /// Seconds of this step (forward, backward, update).
@@ -385,7 +398,7 @@ pub fn train(
         .map_err(|e| err(format!("{}: {e}", run_dir.display())))?;
     let model = Lode::new(config.model.clone(), device)?;
     let train_map = index.config.kind.label_map();
-    let semantic = model.label_head().is_some();
+    let semantic = model.is_semantic();
     if semantic {
         let sem = &config.model.semantic;
         if sem.classes != train_map.num_classes() {
@@ -548,12 +561,21 @@ pub fn train(
         let lr = config.optim.schedule.lr_at(epoch);
         opt.set_learning_rate(lr);
         let t = Instant::now();
-        let losses = model.losses(&batch, true)?;
+        // The stage is a function of the step, so a resumed run is in the stage the
+        // uninterrupted one would be in.
+        let stage = model.stage_at(step);
+        let losses = model.losses_stage(&batch, true, stage)?;
         let mut grads = losses.total.backward()?;
         let grad_norm = clip_grad_norm(&mut grads, &vars, config.optim.clip_grad_norm)?;
         opt.step(&grads)?;
         step += 1;
         let sdf = losses.sdf.values()?;
+        let scalar = |t: &Option<candle_core::Tensor>| -> Result<Option<f64>> {
+            match t {
+                Some(l) => Ok(Some(l.to_dtype(candle_core::DType::F64)?.to_scalar()?)),
+                None => Ok(None),
+            }
+        };
         let mut m = StepMetrics {
             step,
             epoch,
@@ -561,10 +583,10 @@ pub fn train(
             loss: losses.total.to_dtype(candle_core::DType::F64)?.to_scalar()?,
             prune: losses.prune.to_dtype(candle_core::DType::F64)?.to_scalar()?,
             sdf,
-            label: match &losses.label {
-                Some(l) => Some(l.to_dtype(candle_core::DType::F64)?.to_scalar()?),
-                None => None,
-            },
+            label: scalar(&losses.label)?,
+            seg: scalar(&losses.seg)?,
+            ssc: scalar(&losses.ssc)?,
+            pretrain: stage == crate::lode::TrainStage::SscPretrain,
             grad_norm,
             seconds: t.elapsed().as_secs_f64(),
             val_iou: None,

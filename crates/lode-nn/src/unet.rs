@@ -89,6 +89,9 @@ pub struct UNetOutput {
     pub completed: Arc<CoordSet>,
     /// Every pruning head, coarsest first.
     pub prune: Vec<PruneOutput>,
+    /// Extension A's coarse semantic completion: the SSC decoder's argmax class of every fine
+    /// voxel (frame after frame, z fastest), set by [`crate::Lode::encode`]; `None` otherwise.
+    pub ssc: Option<Arc<Vec<u8>>>,
 }
 
 /// The sparse generative U-Net with the shape-embedding head.
@@ -354,6 +357,7 @@ impl UNet {
             embedding,
             completed,
             prune: prune_out,
+            ssc: None,
         })
     }
 

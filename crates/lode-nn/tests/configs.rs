@@ -22,6 +22,10 @@ fn every_config_parses_and_builds_a_model() {
         "semanticposs.toml",
         "cpu-small.toml",
         "cpu-small-400.toml",
+        "cpu-small-b.toml",
+        "cpu-small-a.toml",
+        "semantickitti-a.toml",
+        "semantickitti-b.toml",
     ] {
         let c = TrainConfig::load(configs().join(name)).unwrap_or_else(|e| panic!("{e}"));
         if name == "cpu-small-400.toml" {
@@ -30,6 +34,25 @@ fn every_config_parses_and_builds_a_model() {
             assert_eq!(c.model, shipped.model);
             let rv = c.real_validation.as_ref().expect("[real_validation]");
             assert!(rv.data.ends_with("semantickitti-proxy") && rv.frames == 12);
+        }
+        if name.starts_with("semantickitti-") {
+            // The reference LODE plus the extension: only [model.semantic] (and, for A, the
+            // U-Net's input channels) differ from configs/semantickitti.toml.
+            let mut geometry = c.clone();
+            geometry.model.semantic = Default::default();
+            geometry.model.unet.in_channels = 1;
+            assert_eq!(geometry, TrainConfig::default(), "{name}");
+        }
+        if name.starts_with("cpu-small-") && name != "cpu-small-400.toml" {
+            // Extension A and B at CPU size: the shipped geometry recipe plus the extension.
+            let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();
+            let mut geometry = c.model.clone();
+            geometry.semantic = Default::default();
+            geometry.unet.in_channels = 1;
+            assert_eq!(geometry, shipped.model, "{name}");
+            let m = Lode::new(c.model.clone(), &candle_core::Device::Cpu).unwrap();
+            assert!(m.is_semantic());
+            assert!(m.params().count() * 4 < 20_000_000, "{name}");
         }
         if name == "cpu-small.toml" {
             let m = Lode::new(c.model.clone(), &candle_core::Device::Cpu).unwrap();

@@ -45,6 +45,8 @@ fn sample() -> TrainingSample {
         on_surface,
         labels: Vec::new(),
         label_invalid: Vec::new(),
+        volume_labels: Vec::new(),
+        volume_invalid: Vec::new(),
     }
 }
 

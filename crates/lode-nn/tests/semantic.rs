@@ -137,6 +137,7 @@ fn config(semantic: bool) -> LodeConfig {
             classes: 3,
             weight: 1.0,
             class_weights: vec![1.0, 2.0, 3.0],
+            a: None,
         },
         ..LodeConfig::default()
     }
@@ -177,6 +178,8 @@ fn batch() -> LodeBatch {
             .collect(),
         label_invalid: (0..n).map(|i| i == 7).collect(),
         on_surface,
+        volume_labels: Vec::new(),
+        volume_invalid: Vec::new(),
     };
     let mut b = LodeBatch::from_samples(&[sample]).unwrap();
     // A three-class map: raw 40 -> 1, raw 50 -> 2.

@@ -90,6 +90,22 @@ impl KernelMapCache {
         self.map((set.id(), set.id(), kind), || KernelMap::submanifold(set, kernel))
     }
 
+    /// The dilated submanifold map of `set` (see [`KernelMap::submanifold_dilated`]).
+    pub fn submanifold_dilated(
+        &self,
+        set: &CoordSet,
+        kernel: usize,
+        dilation: usize,
+    ) -> Result<Arc<KernelMap>> {
+        let kind = MapKind::SubmanifoldDilated {
+            kernel: k8(kernel),
+            dilation: k8(dilation),
+        };
+        self.map((set.id(), set.id(), kind), || {
+            KernelMap::submanifold_dilated(set, kernel, dilation)
+        })
+    }
+
     /// The strided (stride 2) map of `input` and its output set (see [`KernelMap::strided`]).
     pub fn strided(&self, input: &CoordSet, kernel: usize) -> Result<(Arc<CoordSet>, Arc<KernelMap>)> {
         let out = self.set((input.id(), Derived::Down(2)), || Ok(input.downsample(2)?.0))?;

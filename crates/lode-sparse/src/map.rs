@@ -28,6 +28,15 @@ pub enum MapKind {
         /// Kernel size per axis (2 or 3).
         kernel: u8,
     },
+    /// Dilated submanifold convolution (kernel 3): outputs = inputs, the centred offsets
+    /// scaled by the dilation (`d_k * dilation`), as a dense convolution with
+    /// `padding = dilation` does on a full grid.
+    SubmanifoldDilated {
+        /// Kernel size per axis (3).
+        kernel: u8,
+        /// Spacing of the kernel taps, in voxels of the set's stride (1: [`MapKind::Submanifold`]).
+        dilation: u8,
+    },
     /// Generative transposed convolution kernel 2 stride 2: every input creates its 8 children.
     GenerativeTransposed,
     /// Transposed convolution stride 2 onto given target coordinates (kernel 2 or 3), the
@@ -152,6 +161,57 @@ impl KernelMap {
         let (out_table, counts) = build_table(set, set, &offsets, s);
         Ok(Self::finish(
             MapKind::Submanifold { kernel: kernel as u8 },
+            offsets,
+            set,
+            set,
+            out_table,
+            counts,
+            true,
+        ))
+    }
+
+    /// Dilated submanifold convolution map (kernel 3): the outputs are the inputs, and output
+    /// `o` takes input `i` through offset `k` when `coord(i) = coord(o) + d_k * dilation * s`.
+    /// On a set holding every voxel of a grid this is the dense 3D convolution with dilation
+    /// `dilation` and zero padding `dilation` (the SSCNet-style decoder of extension A);
+    /// [`KernelMap::offsets`] returns the scaled offsets `d_k * dilation`.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// // Voxels z = 0, 2, 4: with dilation 2 the middle one sees both others.
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 2], [0, 0, 0, 4]], 1)?;
+    /// let map = KernelMap::submanifold_dilated(&set, 3, 2)?;
+    /// assert_eq!([12, 13, 14].map(|k| map.input_of(1, k)), [Some(0), Some(1), Some(2)]);
+    /// assert_eq!(map.offsets()[14], [0, 0, 2]);
+    /// assert_eq!(map.num_pairs(), 7);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
+    pub fn submanifold_dilated(set: &CoordSet, kernel: usize, dilation: usize) -> Result<Self> {
+        if kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "dilated submanifold convolution",
+                kernel,
+                reason: "kernel must be 3",
+            });
+        }
+        let Some(dil) = u8::try_from(dilation).ok().filter(|&d| d >= 1) else {
+            return Err(SparseError::InvalidParameter {
+                name: "dilation",
+                reason: "must be 1..=255",
+            });
+        };
+        let offsets: Vec<[i32; 3]> = kernel_offsets(kernel)
+            .into_iter()
+            .map(|d| d.map(|v| v * dil as i32))
+            .collect();
+        let s = set.stride();
+        let (out_table, counts) = build_table(set, set, &offsets, s);
+        // The scaled offsets are still centred (d_{K-1-k} = -d_k), so the map is its own mirror.
+        Ok(Self::finish(
+            MapKind::SubmanifoldDilated {
+                kernel: kernel as u8,
+                dilation: dil,
+            },
             offsets,
             set,
             set,

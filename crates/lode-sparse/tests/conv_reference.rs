@@ -213,3 +213,31 @@ fn backward_matches_finite_differences() {
     finite_difference_check(&KernelMap::generative_transposed(&coarse).unwrap().1, 5, 3, 74);
     finite_difference_check(&KernelMap::transposed_onto(&coarse, &set, 3).unwrap(), 3, 3, 75);
 }
+
+#[test]
+fn dilated_submanifold_matches_dense() {
+    // Random sparse sets and a full grid (the dense convolution of extension A's decoder,
+    // zero padding = dilation), at strides 1 and 2, dilations 1 to 4.
+    for (seed, (dilation, stride, p)) in [(1, 1, 0.4), (2, 1, 0.4), (3, 2, 0.5), (4, 1, 1.0), (2, 2, 1.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let set = random_set(&mut rng(80 + seed as u64), 2, 9, p, stride);
+        let map = KernelMap::submanifold_dilated(&set, 3, dilation).unwrap();
+        let scaled: Vec<[i32; 3]> = kernel_offsets(3)
+            .into_iter()
+            .map(|d| d.map(|v| v * dilation as i32))
+            .collect();
+        assert_eq!(map.offsets(), scaled.as_slice());
+        let d = deltas(&scaled, stride);
+        check_against_dense(&map, &set, &set, &d, 300 + seed as u64);
+        finite_difference_check(&map, 3, 4, 310 + seed as u64);
+    }
+    // Dilation 1 is the plain submanifold map; dilation 0 and kernel 2 are errors.
+    let set = random_set(&mut rng(90), 1, 6, 0.5, 1);
+    let a = KernelMap::submanifold_dilated(&set, 3, 1).unwrap();
+    let b = KernelMap::submanifold(&set, 3).unwrap();
+    assert_eq!(a.pairs(), b.pairs());
+    assert!(KernelMap::submanifold_dilated(&set, 3, 0).is_err());
+    assert!(KernelMap::submanifold_dilated(&set, 2, 2).is_err());
+}
