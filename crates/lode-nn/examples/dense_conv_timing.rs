@@ -106,6 +106,34 @@ fn main() -> candle_core::Result<()> {
         let fwd = time(|| dense(x.as_tensor()));
         let both = time(|| dense(x.as_tensor()).sum_all().unwrap().backward().unwrap());
         println!("| {dims:?} | {cin} -> {cout} | {d} | candle conv2d x 3 | - | {fwd:.3} | {both:.3} |");
+        if cin == 20 {
+            // The decoder's first convolution reads the segmentation's scores, zero except at
+            // the input voxels (2 % of the grid here, as a scan's): the same convolution from
+            // those voxels onto the full set costs their pairs only.
+            let input: Vec<[i32; 4]> = set
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| i % 50 == 0)
+                .map(|(_, c)| c)
+                .collect();
+            let input = Arc::new(
+                lode_sparse::CoordSet::new(&input, 1).map_err(|e| candle_core::Error::Msg(e.to_string()))?,
+            );
+            let xs = Var::from_tensor(&Tensor::randn(0f32, 1.0, (input.len(), cin), &dev)?)?;
+            let t = Instant::now();
+            let map = cache
+                .onto(&input, &set, 3)
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            let build = t.elapsed().as_secs_f64();
+            let fwd = time(|| sparse_conv(&map, xs.as_tensor(), w.as_tensor()).unwrap());
+            let both = time(|| {
+                let y = sparse_conv(&map, xs.as_tensor(), w.as_tensor()).unwrap();
+                y.sum_all().unwrap().backward().unwrap()
+            });
+            println!(
+                "| {dims:?} | {cin} -> {cout} | {d} | lode-sparse, 2 % input onto the full set | {build:.2} | {fwd:.3} | {both:.3} |"
+            );
+        }
     }
     Ok(())
 }

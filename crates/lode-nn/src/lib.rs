@@ -47,9 +47,7 @@ pub use lode::{
     TrainStage, class_weights_from_counts, weighted_cross_entropy,
 };
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
-pub use semantic_a::{
-    ExtAConfig, SegNet, SscDecoder, full_set, nearest_class, pixel_shuffle_3d, scatter_to_grid,
-};
+pub use semantic_a::{ExtAConfig, SegNet, SscDecoder, full_set, nearest_class, pixel_shuffle_3d};
 pub use sparse::{SparseTensor, densify, prune, sparse_avg_pool, sparse_conv, union_add};
 pub use train::{
     BestCheckpoint, OptimConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, TrainSummary,

@@ -233,30 +233,41 @@ impl Residual {
     }
 }
 
-/// A transposed convolution kernel 2 stride 2 onto given coordinates (the encoder's, so the
-/// segmentation keeps exactly the input voxels) + BN + ReLU.
+/// A convolution onto given output coordinates + BN + ReLU: transposed kernel 2 stride 2 onto
+/// the encoder's voxels (`D_seg`'s decoder, so the segmentation keeps exactly the input voxels),
+/// or kernel 3 at one stride from the input voxels onto the full grid (`D_ssc`'s first
+/// convolution: the dense convolution of the densified scores, at the cost of the input's
+/// pairs).
 #[derive(Debug, Clone)]
-struct UpOnto {
+struct OntoCbr {
     weight: Var,
     bn: BatchNorm,
+    transposed: bool,
 }
 
-impl UpOnto {
+impl OntoCbr {
+    #[allow(clippy::too_many_arguments)]
     fn new(
         p: &mut Params,
         name: &str,
+        transposed: bool,
         cin: usize,
         cout: usize,
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Result<Self> {
-        let bound = 1.0 / ((cin * 8) as f64).sqrt();
+        let k = if transposed { 8 } else { 27 };
+        let bound = 1.0 / ((cin * k) as f64).sqrt();
         let weight = p.add(
             format!("{name}.conv.weight"),
-            Var::from_tensor(&uniform(rng, &[8, cin, cout], bound, device)?)?,
+            Var::from_tensor(&uniform(rng, &[k, cin, cout], bound, device)?)?,
         );
         let bn = BatchNorm::new(p, &format!("{name}.bn"), cout, device)?;
-        Ok(Self { weight, bn })
+        Ok(Self {
+            weight,
+            bn,
+            transposed,
+        })
     }
 
     fn forward(
@@ -266,9 +277,12 @@ impl UpOnto {
         cache: &KernelMapCache,
         train: bool,
     ) -> Result<SparseTensor> {
-        let map = cache
-            .transposed_onto(&x.coords, targets, 2)
-            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let map = if self.transposed {
+            cache.transposed_onto(&x.coords, targets, 2)
+        } else {
+            cache.onto(&x.coords, targets, 3)
+        }
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let f = sparse_conv(&map, &x.features, self.weight.as_tensor())?;
         let f = self.bn.forward_act(&f, train, Some(Activation::RELU))?;
         SparseTensor::new(targets.clone(), f)
@@ -281,7 +295,7 @@ struct SegLevel {
 }
 
 struct SegUp {
-    up: UpOnto,
+    up: OntoCbr,
     blocks: Vec<Residual>,
 }
 
@@ -351,7 +365,7 @@ impl SegNet {
         for l in (0..ch.len() - 1).rev() {
             let name = format!("seg.dec.{l}");
             decoder.push(SegUp {
-                up: UpOnto::new(p, &format!("{name}.up"), ch[l + 1], ch[l], rng, device)?,
+                up: OntoCbr::new(p, &format!("{name}.up"), true, ch[l + 1], ch[l], rng, device)?,
                 blocks: blocks(p, &name, ch[l], rng)?,
             });
         }
@@ -409,7 +423,8 @@ struct FullGrid {
 /// Every 3x3x3 convolution is conv + BN + ReLU.
 pub struct SscDecoder {
     dims: [usize; 3],
-    stem: [ConvBnAct; 3],
+    first: OntoCbr,
+    stem: [ConvBnAct; 2],
     blocks: Vec<Residual>,
     pairs: Vec<(ConvBnAct, ConvBnAct)>,
     fuse: Linear,
@@ -438,8 +453,8 @@ impl SscDecoder {
     ) -> Result<Self> {
         let (s, w) = (config.ssc_stem, config.ssc_width);
         let sub = ConvKind::Submanifold;
+        let first = OntoCbr::new(p, "ssc.conv.0", false, classes, s, rng, device)?;
         let stem = [
-            cbr(p, "ssc.conv.0", sub, 3, classes, s, rng, device)?,
             cbr(p, "ssc.conv.1", sub, 3, s, s, rng, device)?,
             cbr(p, "ssc.conv.2", ConvKind::Strided, 3, s, s, rng, device)?,
         ];
@@ -469,6 +484,7 @@ impl SscDecoder {
         let cat = w * config.dilations.len();
         Ok(Self {
             dims,
+            first,
             stem,
             blocks,
             pairs,
@@ -499,8 +515,10 @@ impl SscDecoder {
     pub fn forward(&self, seg: &SparseTensor, batches: usize, train: bool) -> Result<Tensor> {
         let g = self.grid(batches)?;
         let cache = &g.cache;
-        let dense = scatter_to_grid(seg, batches, self.dims)?;
-        let mut x = SparseTensor::new(g.fine.clone(), dense)?;
+        check_inside(&seg.coords, batches, self.dims)?;
+        // Conv 3x3x3 of the scores scattered into the grid = the convolution from the input
+        // voxels onto every voxel (the map's pairs are the input's only).
+        let mut x = self.first.forward(seg, &g.fine, cache, train)?;
         for c in &self.stem {
             x = c.forward(&x, cache, train)?;
         }
@@ -539,36 +557,23 @@ pub fn full_set(batches: usize, dims: [usize; 3]) -> Result<CoordSet> {
     CoordSet::new(&v, 1).map_err(|e| candle_core::Error::Msg(e.to_string()))
 }
 
-/// Densifies a stride-1 sparse tensor onto the full grid: `(B X Y Z, C)` rows in
-/// [`full_set`]'s order, zero where no voxel exists (with gradient back to the features).
-pub fn scatter_to_grid(x: &SparseTensor, batches: usize, dims: [usize; 3]) -> Result<Tensor> {
-    if x.stride() != 1 {
-        candle_core::bail!("scatter_to_grid: stride {} (needs 1)", x.stride());
+/// Checks that stride-1 voxels lie inside `batches` grids of `dims`.
+fn check_inside(set: &CoordSet, batches: usize, dims: [usize; 3]) -> Result<()> {
+    if set.stride() != 1 {
+        candle_core::bail!(
+            "extension A's decoder: input at stride {} (needs 1)",
+            set.stride()
+        );
     }
-    let n_full = batches * dims.iter().product::<usize>();
-    let zero = x.len() as u32;
-    let mut idx = vec![zero; n_full];
-    for (i, c) in x.coords.iter().enumerate() {
-        let inside = (c[0] as usize) < batches
-            && c[0] >= 0
+    for c in set.iter() {
+        let inside = c[0] >= 0
+            && (c[0] as usize) < batches
             && (0..3).all(|a| c[a + 1] >= 0 && (c[a + 1] as usize) < dims[a]);
         if !inside {
             candle_core::bail!("voxel {c:?} lies outside {batches} grids of {dims:?}");
         }
-        let k =
-            ((c[0] as usize * dims[0] + c[1] as usize) * dims[1] + c[2] as usize) * dims[2] + c[3] as usize;
-        idx[k] = i as u32;
     }
-    let c = x.channels();
-    let padded = Tensor::cat(
-        &[
-            x.features.clone(),
-            Tensor::zeros((1, c), x.features.dtype(), x.features.device())?,
-        ],
-        0,
-    )?;
-    let idx = Tensor::from_vec(idx, n_full, x.features.device())?;
-    padded.index_select(&idx, 0)
+    Ok(())
 }
 
 /// The 3D pixel shuffle (upscale 2) on channels-last rows: `x` `(B X Y Z, 8 C)` over a grid of

@@ -90,6 +90,14 @@ impl KernelMapCache {
         self.map((set.id(), set.id(), kind), || KernelMap::submanifold(set, kernel))
     }
 
+    /// The map from `input` onto `output` at one stride (see [`KernelMap::onto`]).
+    pub fn onto(&self, input: &CoordSet, output: &CoordSet, kernel: usize) -> Result<Arc<KernelMap>> {
+        let kind = MapKind::Onto { kernel: k8(kernel) };
+        self.map((input.id(), output.id(), kind), || {
+            KernelMap::onto(input, output, kernel)
+        })
+    }
+
     /// The dilated submanifold map of `set` (see [`KernelMap::submanifold_dilated`]).
     pub fn submanifold_dilated(
         &self,

@@ -37,6 +37,12 @@ pub enum MapKind {
         /// Spacing of the kernel taps, in voxels of the set's stride (1: [`MapKind::Submanifold`]).
         dilation: u8,
     },
+    /// Convolution at one stride from an input set onto another output set (kernel 1 or 3,
+    /// centred offsets): [`MapKind::Submanifold`] with the outputs given.
+    Onto {
+        /// Kernel size per axis (1 or 3).
+        kernel: u8,
+    },
     /// Generative transposed convolution kernel 2 stride 2: every input creates its 8 children.
     GenerativeTransposed,
     /// Transposed convolution stride 2 onto given target coordinates (kernel 2 or 3), the
@@ -218,6 +224,50 @@ impl KernelMap {
             out_table,
             counts,
             true,
+        ))
+    }
+
+    /// Convolution map at one stride from `input` onto another set `output` (kernel 1 or 3):
+    /// output `o` takes input `i` through offset `k` when `coord(i) = coord(o) + d_k * s`. With
+    /// `output` every voxel of a grid, this is the dense convolution of the input scattered
+    /// into the grid (zero elsewhere), at the cost of the input's pairs only (extension A's
+    /// first decoder convolution, from the input voxels onto the full grid).
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// let input = CoordSet::new(&[[0, 0, 0, 1]], 1)?;
+    /// let output = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 2], [0, 0, 0, 3]], 1)?;
+    /// let map = KernelMap::onto(&input, &output, 3)?;
+    /// // z = 0 reads z = 1 through d = (0, 0, 1) (offset 14), z = 2 through offset 12.
+    /// assert_eq!([0, 1, 2, 3].map(|o| map.input_of(o, 14)), [Some(0), None, None, None]);
+    /// assert_eq!(map.input_of(2, 12), Some(0));
+    /// assert_eq!(map.num_pairs(), 3);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
+    pub fn onto(input: &CoordSet, output: &CoordSet, kernel: usize) -> Result<Self> {
+        if kernel != 1 && kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "convolution onto given outputs",
+                kernel,
+                reason: "kernel must be 1 or 3",
+            });
+        }
+        if input.stride() != output.stride() {
+            return Err(SparseError::StrideMismatch {
+                expected: output.stride(),
+                actual: input.stride(),
+            });
+        }
+        let offsets = kernel_offsets(kernel);
+        let (out_table, counts) = build_table(output, input, &offsets, input.stride());
+        Ok(Self::finish(
+            MapKind::Onto { kernel: kernel as u8 },
+            offsets,
+            input,
+            output,
+            out_table,
+            counts,
+            false,
         ))
     }
 

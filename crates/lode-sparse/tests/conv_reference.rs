@@ -241,3 +241,29 @@ fn dilated_submanifold_matches_dense() {
     assert!(KernelMap::submanifold_dilated(&set, 3, 0).is_err());
     assert!(KernelMap::submanifold_dilated(&set, 2, 2).is_err());
 }
+
+#[test]
+fn onto_matches_dense() {
+    // From a sparse set onto another one (partly overlapping) and onto a full grid, at
+    // strides 1 and 2: the dense convolution of the input scattered into the output's grid.
+    for (seed, (kernel, stride, p_out)) in [(3, 1, 0.5), (3, 2, 1.0), (1, 1, 0.7), (3, 1, 1.0)]
+        .into_iter()
+        .enumerate()
+    {
+        let input = random_set(&mut rng(400 + seed as u64), 2, 7, 0.2, stride);
+        let output = random_set(&mut rng(410 + seed as u64), 2, 7, p_out, stride);
+        let map = KernelMap::onto(&input, &output, kernel).unwrap();
+        let d = deltas(&kernel_offsets(kernel), stride);
+        check_against_dense(&map, &input, &output, &d, 420 + seed as u64);
+        finite_difference_check(&map, 2, 3, 430 + seed as u64);
+    }
+    let a = random_set(&mut rng(440), 1, 5, 0.5, 1);
+    let b = random_set(&mut rng(441), 1, 5, 0.5, 2);
+    assert!(KernelMap::onto(&a, &b, 3).is_err());
+    assert!(KernelMap::onto(&a, &a, 2).is_err());
+    // Onto its own set it is the submanifold map.
+    assert_eq!(
+        KernelMap::onto(&a, &a, 3).unwrap().pairs(),
+        KernelMap::submanifold(&a, 3).unwrap().pairs()
+    );
+}
