@@ -12,9 +12,16 @@ use candle_core::{Device, Tensor, Var};
 use lode_nn::{SparseTensor, full_set, sparse_conv};
 use lode_sparse::KernelMapCache;
 
+/// Mean seconds of a call: one warm-up and three timed calls, or one call alone when it is
+/// slow (over 5 s, as candle's conv2d backward at full resolution).
 fn time<T>(f: impl FnMut() -> T) -> f64 {
     let mut f = f;
+    let t = Instant::now();
     let _ = f();
+    let first = t.elapsed().as_secs_f64();
+    if first > 5.0 {
+        return first;
+    }
     let reps = 3;
     let t = Instant::now();
     for _ in 0..reps {
@@ -104,8 +111,17 @@ fn main() -> candle_core::Result<()> {
         let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
         assert!(diff < 1e-3, "dense path differs by {diff}");
         let fwd = time(|| dense(x.as_tensor()));
-        let both = time(|| dense(x.as_tensor()).sum_all().unwrap().backward().unwrap());
-        println!("| {dims:?} | {cin} -> {cout} | {d} | candle conv2d x 3 | - | {fwd:.3} | {both:.3} |");
+        // Its backward takes minutes where the forward takes seconds (96 s at 20 -> 4 on the
+        // full grid): measured only below that.
+        let both = if fwd < 3.0 {
+            format!(
+                "{:.3}",
+                time(|| dense(x.as_tensor()).sum_all().unwrap().backward().unwrap())
+            )
+        } else {
+            "not measured (minutes)".into()
+        };
+        println!("| {dims:?} | {cin} -> {cout} | {d} | candle conv2d x 3 | - | {fwd:.3} | {both} |");
         if cin == 20 {
             // The decoder's first convolution reads the segmentation's scores, zero except at
             // the input voxels (2 % of the grid here, as a scan's): the same convolution from

@@ -310,8 +310,9 @@ pub fn carve_seen_free(sdf: &mut [f32], input: &[bool], resolution: usize, carvi
     }
 }
 
-/// A semantic model's class (extension B's label head, extension A's nearest SSC voxel) at every voxel whose `abs(f)` is under the largest of `thresholds`
-/// (0 elsewhere), for a semantic model; `None` for a geometry-only one.
+/// A semantic model's class (extension B's label head, extension A's nearest SSC voxel) at
+/// every voxel whose `abs(f)` is under the largest of `thresholds` (0 elsewhere); `None` for a
+/// geometry-only model.
 pub fn volume_classes(
     model: &Lode,
     encoded: &UNetOutput,

@@ -157,12 +157,14 @@ impl TrainConfig {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let config: Self = toml::from_str(&text)
             .map_err(|e| format!("{}: invalid training configuration: {e}", path.display()))?;
-        // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
-        // initial value. Two different numbers would silently train with the schedule's.
+        // Semantic settings that contradict the rest of the model (extension A's U-Net input,
+        // a section for another mode), named with the file.
         config
             .model
             .check_semantic()
             .map_err(|e| format!("{}: {e}", path.display()))?;
+        // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
+        // initial value. Two different numbers would silently train with the schedule's.
         let (adam, base) = (config.optim.adam.lr, config.optim.schedule.base_lr);
         if adam != base {
             return Err(format!(
