@@ -523,3 +523,41 @@ fn pretrain_stage_trains_only_the_segmentation_and_ssc() {
     assert_eq!(s.len(), 16);
     assert_eq!(s.coord(9), [1, 0, 0, 1]);
 }
+
+#[test]
+fn checkpoint_round_trip_keeps_extension_a() {
+    let dev = Device::Cpu;
+    let (labels, input, map) = frame();
+    let model = Lode::new(small_config(), &dev).unwrap();
+    let b = batch(&labels, &input, &map, 0);
+    // One training step moves the weights and the batch-norm statistics off their start.
+    let vars: Vec<Var> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
+    let mut opt = Adam::new(vars, &AdamConfig::default()).unwrap();
+    opt.step(&model.losses(&b, true).unwrap().total.backward().unwrap())
+        .unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join("a.safetensors");
+    lode_nn::save_checkpoint(&path, model.params(), &model.config_json(), &[]).unwrap();
+    let loaded = lode_nn::load_model(&path, &dev).unwrap();
+    assert_eq!(loaded.config(), model.config());
+    assert!(
+        loaded
+            .params()
+            .vars()
+            .iter()
+            .any(|(n, _)| n.starts_with("ssc.dil."))
+    );
+    let (seg_a, ssc_a) = model.ssc_logits(&b.input).unwrap().unwrap();
+    let (seg_b, ssc_b) = loaded.ssc_logits(&b.input).unwrap().unwrap();
+    assert_eq!(values(&seg_a.features), values(&seg_b.features));
+    assert_eq!(values(&ssc_a), values(&ssc_b));
+    let (ea, eb) = (model.encode(&b.input).unwrap(), loaded.encode(&b.input).unwrap());
+    assert_eq!(ea.ssc, eb.ssc);
+    // A geometry-only model has no SSC.
+    let mut geometry = small_config();
+    geometry.semantic = SemanticConfig::default();
+    geometry.unet.in_channels = 1;
+    let g = Lode::new(geometry, &dev).unwrap();
+    assert!(!g.is_semantic() && g.ssc_logits(&b.input).unwrap().is_none());
+    assert!(g.encode(&b.input).unwrap().ssc.is_none());
+}
