@@ -28,6 +28,21 @@ pub enum MapKind {
         /// Kernel size per axis (2 or 3).
         kernel: u8,
     },
+    /// Dilated submanifold convolution (kernel 3): outputs = inputs, the centred offsets
+    /// scaled by the dilation (`d_k * dilation`), as a dense convolution with
+    /// `padding = dilation` does on a full grid.
+    SubmanifoldDilated {
+        /// Kernel size per axis (3).
+        kernel: u8,
+        /// Spacing of the kernel taps, in voxels of the set's stride (1: [`MapKind::Submanifold`]).
+        dilation: u8,
+    },
+    /// Convolution at one stride from an input set onto another output set (kernel 1 or 3,
+    /// centred offsets): [`MapKind::Submanifold`] with the outputs given.
+    Onto {
+        /// Kernel size per axis (1 or 3).
+        kernel: u8,
+    },
     /// Generative transposed convolution kernel 2 stride 2: every input creates its 8 children.
     GenerativeTransposed,
     /// Transposed convolution stride 2 onto given target coordinates (kernel 2 or 3), the
@@ -158,6 +173,101 @@ impl KernelMap {
             out_table,
             counts,
             true,
+        ))
+    }
+
+    /// Dilated submanifold convolution map (kernel 3): the outputs are the inputs, and output
+    /// `o` takes input `i` through offset `k` when `coord(i) = coord(o) + d_k * dilation * s`.
+    /// On a set holding every voxel of a grid this is the dense 3D convolution with dilation
+    /// `dilation` and zero padding `dilation` (the SSCNet-style decoder of extension A);
+    /// [`KernelMap::offsets`] returns the scaled offsets `d_k * dilation`.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// // Voxels z = 0, 2, 4: with dilation 2 the middle one sees both others.
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 2], [0, 0, 0, 4]], 1)?;
+    /// let map = KernelMap::submanifold_dilated(&set, 3, 2)?;
+    /// assert_eq!([12, 13, 14].map(|k| map.input_of(1, k)), [Some(0), Some(1), Some(2)]);
+    /// assert_eq!(map.offsets()[14], [0, 0, 2]);
+    /// assert_eq!(map.num_pairs(), 7);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
+    pub fn submanifold_dilated(set: &CoordSet, kernel: usize, dilation: usize) -> Result<Self> {
+        if kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "dilated submanifold convolution",
+                kernel,
+                reason: "kernel must be 3",
+            });
+        }
+        let Some(dil) = u8::try_from(dilation).ok().filter(|&d| d >= 1) else {
+            return Err(SparseError::InvalidParameter {
+                name: "dilation",
+                reason: "must be 1..=255",
+            });
+        };
+        let offsets: Vec<[i32; 3]> = kernel_offsets(kernel)
+            .into_iter()
+            .map(|d| d.map(|v| v * dil as i32))
+            .collect();
+        let s = set.stride();
+        let (out_table, counts) = build_table(set, set, &offsets, s);
+        // The scaled offsets are still centred (d_{K-1-k} = -d_k), so the map is its own mirror.
+        Ok(Self::finish(
+            MapKind::SubmanifoldDilated {
+                kernel: kernel as u8,
+                dilation: dil,
+            },
+            offsets,
+            set,
+            set,
+            out_table,
+            counts,
+            true,
+        ))
+    }
+
+    /// Convolution map at one stride from `input` onto another set `output` (kernel 1 or 3):
+    /// output `o` takes input `i` through offset `k` when `coord(i) = coord(o) + d_k * s`. With
+    /// `output` every voxel of a grid, this is the dense convolution of the input scattered
+    /// into the grid (zero elsewhere), at the cost of the input's pairs only (extension A's
+    /// first decoder convolution, from the input voxels onto the full grid).
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// let input = CoordSet::new(&[[0, 0, 0, 1]], 1)?;
+    /// let output = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 2], [0, 0, 0, 3]], 1)?;
+    /// let map = KernelMap::onto(&input, &output, 3)?;
+    /// // z = 0 reads z = 1 through d = (0, 0, 1) (offset 14), z = 2 through offset 12.
+    /// assert_eq!([0, 1, 2, 3].map(|o| map.input_of(o, 14)), [Some(0), None, None, None]);
+    /// assert_eq!(map.input_of(2, 12), Some(0));
+    /// assert_eq!(map.num_pairs(), 3);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
+    pub fn onto(input: &CoordSet, output: &CoordSet, kernel: usize) -> Result<Self> {
+        if kernel != 1 && kernel != 3 {
+            return Err(SparseError::UnsupportedKernel {
+                map: "convolution onto given outputs",
+                kernel,
+                reason: "kernel must be 1 or 3",
+            });
+        }
+        if input.stride() != output.stride() {
+            return Err(SparseError::StrideMismatch {
+                expected: output.stride(),
+                actual: input.stride(),
+            });
+        }
+        let offsets = kernel_offsets(kernel);
+        let (out_table, counts) = build_table(output, input, &offsets, input.stride());
+        Ok(Self::finish(
+            MapKind::Onto { kernel: kernel as u8 },
+            offsets,
+            input,
+            output,
+            out_table,
+            counts,
+            false,
         ))
     }
 
