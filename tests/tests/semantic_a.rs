@@ -146,7 +146,8 @@ fn extension_a_trains_evaluates_completes_and_resumes() {
     // lode compare shows the semantic columns.
     let ev = d.path().join("a.json");
     std::fs::write(&ev, &json).unwrap();
-    let table = lode_ok(&["compare", &format!("ext-a={}", s(&ev))]);
+    let plot = d.path().join("compare.png");
+    let table = lode_ok(&["compare", &format!("ext-a={}", s(&ev)), "--plot", &s(&plot)]);
     assert!(table.contains("mIoU"), "{table}");
 
     // lode complete: raw class ids, the mesh coloured by class.
