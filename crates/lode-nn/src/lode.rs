@@ -280,9 +280,9 @@ impl LodeBatch {
     ///
     /// With the frames' volumes (a sample drawn from a frame), also extension A's targets
     /// (`ssc_classes`, `input_classes`) on SemanticKITTI's 256 x 256 x 32 grid; a volume of
-    /// another size leaves them unset (see [`LodeBatch::set_classes_on`]).
-    pub fn set_classes(&mut self, lut: &lode_data::CompletionLut) {
-        let _ = self.set_classes_on(lut, lode_geom::VoxelGrid::SEMANTIC_KITTI.dims);
+    /// another size is an error (see [`LodeBatch::set_classes_on`]).
+    pub fn set_classes(&mut self, lut: &lode_data::CompletionLut) -> Result<()> {
+        self.set_classes_on(lut, lode_geom::VoxelGrid::SEMANTIC_KITTI.dims)
     }
 
     /// [`LodeBatch::set_classes`] for volumes on a grid of `dims`: the label head's targets,

@@ -520,11 +520,11 @@ pub fn train(
                     drawn.push(draw_sample(&entry.0, &entry.1, &samples, &mut rng));
                 }
                 let b = LodeBatch::from_samples(&drawn)
-                    .map(|mut b| {
+                    .and_then(|mut b| {
                         if let Some(lut) = &lut {
-                            b.set_classes(lut);
+                            b.set_classes(lut)?;
                         }
-                        b
+                        Ok(b)
                     })
                     .map_err(|e| e.to_string());
                 if tx.send(b).is_err() {

@@ -188,7 +188,7 @@ fn batch() -> LodeBatch {
         "name = \"three\"\nclasses = [\"empty\", \"road\", \"building\"]\n[labels]\n0 = \"unlabeled\"\n40 = \"road\"\n50 = \"building\"\n[learning_map]\n0 = 0\n40 = 1\n50 = 2\n",
     )
     .unwrap();
-    b.set_classes(&map.completion_lut());
+    b.set_classes(&map.completion_lut()).unwrap();
     b
 }
 
