@@ -45,7 +45,7 @@ pub struct LayerCounts {
     pub false_negative: u64,
     /// The false positives that lie at the ground's level ([`ground_level`]): in the lowest
     /// occupied layer of the ground truth within [`GROUND_RADIUS`] columns. On a ground truth
-    /// made of laser evidence (`../shared/data/semantickitti-proxy`) these are mostly ground
+    /// made of laser evidence (`../shared/data/semantickitti-proxy`) these are largely ground
     /// between the scan rings that grazing rays marked empty, which a correct completion fills.
     pub false_positive_at_ground: u64,
 }
