@@ -154,3 +154,84 @@ pub fn write_street_frame(seq: &Path, frame: u32, shift: usize, wall: Wall, inva
     write_voxel_bits(dir.join(format!("{frame:06}.invalid")), &invalid).unwrap();
     write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
 }
+
+/// Whether every id of a raw label volume is 0 or the raw id of a SemanticKITTI learning
+/// class (what a semantic model writes, as the benchmark expects).
+fn raw_learning_ids(labels: &[u16]) -> bool {
+    let map = lode_data::LabelMap::semantic_kitti();
+    labels
+        .iter()
+        .all(|&l| l == 0 || map.learning(l).is_some_and(|c| map.raw_of_class(c) == l))
+}
+
+/// `lode eval --json --write-predictions` of a semantic checkpoint on `data` (files under
+/// `dir`), checked: 19 class IoUs, `lode score`'s mIoU on the written files equal to eval's,
+/// and the prediction of `sequences/01/000000` in raw learning-class ids. Returns eval's JSON.
+pub fn semantic_eval_agrees_with_score(checkpoint: &str, data: &Path, dir: &Path) -> String {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let pred = dir.join("pred");
+    let json = lode_ok(&[
+        "eval",
+        "--checkpoint",
+        checkpoint,
+        "--data",
+        &s(data),
+        "--json",
+        "--write-predictions",
+        &s(&pred),
+        "--plot",
+        &s(&dir.join("iou.png")),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["semantic"]["class_iou"].as_array().unwrap().len(), 19, "{v}");
+    let miou = v["semantic"]["miou"].as_f64().unwrap();
+    let sc: serde_json::Value = serde_json::from_str(&lode_ok(&[
+        "score",
+        "--data",
+        &s(data),
+        "--predictions",
+        &s(&pred),
+        "--json",
+    ]))
+    .unwrap();
+    assert!(
+        (sc["miou"].as_f64().unwrap() - miou).abs() < 1e-12,
+        "score {} vs eval {miou}",
+        sc["miou"]
+    );
+    assert!((sc["iou"].as_f64().unwrap() - best_iou(&v)).abs() < 1e-12);
+    let p = lode_data::read_voxel_labels(pred.join("sequences/01/predictions/000000.label")).unwrap();
+    assert!(
+        raw_learning_ids(&p),
+        "the prediction holds ids that are not learning classes' raw ids"
+    );
+    json
+}
+
+/// `lode complete` of voxel frame `input` with a semantic checkpoint into `out`, checked: the
+/// label file in raw learning-class ids and the mesh coloured per vertex. Returns its log and
+/// whether the mesh has vertices.
+pub fn semantic_completion_is_labelled(checkpoint: &str, input: &Path, out: &Path) -> (String, bool) {
+    let o = lode(&[
+        "complete",
+        input.to_str().unwrap(),
+        "--checkpoint",
+        checkpoint,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{log}");
+    let stem = input.file_stem().unwrap().to_str().unwrap();
+    let c = lode_data::read_voxel_labels(out.join(format!("{stem}.label"))).unwrap();
+    assert!(
+        raw_learning_ids(&c),
+        "the completion holds ids that are not learning classes' raw ids"
+    );
+    let mesh = lode_geom::read_ply(out.join(format!("{stem}.ply"))).unwrap();
+    mesh.validate().unwrap();
+    if !mesh.vertices.is_empty() {
+        assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
+    }
+    (log, !mesh.vertices.is_empty())
+}

@@ -60,68 +60,19 @@ fn semantic_train_eval_score_agree() {
     let first: Value = serde_json::from_str(metrics.lines().next().unwrap()).unwrap();
     assert!(first["label"].as_f64().unwrap() > 0.0, "{first}");
 
-    let pred = d.path().join("pred");
-    let plot = s(&d.path().join("iou.png"));
     let ck = s(&run.join("model.safetensors"));
-    let v: Value = serde_json::from_str(&lode_ok(&[
-        "eval",
-        "--checkpoint",
-        &ck,
-        "--data",
-        &s(&data),
-        "--json",
-        "--write-predictions",
-        &s(&pred),
-        "--plot",
-        &plot,
-    ]))
-    .unwrap();
-    let sem = &v["semantic"];
-    assert_eq!(sem["class_iou"].as_array().unwrap().len(), 19, "{v}");
-    assert_eq!(sem["class_iou"][8]["name"], "road");
-    let miou = sem["miou"].as_f64().unwrap();
-    let sc: Value = serde_json::from_str(&lode_ok(&[
-        "score",
-        "--data",
-        &s(&data),
-        "--predictions",
-        &s(&pred),
-        "--json",
-    ]))
-    .unwrap();
-    assert!(
-        (sc["miou"].as_f64().unwrap() - miou).abs() < 1e-12,
-        "score {} vs eval {miou}",
-        sc["miou"]
-    );
-    let best_iou = lode_e2e::best_iou(&v);
-    assert!((sc["iou"].as_f64().unwrap() - best_iou).abs() < 1e-12);
-    // The prediction file holds raw ids of learning classes (0 where empty), not one id.
-    let p = lode_data::read_voxel_labels(pred.join("sequences/01/predictions/000000.label")).unwrap();
-    let map = lode_data::LabelMap::semantic_kitti();
-    assert!(
-        p.iter()
-            .all(|&l| l == 0 || map.raw_of_class(map.learning(l).unwrap()) == l)
-    );
+    let v: Value =
+        serde_json::from_str(&lode_e2e::semantic_eval_agrees_with_score(&ck, &data, d.path())).unwrap();
+    assert_eq!(v["semantic"]["class_iou"][8]["name"], "road");
     // The table names the classes.
+    let plot = s(&d.path().join("iou.png"));
     let table = lode_ok(&["eval", "--checkpoint", &ck, "--data", &s(&data), "--plot", &plot]);
     assert!(table.contains("mIoU") && table.contains("building"), "{table}");
 
     // lode complete: the label file in raw class ids, the mesh coloured by class.
-    let out_dir = d.path().join("complete");
     let vox = data.join("sequences/01/voxels/000000.bin");
-    let o = lode(&["complete", &s(&vox), "--checkpoint", &ck, "--out", &s(&out_dir)]);
-    let log = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{log}");
-    let c = lode_data::read_voxel_labels(out_dir.join("000000.label")).unwrap();
-    assert!(
-        c.iter()
-            .all(|&l| l == 0 || map.raw_of_class(map.learning(l).unwrap()) == l)
-    );
-    let mesh = lode_geom::read_ply(out_dir.join("000000.ply")).unwrap();
-    mesh.validate().unwrap();
-    if !mesh.vertices.is_empty() {
-        assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
+    let (log, meshed) = lode_e2e::semantic_completion_is_labelled(&ck, &vox, &d.path().join("complete"));
+    if meshed {
         assert!(log.contains("classes in the completion"), "{log}");
     }
 

@@ -104,45 +104,8 @@ fn extension_a_trains_evaluates_completes_and_resumes() {
     assert_eq!(strip(&again), strip(&metrics));
 
     // lode eval: per-class IoU and mIoU, and lode score agrees on the files it wrote.
-    let pred = d.path().join("pred");
-    let plot = s(&d.path().join("iou.png"));
     let ck = s(&run.join("model.safetensors"));
-    let json = lode_ok(&[
-        "eval",
-        "--checkpoint",
-        &ck,
-        "--data",
-        &s(&data),
-        "--json",
-        "--write-predictions",
-        &s(&pred),
-        "--plot",
-        &plot,
-    ]);
-    let v: Value = serde_json::from_str(&json).unwrap();
-    let sem = &v["semantic"];
-    assert_eq!(sem["class_iou"].as_array().unwrap().len(), 19, "{v}");
-    let miou = sem["miou"].as_f64().unwrap();
-    let sc: Value = serde_json::from_str(&lode_ok(&[
-        "score",
-        "--data",
-        &s(&data),
-        "--predictions",
-        &s(&pred),
-        "--json",
-    ]))
-    .unwrap();
-    assert!(
-        (sc["miou"].as_f64().unwrap() - miou).abs() < 1e-12,
-        "score {} vs eval {miou}",
-        sc["miou"]
-    );
-    let map = lode_data::LabelMap::semantic_kitti();
-    let p = lode_data::read_voxel_labels(pred.join("sequences/01/predictions/000000.label")).unwrap();
-    assert!(
-        p.iter()
-            .all(|&l| l == 0 || map.raw_of_class(map.learning(l).unwrap()) == l)
-    );
+    let json = lode_e2e::semantic_eval_agrees_with_score(&ck, &data, d.path());
     // lode compare shows the semantic columns.
     let ev = d.path().join("a.json");
     std::fs::write(&ev, &json).unwrap();
@@ -151,21 +114,8 @@ fn extension_a_trains_evaluates_completes_and_resumes() {
     assert!(table.contains("mIoU"), "{table}");
 
     // lode complete: raw class ids, the mesh coloured by class.
-    let out_dir = d.path().join("complete");
     let vox = data.join("sequences/01/voxels/000000.bin");
-    let o = lode(&["complete", &s(&vox), "--checkpoint", &ck, "--out", &s(&out_dir)]);
-    let log = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{log}");
-    let c = lode_data::read_voxel_labels(out_dir.join("000000.label")).unwrap();
-    assert!(
-        c.iter()
-            .all(|&l| l == 0 || map.raw_of_class(map.learning(l).unwrap()) == l)
-    );
-    let mesh = lode_geom::read_ply(out_dir.join("000000.ply")).unwrap();
-    mesh.validate().unwrap();
-    if !mesh.vertices.is_empty() {
-        assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
-    }
+    lode_e2e::semantic_completion_is_labelled(&ck, &vox, &d.path().join("complete"));
 
     // A section for another mode, or the U-Net still reading occupancy: errors naming the key.
     let bad = |text: &str| {
