@@ -163,6 +163,54 @@ fn train_eval_score_agree() {
         let got = l["true_positive"].as_u64().unwrap() + l["false_negative"].as_u64().unwrap();
         assert_eq!(got, want, "layer {z}");
     }
+    // --sequences judges the named sequences instead of the split: the training sequence's two
+    // frames, both sequences' four, whose matrix is the two halves' sum; an absent one is an
+    // error naming its directory.
+    let eval_seqs = |seqs: &str| -> Value {
+        serde_json::from_str(&lode_ok(&[
+            "eval",
+            "--checkpoint",
+            &s(&run.join("model.safetensors")),
+            "--data",
+            &s(&data),
+            "--json",
+            "--sequences",
+            seqs,
+            "--plot",
+            &s(&plot),
+        ]))
+        .unwrap()
+    };
+    let (train_only, both, valid_only) = (eval_seqs("00"), eval_seqs("00,01"), eval_seqs("01"));
+    assert_eq!(
+        (train_only["frames"].clone(), both["frames"].clone()),
+        (2.into(), 4.into())
+    );
+    assert_eq!(
+        valid_only["thresholds"], v["thresholds"],
+        "--sequences 01 is the valid split"
+    );
+    for k in ["true_positive", "false_positive", "false_negative"] {
+        let at = |v: &Value, i: usize| v["thresholds"][i][k].as_u64().unwrap();
+        for i in 0..8 {
+            assert_eq!(
+                at(&both, i),
+                at(&train_only, i) + at(&valid_only, i),
+                "{k} at threshold {i}"
+            );
+        }
+    }
+    let out = lode(&[
+        "eval",
+        "--checkpoint",
+        &s(&run.join("model.safetensors")),
+        "--data",
+        &s(&data),
+        "--sequences",
+        "07",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sequences/07"));
     let table = lode_ok(&[
         "eval",
         "--checkpoint",

@@ -68,6 +68,10 @@ pub struct Args {
     /// Split to evaluate.
     #[arg(long, default_value = "valid")]
     split: Split,
+    /// Evaluate these sequences instead of a split (comma separated, e.g. `01,04,06,09,10`:
+    /// the real proxy's report half when `[real_validation] sequences` selected on the rest).
+    #[arg(long, value_delimiter = ',')]
+    sequences: Option<Vec<String>>,
     /// Thresholds v_th on abs(f) (comma separated); default the reference's sweep.
     #[arg(long, value_delimiter = ',')]
     thresholds: Option<Vec<f32>>,
@@ -116,8 +120,13 @@ type KeptFrame = (PathBuf, u32, Vec<f32>, Option<Vec<u8>>);
 pub fn run(a: Args) -> Result<()> {
     let index = DatasetIndex::open(&a.data)?;
     let map = index.config.kind.label_map();
-    let mut frames: Vec<(PathBuf, u32)> = index
-        .split_sequences(a.split)?
+    let seqs = index.sequences_or_split(a.sequences.as_deref(), a.split)?;
+    let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
+    let scope = match &a.sequences {
+        Some(n) if !n.is_empty() => format!("sequences {}", names.join(", ")),
+        _ => format!("the {:?} split", a.split),
+    };
+    let mut frames: Vec<(PathBuf, u32)> = seqs
         .iter()
         .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
         .collect();
@@ -125,11 +134,7 @@ pub fn run(a: Args) -> Result<()> {
         frames.truncate(n);
     }
     if frames.is_empty() {
-        bail!(
-            "{}: the {:?} split has no frames with ground truth",
-            a.data.display(),
-            a.split
-        );
+        bail!("{}: {scope} has no frames with ground truth", a.data.display());
     }
     let thresholds = a
         .thresholds
@@ -251,6 +256,7 @@ pub fn run(a: Args) -> Result<()> {
     crate::plot::iou_chart(&a.plot, &[(name, pts)], 100.0 * report.input.iou, 600, 400)?;
     if a.json {
         let mut v = crate::fit::report_json(&report);
+        v["sequences"] = serde_json::json!(names);
         v["carving"] = match carving {
             Some(c) => serde_json::json!({"min_margin": c.min_margin, "rel_margin": c.rel_margin}),
             None => serde_json::Value::Null,
@@ -268,9 +274,8 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{} frames of the {:?} split of {}{}",
+        "{} frames of {scope} of {}{}",
         report.frames,
-        a.split,
         a.data.display(),
         match carving {
             Some(c) => format!(

@@ -145,6 +145,8 @@ pub(crate) fn report_json(report: &EvalReport) -> serde_json::Value {
         "best_threshold": best.threshold,
         "thresholds": report.thresholds.iter().map(|t| serde_json::json!({
             "threshold": t.threshold, "iou": t.scores.iou, "precision": t.scores.precision, "recall": t.scores.recall,
+            "true_positive": t.scores.true_positive, "false_positive": t.scores.false_positive,
+            "false_negative": t.scores.false_negative,
         })).collect::<Vec<_>>(),
     })
 }

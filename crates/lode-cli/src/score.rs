@@ -48,10 +48,7 @@ pub fn run(a: Args) -> Result<()> {
         config.kind = k.into();
     }
     let index = DatasetIndex::open_with(&a.data, config)?;
-    let seqs = match &a.sequences {
-        Some(names) => index.named_sequences(names)?,
-        None => index.split_sequences(a.split)?,
-    };
+    let seqs = index.sequences_or_split(a.sequences.as_deref(), a.split)?;
     let s = score_predictions(&index, &a.predictions, &seqs, || {})?;
     let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
     let map = index.config.kind.label_map();

@@ -291,6 +291,15 @@ impl DatasetIndex {
         Ok(found)
     }
 
+    /// The named sequences when `names` is given (`lode eval --sequences`, `lode score
+    /// --sequences`, `[real_validation] sequences`), else those of `split`.
+    pub fn sequences_or_split(&self, names: Option<&[String]>, split: Split) -> Result<Vec<&SequenceInfo>> {
+        match names {
+            Some(names) if !names.is_empty() => self.named_sequences(names),
+            _ => self.split_sequences(split),
+        }
+    }
+
     /// The named sequences; errors on the first one that is absent.
     pub fn named_sequences(&self, names: &[String]) -> Result<Vec<&SequenceInfo>> {
         names

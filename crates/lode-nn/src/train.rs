@@ -104,6 +104,11 @@ pub struct RealValidation {
     /// Its split to judge.
     #[serde(default = "valid_split")]
     pub split: Split,
+    /// Judge these sequences instead of the split (empty: the split). With the proxy, a
+    /// subset selects the checkpoint and the other sequences stay unseen for the report
+    /// (`lode eval --sequences`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sequences: Vec<String>,
     /// Frames judged, spread evenly over the split (0: all of them).
     #[serde(default)]
     pub frames: usize,
@@ -376,7 +381,7 @@ pub fn train(
         Some(rv) => {
             let idx = DatasetIndex::open(&rv.data).map_err(|e| err(format!("real_validation.data: {e}")))?;
             let all: Vec<(PathBuf, u32)> = idx
-                .split_sequences(rv.split)
+                .sequences_or_split(Some(&rv.sequences), rv.split)
                 .map_err(|e| err(format!("real_validation: {e}")))?
                 .iter()
                 .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))

@@ -191,6 +191,7 @@ fn real_validation_selects_the_best_checkpoint_and_resumes() {
     cfg.real_validation = Some(RealValidation {
         data: data.clone(),
         split: Split::Valid,
+        sequences: vec![],
         frames: 0,
         every: 2,
         carve: true,
@@ -283,4 +284,61 @@ fn real_validation_selects_the_best_checkpoint_and_resumes() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("real_validation.data"), "{e}");
+}
+
+/// `[real_validation] sequences` judges the named sequences instead of the split (a selection
+/// half of the real proxy, the rest kept for the report), and an absent one is an error naming
+/// its directory before anything is trained.
+#[test]
+fn real_validation_judges_the_named_sequences() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    dataset(&data);
+    let mut cfg = config();
+    cfg.epochs = 1;
+    let rv = |sequences: Vec<String>| RealValidation {
+        data: data.clone(),
+        split: Split::Valid,
+        sequences,
+        frames: 0,
+        every: 1,
+        carve: false,
+    };
+    let never = AtomicBool::new(false);
+    for (sequences, want) in [
+        (vec![], 1),
+        (vec!["00".to_string()], 3),
+        (vec!["00".into(), "01".into()], 4),
+    ] {
+        cfg.real_validation = Some(rv(sequences.clone()));
+        let mut judged = Vec::new();
+        let run = d.path().join(format!("run-{}", sequences.join("-")));
+        train(&cfg, &data, &run, false, &Device::Cpu, &never, |e| {
+            if let TrainEvent::Validation {
+                set: "real", report, ..
+            } = e
+            {
+                judged.push(report.frames);
+            }
+        })
+        .unwrap();
+        assert!(!judged.is_empty(), "{sequences:?}: no real validation");
+        assert!(
+            judged.iter().all(|&n| n == want),
+            "{sequences:?}: {judged:?} frames, want {want}"
+        );
+    }
+    cfg.real_validation = Some(rv(vec!["07".into()]));
+    let e = train(
+        &cfg,
+        &data,
+        &d.path().join("bad"),
+        false,
+        &Device::Cpu,
+        &never,
+        |_| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("sequences/07"), "{e}");
+    assert!(!d.path().join("bad/metrics.jsonl").exists());
 }
