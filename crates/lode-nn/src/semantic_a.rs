@@ -510,6 +510,17 @@ impl SscDecoder {
         Ok(g)
     }
 
+    /// Kernel maps kept between calls (those of the full grids, which do not depend on the
+    /// input): constant once every grid has been seen.
+    pub fn kept_maps(&self) -> usize {
+        self.grids
+            .lock()
+            .expect("full grid lock")
+            .values()
+            .map(|g| g.cache.len())
+            .sum()
+    }
+
     /// `(B X Y Z, classes)` logits of every fine voxel (rows in `(b, x, y, z)` order, z
     /// fastest) from `D_seg`'s output `seg` on the input voxels of `batches` frames.
     pub fn forward(&self, seg: &SparseTensor, batches: usize, train: bool) -> Result<Tensor> {
@@ -517,8 +528,11 @@ impl SscDecoder {
         let cache = &g.cache;
         check_inside(&seg.coords, batches, self.dims)?;
         // Conv 3x3x3 of the scores scattered into the grid = the convolution from the input
-        // voxels onto every voxel (the map's pairs are the input's only).
-        let mut x = self.first.forward(seg, &g.fine, cache, train)?;
+        // voxels onto every voxel (the map's pairs are the input's only). That map depends on
+        // this call's input, so it is built in a cache of its own, dropped with the call: kept
+        // in the grid's cache, every step's map stayed (a new input set each time, about
+        // 250 MB a step at 256 x 256 x 32) until training ran out of memory.
+        let mut x = self.first.forward(seg, &g.fine, &KernelMapCache::new(), train)?;
         for c in &self.stem {
             x = c.forward(&x, cache, train)?;
         }

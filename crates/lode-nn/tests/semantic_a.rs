@@ -61,6 +61,42 @@ fn tiny_ext_a() -> ExtAConfig {
     }
 }
 
+/// The decoder keeps only the maps of its full grid between calls: a new input set each call
+/// (every training step) adds none, and the logits are the same as from a fresh decoder's
+/// first call. (Keeping each input's map grew training by about 250 MB a step.)
+#[test]
+fn ssc_decoder_keeps_no_map_of_an_input() {
+    let dev = Device::Cpu;
+    let (classes, dims) = (3, [6usize, 4, 4]);
+    let build = || {
+        let mut params = Params::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        SscDecoder::new(&tiny_ext_a(), classes, dims, &mut params, &mut rng, &dev).unwrap()
+    };
+    let dec = build();
+    let input = |k: i32| {
+        let coords: Vec<[i32; 4]> = (0..6)
+            .flat_map(|x| (0..4).flat_map(move |y| (0..4).map(move |z| [0, x, y, z])))
+            .filter(|c| (c[1] * 7 + c[2] * 3 + c[3] + k) % 3 != 0)
+            .collect();
+        let set = Arc::new(CoordSet::new(&coords, 1).unwrap());
+        let f: Vec<f32> = (0..set.len() * classes)
+            .map(|i| ((i as f32 + k as f32) * 0.37).sin())
+            .collect();
+        let n = set.len();
+        SparseTensor::new(set, Tensor::from_vec(f, (n, classes), &dev).unwrap()).unwrap()
+    };
+    dec.forward(&input(0), 1, false).unwrap();
+    let kept = dec.kept_maps();
+    assert!(kept > 0, "the full grid's maps are kept");
+    for k in 1..4 {
+        let y = dec.forward(&input(k), 1, false).unwrap();
+        assert_eq!(dec.kept_maps(), kept, "call {k} kept a map of its input");
+        let fresh = build().forward(&input(k), 1, false).unwrap();
+        assert_eq!(values(&y), values(&fresh), "call {k}");
+    }
+}
+
 #[test]
 fn ssc_decoder_gradients_match_finite_differences() {
     // A 6 x 4 x 4 grid (half: 3 x 2 x 2), 3 classes, batch norm in training mode: the
