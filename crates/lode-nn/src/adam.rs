@@ -1,5 +1,6 @@
 //! Adam with its state exposed, so that a checkpoint can hold the moments and a resumed run
-//! continues exactly (candle-nn's `AdamW` keeps its moments private).
+//! continues exactly (candle-nn's `AdamW` keeps its moments private): the one optimiser of
+//! training, the per-scene baselines and the benches.
 
 use candle_core::backprop::GradStore;
 use candle_core::{Device, Result, Var};
@@ -11,7 +12,7 @@ use crate::optim::AdamConfig;
 /// Adam (PyTorch's `torch.optim.Adam`, bias-corrected, no weight decay) over a fixed list of
 /// variables, with first and second moments that can be saved and restored.
 #[derive(Debug)]
-pub struct ResumableAdam {
+pub struct Adam {
     vars: Vec<Var>,
     m: Vec<Var>,
     v: Vec<Var>,
@@ -20,7 +21,7 @@ pub struct ResumableAdam {
     config: AdamConfig,
 }
 
-impl ResumableAdam {
+impl Adam {
     /// Adam over `vars`, moments zero.
     pub fn new(vars: Vec<Var>, config: &AdamConfig) -> Result<Self> {
         let zeros = |v: &Var| Var::zeros(v.shape(), v.dtype(), v.device());
@@ -93,7 +94,7 @@ impl ResumableAdam {
     }
 
     /// Restores the moments and step count from a checkpoint written with
-    /// [`ResumableAdam::add_state_tensors`] and [`ResumableAdam::state_metadata`].
+    /// [`Adam::add_state_tensors`] and [`Adam::state_metadata`].
     pub fn load_state(&mut self, ck: &Checkpoint, device: &Device) -> Result<()> {
         self.t = ck
             .extra("adam_steps")

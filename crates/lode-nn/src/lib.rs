@@ -25,7 +25,7 @@ mod sparse;
 mod train;
 mod unet;
 
-pub use adam::ResumableAdam;
+pub use adam::Adam;
 pub use baselines::{
     Bacon, BaconConfig, BaselineConfig, BaselineLoss, BaselineNet, DigsConfig, FieldDerivatives, FitBatch,
     FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, PREDICT_CHUNK, ScanPoints, SineNet,
@@ -59,5 +59,5 @@ pub use loss::{
     ChunkedSdfBackward, SdfLossValues, SdfLossWeights, SdfLosses, sdf_backward_chunked, sdf_losses,
 };
 pub use mlp::{InputGradMode, Mlp, MlpActivation, MlpConfig, MlpKernel, SdfOutput};
-pub use optim::{Adam, AdamConfig, StepLr, clip_grad_norm, global_grad_norm};
+pub use optim::{AdamConfig, StepLr, clip_grad_norm, global_grad_norm};
 pub use pe::{PeConvention, PositionalEncoding, PositionalEncodingConfig};

@@ -1,9 +1,9 @@
-//! Optimiser utilities of the reference training (LODE.md §5): Adam, step learning-rate decay
-//! and gradient-norm clipping, which candle-nn lacks (LODE.md §10).
+//! Optimiser utilities of the reference training: Adam's hyper-parameters (the optimiser
+//! itself is [`crate::Adam`]), step learning-rate decay and gradient-norm clipping, which
+//! candle-nn lacks.
 
 use candle_core::backprop::GradStore;
 use candle_core::{DType, Result, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use serde::{Deserialize, Serialize};
 
 /// Adam hyper-parameters; the defaults are the reference's (lr 1e-4, PyTorch's betas, eps).
@@ -28,45 +28,6 @@ impl Default for AdamConfig {
             beta2: 0.999,
             eps: 1e-8,
         }
-    }
-}
-
-/// Adam, as candle-nn's AdamW with weight decay 0 (then the two are the same algorithm,
-/// PyTorch's `torch.optim.Adam` with bias correction).
-#[derive(Debug)]
-pub struct Adam {
-    inner: AdamW,
-}
-
-impl Adam {
-    /// Adam over `vars` (their order does not matter to the update).
-    pub fn new(vars: Vec<Var>, config: &AdamConfig) -> Result<Self> {
-        let inner = AdamW::new(
-            vars,
-            ParamsAdamW {
-                lr: config.lr,
-                beta1: config.beta1,
-                beta2: config.beta2,
-                eps: config.eps,
-                weight_decay: 0.0,
-            },
-        )?;
-        Ok(Self { inner })
-    }
-
-    /// One update with the gradients in `grads` (vars without a gradient are left alone).
-    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
-        self.inner.step(grads)
-    }
-
-    /// The current learning rate.
-    pub fn learning_rate(&self) -> f64 {
-        self.inner.learning_rate()
-    }
-
-    /// Sets the learning rate (for [`StepLr`]).
-    pub fn set_learning_rate(&mut self, lr: f64) {
-        self.inner.set_learning_rate(lr)
     }
 }
 

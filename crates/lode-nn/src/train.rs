@@ -23,7 +23,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::adam::ResumableAdam as Adam;
+use crate::adam::Adam;
 use crate::checkpoint::{Checkpoint, save_checkpoint};
 use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, ThresholdScores, evaluate_frames};
 use crate::lode::{Lode, LodeBatch, LodeConfig, QueryRegion};

@@ -91,6 +91,75 @@ fn step_lr_clipping_and_adam() -> Result<()> {
     Ok(())
 }
 
+/// Adam over several steps of changing gradients is PyTorch's `torch.optim.Adam` (bias
+/// corrected, eps outside the square root), computed here by hand in f64; a variable without
+/// a gradient in a step is left alone with its moments, as PyTorch skips a `.grad` of None.
+#[test]
+fn adam_matches_pytorch_update_over_steps() -> Result<()> {
+    let dev = Device::Cpu;
+    let (lr, b1, b2, eps) = (0.01, 0.9, 0.999, 1e-8);
+    let a = Var::from_tensor(&Tensor::new(&[1.0f64, -2.0, 0.5], &dev)?)?;
+    let b = Var::from_tensor(&Tensor::new(&[4.0f64], &dev)?)?;
+    let mut adam = Adam::new(
+        vec![a.clone(), b.clone()],
+        &AdamConfig {
+            lr,
+            beta1: b1,
+            beta2: b2,
+            eps,
+        },
+    )?;
+    let (mut x, mut m, mut v) = ([1.0f64, -2.0, 0.5], [0.0f64; 3], [0.0f64; 3]);
+    let mut b_steps = 0;
+    let (mut xb, mut mb, mut vb) = (4.0f64, 0.0f64, 0.0f64);
+    for t in 1..=6 {
+        // loss = sum(c_t * a^2) (+ b^3 on odd steps): gradient 2 c_t a (and 3 b^2).
+        let c = [0.5 * t as f64, -1.0, 3.0 / t as f64];
+        let mut l = (a.as_tensor().sqr()? * &Tensor::new(&c, &dev)?)?.sum_all()?;
+        if t % 2 == 1 {
+            l = (l + b.as_tensor().powf(3.0)?.sum_all()?)?;
+        }
+        let grads = if t % 2 == 1 {
+            l.backward()?
+        } else {
+            // b is not part of this loss: no gradient for it at all.
+            let mut g = l.backward()?;
+            g.remove(b.as_tensor());
+            g
+        };
+        adam.step(&grads)?;
+        let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
+        for k in 0..3 {
+            let g = 2.0 * c[k] * x[k];
+            m[k] = b1 * m[k] + (1.0 - b1) * g;
+            v[k] = b2 * v[k] + (1.0 - b2) * g * g;
+            x[k] -= lr * (m[k] / c1) / ((v[k] / c2).sqrt() + eps);
+        }
+        if t % 2 == 1 {
+            // The optimiser's step count is global (PyTorch's is per parameter, but every
+            // parameter of a LODE step has a gradient); b's correction uses it too.
+            b_steps += 1;
+            let g = 3.0 * xb * xb;
+            mb = b1 * mb + (1.0 - b1) * g;
+            vb = b2 * vb + (1.0 - b2) * g * g;
+            xb -= lr * (mb / c1) / ((vb / c2).sqrt() + eps);
+        }
+        let got = a.to_vec1::<f64>()?;
+        for k in 0..3 {
+            assert!(
+                (got[k] - x[k]).abs() < 1e-12,
+                "step {t}, a[{k}]: {} vs {}",
+                got[k],
+                x[k]
+            );
+        }
+        let got_b = b.to_vec1::<f64>()?[0];
+        assert!((got_b - xb).abs() < 1e-12, "step {t}, b: {got_b} vs {xb}");
+    }
+    assert_eq!((adam.steps(), b_steps), (6, 3));
+    Ok(())
+}
+
 /// Points on a sphere of radius 0.5 (with outward normals) and uniform off-surface points.
 fn sphere_batch(n_on: usize, n_off: usize, rng: &mut ChaCha8Rng) -> Result<Batch> {
     let dev = Device::Cpu;

@@ -35,8 +35,9 @@ use serde::{Deserialize, Serialize};
 pub use jet::{FieldDerivatives, Jet};
 pub use nets::{Bacon, FourierNet, SineNet};
 
+use crate::Adam;
 use crate::loss::{SdfLossValues, SdfLossWeights, sdf_losses};
-use crate::optim::{Adam, AdamConfig};
+use crate::optim::AdamConfig;
 
 /// Which baseline.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
