@@ -1,4 +1,4 @@
-//! Training samples of the reference recipe (`../shared/LODE.md` §5): on-surface points with
+//! Training samples of the reference recipe (the reference code, AIR-DISCOVER/LODE): on-surface points with
 //! PCA normals, off-surface points, and the rotation augmentation, from a frame's voxel files.
 
 use lode_geom::{NormalOrientation, VoxelGrid, pca_normals};

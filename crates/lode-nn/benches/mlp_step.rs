@@ -1,5 +1,5 @@
 //! `mlp_step/reference_32k`: one training step of the generative MLP alone at the reference
-//! size (LODE.md §3-§5): 32,000 points (16,000 on-surface), input 319 = embedding 256 + PE 63,
+//! size (the reference code's `opt.yaml`): 32,000 points (16,000 on-surface), input 319 = embedding 256 + PE 63,
 //! four sine layers of 256, f32 on the CPU. The step is forward, grad_x f (explicit reverse
 //! pass), the four SDF losses, one backward, gradient clipping at 1.0 and Adam.
 //!

@@ -1,6 +1,6 @@
 //! Evaluation of a model with the official protocol: the SDF at every voxel centre,
 //! occupied where `abs(f) < v_th`, one confusion matrix per threshold accumulated over all
-//! frames (`../shared/LODE.md` §6), next to the input's own score (the "Input" row of the
+//! frames (semantic-kitti-api's `evaluate_completion.py`), next to the input's own score (the "Input" row of the
 //! paper's Table I).
 
 use std::path::Path;

@@ -1,6 +1,6 @@
 //! The LODE model: the discriminative U-Net produces local shape embeddings, the generative
 //! MLP conditioned on the trilinearly sampled embedding predicts the SDF, trained with the
-//! pruning BCE and the Eikonal losses (`../shared/LODE.md` §1-§6).
+//! pruning BCE and the Eikonal losses (the paper's §III-IV, arXiv 2302.14052).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -58,7 +58,7 @@ pub enum SemanticMode {
     B,
 }
 
-/// `[model.semantic]`: the semantic extension and its loss (`../shared/SEMANTIC.md`).
+/// `[model.semantic]`: the semantic extension and its loss (the paper's §IV-E; the reference code's `main_ssc_a.py`, `main_ssc_b.py`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SemanticConfig {

@@ -1,4 +1,4 @@
-//! The four SDF loss terms of the reference (LODE.md §4), each reported separately.
+//! The four SDF loss terms of the reference (the paper's L_LODE, §III-B), each reported separately.
 //!
 //! | term | formula | points | weight |
 //! |---|---|---|---|

@@ -2,7 +2,7 @@
 //!
 //! # Why explicit
 //!
-//! candle's `backward()` detaches the gradients it produces (LODE.md §10), so a loss that
+//! candle's `backward()` detaches the gradients it produces (candle-core 0.11), so a loss that
 //! contains grad_x f obtained from a first `backward()` gets wrong parameter gradients. Here
 //! grad_x f is itself a graph of tensor ops (a hand-written reverse pass through the MLP), so
 //! ONE `loss.backward()` differentiates through it exactly.
@@ -58,7 +58,7 @@ pub enum MlpActivation {
     Relu,
 }
 
-/// Configuration of the generative MLP. The defaults are the reference (LODE.md §3).
+/// Configuration of the generative MLP. The defaults are the reference code's (the paper's §IV-D).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MlpConfig {

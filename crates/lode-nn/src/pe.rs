@@ -1,4 +1,4 @@
-//! Positional encoding PE(x) of the query points (LODE.md §3) and its Jacobian.
+//! Positional encoding PE(x) of the query points (the paper's §IV-C) and its Jacobian.
 //!
 //! # Layout of the encoding
 //!
@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum PeConvention {
-    /// `w_k = 2^k`: what the reference code does (LODE.md §3).
+    /// `w_k = 2^k`: what the reference code (AIR-DISCOVER/LODE) does.
     #[default]
     NoPi,
     /// `w_k = 2^k pi`: the paper's formula (and NeRF's).

@@ -1,5 +1,5 @@
 //! Trilinear sampling of the shape-embedding grid `V_se` at query points, with gradients to
-//! the embeddings and the exact spatial Jacobian (`../shared/LODE.md` §3).
+//! the embeddings and the exact spatial Jacobian (the paper's §IV-B).
 //!
 //! Index mapping (the reference's `grid_sample`, align_corners = false, border clamping):
 //! a normalised coordinate `x` is the fine voxel position `i = (x + 1) * H - 0.5` (H = 128 on

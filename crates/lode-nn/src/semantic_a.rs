@@ -1,4 +1,4 @@
-//! Extension A of semantic LODE (`../shared/SEMANTIC.md`): segment the input, complete it
+//! Extension A of semantic LODE (the paper's §IV-E; the reference code's `main_ssc_a.py`): segment the input, complete it
 //! coarsely, label the implicit surface by nearest neighbour.
 //!
 //! - `D_seg` ([`SegNet`]): a sparse ReLU U-Net on the input voxels that predicts class scores

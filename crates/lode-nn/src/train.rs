@@ -1,4 +1,4 @@
-//! The training loop of the reference recipe (`../shared/LODE.md` §5): Adam, step decay of
+//! The training loop of the reference recipe (the paper's §IV-F, the reference code's `opt.yaml`): Adam, step decay of
 //! the learning rate per epoch, gradient-norm clipping, batches prepared on a background
 //! thread, validation IoU, JSON-lines metrics, atomic checkpoints and exact resumption.
 //!

@@ -1,5 +1,5 @@
 //! The discriminative model: a sparse generative U-Net with pruning heads and the
-//! shape-embedding head (`../shared/LODE.md` §2), producing the dense grid of local shape
+//! shape-embedding head (the paper's §IV-A), producing the dense grid of local shape
 //! embeddings `V_se`.
 
 use std::sync::Arc;

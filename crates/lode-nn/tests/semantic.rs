@@ -71,7 +71,7 @@ fn weighted_cross_entropy_by_hand_and_finite_differences() {
 
 #[test]
 fn class_weights_reproduce_the_reference() {
-    // ../shared/SEMANTIC.md: the reference's SemanticKITTI counts and weights.
+    // The reference code's SemanticKITTI counts and weights (AIR-DISCOVER/LODE).
     let counts = [
         7632350044u64,
         15783539,

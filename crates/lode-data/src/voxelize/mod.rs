@@ -6,8 +6,8 @@
 //! voxel's majority label, `.occluded` marks the voxels whose walk towards the frame's own
 //! sensor meets an occupied voxel (occupied voxels included), `.invalid` those that stay
 //! occluded from every following scan's origin too and are not occupied. `.bin` is the
-//! majority label of scan t alone, > 0. `../shared/VOXELIZER.md` (outside the repository)
-//! and docs/FORMATS.md describe each step; `float.rs` reproduces its float32 rounding, and
+//! majority label of scan t alone, > 0. docs/FORMATS.md describes each step (the original: jbehley/voxelizer,
+//! `src/gen_data.cpp`); `float.rs` reproduces its float32 rounding, and
 //! `grid.rs` its walks, whose cache and visiting order the output depends on.
 //!
 //! Frames are independent: [`voxelize_sequence`] runs them in parallel on the current rayon

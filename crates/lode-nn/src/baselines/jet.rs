@@ -1,7 +1,7 @@
 //! Forward-mode "jets": a (N, w) quantity carried through a network together with its three
 //! spatial derivatives and, when asked for, its Laplacian, all as candle tensor ops.
 //!
-//! candle's `backward()` detaches the gradients it produces (`../shared/LODE.md` §10), so a
+//! candle's `backward()` detaches the gradients it produces (candle-core 0.11), so a
 //! loss that contains grad_x f or Laplace f taken from a first `backward()` gets silently
 //! wrong parameter gradients. A jet builds both from ordinary tensor ops, so ONE
 //! `loss.backward()` differentiates through them exactly. The rules, per layer:

@@ -1,4 +1,4 @@
-//! The per-scene Eikonal baselines of the paper's Table I (`../shared/LODE.md` §8): SIREN,
+//! The per-scene Eikonal baselines of the paper's Table I (§V-A): SIREN,
 //! Fourier Features, BACON and DiGS. Each fits one network to the points of ONE scan, with no
 //! learning across scenes, and is scored like LODE: f at the voxel centres, occupied where
 //! `abs(f) < v_th`.
