@@ -13,14 +13,14 @@
 //! gather straight from the sparse embedding rows through a per-cell row table; the result is
 //! the same (the dense grid is zero off the sparse rows) without a 33 MB grid and its gradient.
 
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, DeviceLocation, Layout, Result, Shape, Tensor};
 use lode_sparse::CoordSet;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::sparse::{cpu_f32, to_vec};
+use crate::sparse::{cpu_f32, index_tensor, portable, to_vec};
 
 /// How embeddings are read at a point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -46,6 +46,17 @@ pub struct SamplingPlan {
     /// `d weight / d x` per corner and axis.
     dweights: Vec<[[f32; 3]; 8]>,
     embeddings: usize,
+    /// The plan as tensors on the first device the portable path used it on.
+    tensors: OnceLock<(DeviceLocation, PlanTensors)>,
+}
+
+/// A plan on a device: corner rows `(N 8,)` (an absent corner reads row `embeddings`, a zero
+/// row appended to the embeddings), weights `(N, 8, 1)` and their derivatives `(N, 8, 3)`.
+#[derive(Debug, Clone)]
+struct PlanTensors {
+    rows: Tensor,
+    weights: Tensor,
+    dweights: Tensor,
 }
 
 impl SamplingPlan {
@@ -144,7 +155,56 @@ impl SamplingPlan {
             weights,
             dweights,
             embeddings: coords.len(),
+            tensors: OnceLock::new(),
         })
+    }
+
+    fn build_tensors(&self, device: &Device) -> Result<PlanTensors> {
+        let n = self.rows.len();
+        let zero = self.embeddings as u32;
+        let rows: Vec<u32> = self
+            .rows
+            .iter()
+            .flatten()
+            .map(|&r| if r == EMPTY { zero } else { r })
+            .collect();
+        let w: Vec<f32> = self.weights.iter().flatten().copied().collect();
+        let dw: Vec<f32> = self.dweights.iter().flatten().flatten().copied().collect();
+        Ok(PlanTensors {
+            rows: index_tensor(rows, device)?,
+            weights: Tensor::from_vec(w, (n, 8, 1), device)?,
+            dweights: Tensor::from_vec(dw, (n, 8, 3), device)?,
+        })
+    }
+
+    fn tensors(&self, device: &Device) -> Result<PlanTensors> {
+        if let Some((loc, t)) = self.tensors.get()
+            && *loc == device.location()
+        {
+            return Ok(t.clone());
+        }
+        let t = self.build_tensors(device)?;
+        let _ = self.tensors.set((device.location(), t.clone()));
+        Ok(t)
+    }
+
+    /// `(N, 8, C)`: the embeddings at each point's 8 corners (zero where a corner has none).
+    fn corners(&self, embeddings: &Tensor, t: &PlanTensors) -> Result<Tensor> {
+        let (n_emb, c) = embeddings.dims2()?;
+        if n_emb != self.embeddings {
+            candle_core::bail!(
+                "trilinear-sample: plan for {} embeddings, got {n_emb}",
+                self.embeddings
+            );
+        }
+        let padded = Tensor::cat(
+            &[
+                embeddings,
+                &Tensor::zeros((1, c), embeddings.dtype(), embeddings.device())?,
+            ],
+            0,
+        )?;
+        padded.index_select(&t.rows, 0)?.reshape((self.len(), 8, c))
     }
 
     /// Whether point `q` reads any embedding (a corner row present with a non-zero weight);
@@ -233,6 +293,11 @@ impl CustomOp1 for SampleOp {
 /// `e(x)`: the embeddings `(N_emb, C)` sampled at the plan's points -> `(N, C)`, with
 /// gradient to the embeddings.
 pub fn sample_embeddings(embeddings: &Tensor, plan: &Arc<SamplingPlan>) -> Result<Tensor> {
+    if portable(embeddings) {
+        let t = plan.tensors(embeddings.device())?;
+        let w = t.weights.to_dtype(embeddings.dtype())?;
+        return plan.corners(embeddings, &t)?.broadcast_mul(&w)?.sum(1);
+    }
     embeddings
         .contiguous()?
         .apply_op1(SampleOp { plan: plan.clone() })
@@ -325,6 +390,20 @@ pub fn embedding_jacobian_term(
     df_de: &Tensor,
     plan: &Arc<SamplingPlan>,
 ) -> Result<Tensor> {
+    if portable(embeddings) {
+        let (n, c) = df_de.dims2()?;
+        if n != plan.len() || c != embeddings.dim(1)? {
+            candle_core::bail!("trilinear-jacobian-term: shapes do not match the plan");
+        }
+        let t = plan.tensors(embeddings.device())?;
+        let dw = t.dweights.to_dtype(embeddings.dtype())?;
+        // (N, 8): each corner's embedding . df/de, then weighted by d weight / dx per axis.
+        let dots = plan
+            .corners(embeddings, &t)?
+            .broadcast_mul(&df_de.unsqueeze(1)?)?
+            .sum_keepdim(2)?;
+        return dots.broadcast_mul(&dw)?.sum(1);
+    }
     embeddings
         .contiguous()?
         .apply_op2(&df_de.contiguous()?, JacobianTermOp { plan: plan.clone() })

@@ -1,18 +1,79 @@
-//! Sparse tensors on candle, and the `lode-sparse` kernels as candle custom ops with backward.
+//! Sparse tensors on candle, and the `lode-sparse` kernels as candle ops with backward.
 //!
 //! A [`SparseTensor`] is a coordinate set (`lode_sparse::CoordSet`, shared by `Arc`) plus an
-//! `(N, C)` f32 feature tensor whose row `i` belongs to coordinate `i`. Every op here runs its
-//! forward on the CPU through `lode-sparse` and defines its backward, so a loss over the
-//! output can be differentiated with one `backward()` call.
+//! `(N, C)` f32 feature tensor whose row `i` belongs to coordinate `i`. Every op here can be
+//! differentiated with one `backward()` call over a loss of its output.
 //!
-//! Device: the kernels run on the CPU; on another device the custom ops return candle's
-//! "no cuda implementation" error (the `cuda` feature compiles, the GPU kernels are a seam
-//! of `lode_sparse::Backend` to fill).
+//! Two paths behind one seam ([`SparsePath`]): on the CPU, `lode-sparse`'s multithreaded
+//! kernels as custom ops with hand-written backward passes (the fast path); on any other
+//! device, or when asked for (`LODE_SPARSE_PATH=portable`, [`set_sparse_path`]), a portable
+//! path written in candle tensor ops (per kernel offset: `index_select` the input rows,
+//! `matmul` with the offset's weights, `index_add` into the output rows; pooling, union and
+//! densify as `index_add`), differentiated by candle's own autograd. Kernel maps are built on
+//! the CPU by `lode-sparse` either way; the portable path uploads a map's index lists once
+//! per map and device (kept with the map, [`KernelMap::attachment`]). The portable path is
+//! tested against the fast one on the CPU (forward and both gradients of every map kind, and
+//! a few training steps); it has not been run on a GPU by us.
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor};
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, DType, Device, DeviceLocation, Layout, Result, Shape, Tensor,
+};
 use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap, UnionMap};
+
+/// Which implementation the sparse ops (and the trilinear sampling of `crate::sampling`) use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SparsePath {
+    /// The fast path on the CPU, the portable one elsewhere (the default).
+    Auto,
+    /// Candle tensor ops on every device, the CPU included (for testing the portable path,
+    /// or a backend whose custom ops are missing).
+    Portable,
+}
+
+/// 0: not read yet; 1: auto; 2: portable.
+static PATH: AtomicU8 = AtomicU8::new(0);
+
+/// Chooses the sparse path for the whole process (overrides `LODE_SPARSE_PATH`).
+pub fn set_sparse_path(path: SparsePath) {
+    PATH.store(
+        match path {
+            SparsePath::Auto => 1,
+            SparsePath::Portable => 2,
+        },
+        Ordering::Relaxed,
+    );
+}
+
+/// The sparse path in force: [`set_sparse_path`]'s, else `LODE_SPARSE_PATH` (`portable` or
+/// `auto`; unset: auto).
+pub fn sparse_path() -> SparsePath {
+    match PATH.load(Ordering::Relaxed) {
+        1 => SparsePath::Auto,
+        2 => SparsePath::Portable,
+        _ => {
+            let p = match std::env::var("LODE_SPARSE_PATH").as_deref() {
+                Ok("portable") => SparsePath::Portable,
+                _ => SparsePath::Auto,
+            };
+            set_sparse_path(p);
+            p
+        }
+    }
+}
+
+/// Whether an op on `t` takes the portable path.
+pub(crate) fn portable(t: &Tensor) -> bool {
+    !t.device().is_cpu() || sparse_path() == SparsePath::Portable
+}
+
+/// A u32 index tensor on `device`.
+pub(crate) fn index_tensor(rows: Vec<u32>, device: &Device) -> Result<Tensor> {
+    let n = rows.len();
+    Tensor::from_vec(rows, n, device)
+}
 
 /// A sparse tensor: coordinates and `(N, C)` features.
 #[derive(Debug, Clone)]
@@ -129,9 +190,60 @@ impl CustomOp2 for ConvOp {
 
 /// `out = conv(map, features, weights)`: features `(N_in, C_in)`, weights `(K, C_in, C_out)`.
 pub fn sparse_conv(map: &Arc<KernelMap>, features: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    if portable(features) {
+        return sparse_conv_portable(map, features, weights);
+    }
     features
         .contiguous()?
         .apply_op2(&weights.contiguous()?, ConvOp { map: map.clone() })
+}
+
+/// A kernel map's per-offset index lists on each device it has been used on.
+#[derive(Default)]
+struct DevicePairs(Mutex<Vec<(DeviceLocation, Arc<OffsetIndices>)>>);
+
+/// Per kernel offset with pairs: (offset, input rows, output rows) as u32 tensors.
+type OffsetIndices = Vec<(usize, Tensor, Tensor)>;
+
+fn offset_indices(map: &KernelMap, device: &Device) -> Result<Arc<OffsetIndices>> {
+    let kept = map.attachment(DevicePairs::default);
+    let mut kept = kept.0.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, t)) = kept.iter().find(|(l, _)| *l == device.location()) {
+        return Ok(t.clone());
+    }
+    let mut v = Vec::new();
+    for k in 0..map.kernel_volume() {
+        let pairs = map.offset_pairs(k);
+        if pairs.is_empty() {
+            continue;
+        }
+        let rows = |j: usize| index_tensor(pairs.iter().map(|p| p[j]).collect(), device);
+        v.push((k, rows(0)?, rows(1)?));
+    }
+    let v = Arc::new(v);
+    kept.push((device.location(), v.clone()));
+    Ok(v)
+}
+
+/// [`sparse_conv`] in candle tensor ops, on any device: per offset, the input rows of its
+/// pairs times the offset's weights, added into the output rows.
+pub fn sparse_conv_portable(map: &Arc<KernelMap>, features: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    let (n, cin) = features.dims2()?;
+    let (k, cin2, cout) = weights.dims3()?;
+    if n != map.in_len() || k != map.kernel_volume() || cin != cin2 {
+        candle_core::bail!(
+            "sparse-conv: features ({n}, {cin}) and weights ({k}, {cin2}, {cout}) do not fit a map of {} inputs and {} offsets",
+            map.in_len(),
+            map.kernel_volume()
+        );
+    }
+    let features = features.contiguous()?;
+    let mut out = Tensor::zeros((map.out_len(), cout), features.dtype(), features.device())?;
+    for (k, inputs, outputs) in offset_indices(map, features.device())?.iter() {
+        let y = features.index_select(inputs, 0)?.matmul(&weights.get(*k)?)?;
+        out = out.index_add(outputs, &y, 0)?;
+    }
+    Ok(out)
 }
 
 /// Sparse average pooling: `(N_in, C)` -> `(N_out, C)`, the mean over present voxels.
@@ -163,6 +275,26 @@ impl CustomOp1 for PoolOp {
 
 /// Average pooling over a pool map.
 pub fn sparse_avg_pool(map: &Arc<PoolMap>, features: &Tensor) -> Result<Tensor> {
+    if portable(features) {
+        let (n, c) = features.dims2()?;
+        if n != map.in_len() {
+            candle_core::bail!("avg-pool: {n} feature rows for a map of {} inputs", map.in_len());
+        }
+        let dev = features.device();
+        let parents = index_tensor(map.parents().to_vec(), dev)?;
+        let inv: Vec<f32> = map
+            .child_counts()
+            .iter()
+            .map(|&k| 1.0 / k.max(1) as f32)
+            .collect();
+        let inv = Tensor::from_vec(inv, (map.out_len(), 1), dev)?.to_dtype(features.dtype())?;
+        let sum = Tensor::zeros((map.out_len(), c), features.dtype(), dev)?.index_add(
+            &parents,
+            &features.contiguous()?,
+            0,
+        )?;
+        return sum.broadcast_mul(&inv);
+    }
     features.contiguous()?.apply_op1(PoolOp { map: map.clone() })
 }
 
@@ -218,6 +350,21 @@ impl CustomOp2 for UnionAddOp {
 pub fn union_add(a: &SparseTensor, b: &SparseTensor) -> Result<SparseTensor> {
     let map = a.coords.union(&b.coords).map_err(sparse_err)?;
     let coords = Arc::new(map.set.clone());
+    if portable(&a.features) {
+        let (dev, c) = (a.features.device(), a.channels());
+        let f = Tensor::zeros((map.set.len(), c), a.features.dtype(), dev)?
+            .index_add(
+                &index_tensor(map.a_rows.clone(), dev)?,
+                &a.features.contiguous()?,
+                0,
+            )?
+            .index_add(
+                &index_tensor(map.b_rows.clone(), dev)?,
+                &b.features.contiguous()?,
+                0,
+            )?;
+        return SparseTensor::new(coords, f);
+    }
     let map = Arc::new(map);
     let f = a
         .features
@@ -264,6 +411,25 @@ impl CustomOp1 for DensifyOp {
 
 /// A dense `(B, C, X, Y, Z)` tensor from a sparse one (with gradient back to the features).
 pub fn densify(x: &SparseTensor, grid: DenseGrid) -> Result<Tensor> {
+    if portable(&x.features) {
+        let cells = grid.cells();
+        let rows: Vec<u32> = lode_sparse::dense_cells(&x.coords, &grid)
+            .map_err(sparse_err)?
+            .into_iter()
+            .map(|(b, cell)| u32::try_from(b * cells + cell))
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| {
+                candle_core::Error::Msg("densify: the dense grid has more than 2^32 cells".into())
+            })?;
+        let (dev, c) = (x.features.device(), x.channels());
+        let [gx, gy, gz] = grid.dims;
+        return Tensor::zeros((grid.batches * cells, c), x.features.dtype(), dev)?
+            .index_add(&index_tensor(rows, dev)?, &x.features.contiguous()?, 0)?
+            .reshape((grid.batches, cells, c))?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((grid.batches, c, gx, gy, gz));
+    }
     x.features.contiguous()?.apply_op1(DensifyOp {
         set: x.coords.clone(),
         grid,

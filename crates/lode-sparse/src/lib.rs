@@ -99,7 +99,7 @@ pub use coords::{
 pub use error::{Result, SparseError};
 pub use gemm::Isa;
 pub use map::{KernelMap, MapKind, PoolMap, kernel_offsets};
-pub use ops::{DenseGrid, densify, gather_dense, gather_rows, scatter_add_rows, sparsify};
+pub use ops::{DenseGrid, dense_cells, densify, gather_dense, gather_rows, scatter_add_rows, sparsify};
 
 /// The README's example, compiled and run as a doctest.
 #[cfg(doctest)]

@@ -1,7 +1,8 @@
 //! Kernel maps: which input row feeds which output row through which kernel offset.
 
+use std::any::Any;
 use std::fmt;
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex, OnceLock};
 
 use rayon::prelude::*;
 
@@ -104,6 +105,9 @@ pub struct KernelMap {
     in_table: Option<Vec<u32>>,
     pairs_per_offset: Vec<usize>,
     pair_lists: OnceLock<PairLists>,
+    /// What other code keeps with the map (a backend's device copies of its pair lists),
+    /// one value per type, dropped with the map.
+    attachments: Mutex<Vec<Arc<dyn Any + Send + Sync>>>,
 }
 
 impl fmt::Debug for KernelMap {
@@ -445,6 +449,7 @@ impl KernelMap {
             in_table,
             pairs_per_offset,
             pair_lists: OnceLock::new(),
+            attachments: Mutex::new(Vec::new()),
         }
     }
 
@@ -531,6 +536,37 @@ impl KernelMap {
             }
         }
         v
+    }
+
+    /// The pairs `[input row, output row]` of kernel offset `k`, ascending output row (each
+    /// output row at most once): what a backend on another device uploads, one gather and
+    /// one scatter index list per offset. Built on first use, then kept.
+    ///
+    /// ```
+    /// # use lode_sparse::{CoordSet, KernelMap};
+    /// let set = CoordSet::new(&[[0, 0, 0, 0], [0, 0, 0, 1]], 1)?;
+    /// let map = KernelMap::submanifold(&set, 3)?;
+    /// // Offset 13 is the centre: every voxel onto itself; offset 14 is +z.
+    /// assert_eq!(map.offset_pairs(13), [[0, 0], [1, 1]]);
+    /// assert_eq!(map.offset_pairs(14), [[1, 0]]);
+    /// # Ok::<(), lode_sparse::SparseError>(())
+    /// ```
+    pub fn offset_pairs(&self, k: usize) -> &[[u32; 2]] {
+        let pl = self.pair_lists();
+        &pl.pairs[pl.starts[k]..pl.starts[k + 1]]
+    }
+
+    /// The value of type `T` kept with this map, made by `init` on first request: a backend
+    /// keeps its device-resident copy of the tables here, so that it is built once per map
+    /// and freed with it.
+    pub fn attachment<T: Any + Send + Sync>(&self, init: impl FnOnce() -> T) -> Arc<T> {
+        let mut a = self.attachments.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(t) = a.iter().find_map(|x| x.clone().downcast::<T>().ok()) {
+            return t;
+        }
+        let t = Arc::new(init());
+        a.push(t.clone());
+        t
     }
 
     /// Checks that this map was built for these input and output sets.
@@ -839,6 +875,11 @@ impl PoolMap {
     /// The input rows pooled into output `o`, ascending.
     pub fn children(&self, o: usize) -> &[u32] {
         &self.children[self.child_starts[o] as usize..self.child_starts[o + 1] as usize]
+    }
+
+    /// For every output row, the number of input rows pooled into it.
+    pub fn child_counts(&self) -> Vec<u32> {
+        self.child_starts.windows(2).map(|w| w[1] - w[0]).collect()
     }
 
     /// `(out_len, C)` means of the `(in_len, C)` input features over each cell's voxels.

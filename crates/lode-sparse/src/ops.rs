@@ -180,7 +180,10 @@ pub fn sparsify(
     Ok((CoordSet::from_sorted_keys(keys, stride), feats))
 }
 
-fn dense_cells(set: &CoordSet, grid: &DenseGrid) -> Result<Vec<(usize, usize)>> {
+/// For every voxel of `set`, its `(batch, cell)` in `grid` (cell: `(x X + y) Y + z`, z fastest),
+/// the index a backend on another device scatters [`densify`] with; an error names the first
+/// voxel outside the grid or off its cell lattice.
+pub fn dense_cells(set: &CoordSet, grid: &DenseGrid) -> Result<Vec<(usize, usize)>> {
     set.iter()
         .enumerate()
         .map(|(i, c)| {
