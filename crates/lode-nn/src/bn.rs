@@ -20,8 +20,32 @@
 use candle_core::{CpuStorage, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::layers::Activation;
 use crate::mlp::{contiguous, sum_in_order};
+
+/// Activation functions of the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Activation {
+    /// ELU with alpha 1 (the U-Net).
+    Elu,
+    /// LeakyReLU with the given negative slope (the shape-embedding head: 0.01; 0 is the
+    /// ReLU of extension A's networks, [`Activation::RELU`]).
+    LeakyRelu(f64),
+}
+
+impl Activation {
+    /// ReLU, as a leaky ReLU of slope 0 (one fused kernel for both).
+    pub const RELU: Activation = Activation::LeakyRelu(0.0);
+}
+
+impl Activation {
+    /// Applies the activation elementwise.
+    pub fn apply(self, x: &Tensor) -> Result<Tensor> {
+        match self {
+            Activation::Elu => x.elu(1.0),
+            Activation::LeakyRelu(s) => x.maximum(&(x * s)?),
+        }
+    }
+}
 
 /// Rows per parallel block; fixed so that column sums are added in the same order everywhere.
 const BLOCK_ROWS: usize = 2048;

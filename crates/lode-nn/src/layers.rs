@@ -8,6 +8,7 @@ use lode_sparse::{CoordSet, KernelMap, KernelMapCache};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+pub use crate::bn::Activation;
 use crate::sparse::{SparseTensor, sparse_conv};
 
 /// The parameters and buffers of a model, in construction order (deterministic), by name.
@@ -221,31 +222,6 @@ impl BatchNorm {
             let rm = self.running_mean.lock().expect("running mean lock").clone();
             let rv = self.running_var.lock().expect("running var lock").clone();
             Ok(crate::bn::bn_act(x, Some((&rm, &rv)), w, b, self.eps, act)?.0)
-        }
-    }
-}
-
-/// Activation functions of the model.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Activation {
-    /// ELU with alpha 1 (the U-Net).
-    Elu,
-    /// LeakyReLU with the given negative slope (the shape-embedding head: 0.01; 0 is the
-    /// ReLU of extension A's networks, [`Activation::RELU`]).
-    LeakyRelu(f64),
-}
-
-impl Activation {
-    /// ReLU, as a leaky ReLU of slope 0 (one fused kernel for both).
-    pub const RELU: Activation = Activation::LeakyRelu(0.0);
-}
-
-impl Activation {
-    /// Applies the activation elementwise.
-    pub fn apply(self, x: &Tensor) -> Result<Tensor> {
-        match self {
-            Activation::Elu => x.elu(1.0),
-            Activation::LeakyRelu(s) => x.maximum(&(x * s)?),
         }
     }
 }

@@ -447,8 +447,8 @@ impl UnionMap {
         crate::error::check_len("union add: a features", self.a_rows.len() * channels, a.len())?;
         crate::error::check_len("union add: b features", self.b_rows.len() * channels, b.len())?;
         let mut out = vec![0.0f32; self.set.len() * channels];
-        crate::ops::scatter_add_rows_unchecked(a, &self.a_rows, channels, &mut out);
-        crate::ops::scatter_add_rows_unchecked(b, &self.b_rows, channels, &mut out);
+        crate::rows::scatter_add_rows_unchecked(a, &self.a_rows, channels, &mut out);
+        crate::rows::scatter_add_rows_unchecked(b, &self.b_rows, channels, &mut out);
         Ok(out)
     }
 
@@ -461,8 +461,8 @@ impl UnionMap {
             grad.len(),
         )?;
         Ok((
-            crate::ops::gather_rows(grad, &self.a_rows, channels)?,
-            crate::ops::gather_rows(grad, &self.b_rows, channels)?,
+            crate::rows::gather_rows(grad, &self.a_rows, channels)?,
+            crate::rows::gather_rows(grad, &self.b_rows, channels)?,
         ))
     }
 }

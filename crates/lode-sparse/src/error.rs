@@ -1,6 +1,8 @@
 //! The crate's one error type.
 
-use crate::coords::Coord;
+/// A `(batch, x, y, z)` coordinate ([`crate::Coord`]; spelled out here so that the error type
+/// sits below every other module).
+type Coord = [i32; 4];
 
 /// Everything that can go wrong when building coordinate sets, maps or running kernels.
 ///

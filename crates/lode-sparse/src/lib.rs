@@ -90,6 +90,7 @@ mod gemm;
 mod hash;
 mod map;
 mod ops;
+mod rows;
 
 pub use backend::{Backend, ConvGrads, CpuBackend, conv_backward, conv_forward};
 pub use cache::KernelMapCache;
@@ -99,7 +100,8 @@ pub use coords::{
 pub use error::{Result, SparseError};
 pub use gemm::Isa;
 pub use map::{KernelMap, MapKind, PoolMap, kernel_offsets};
-pub use ops::{DenseGrid, dense_cells, densify, gather_dense, gather_rows, scatter_add_rows, sparsify};
+pub use ops::{DenseGrid, dense_cells, densify, gather_dense, sparsify};
+pub use rows::{gather_rows, scatter_add_rows};
 
 /// The README's example, compiled and run as a doctest.
 #[cfg(doctest)]
