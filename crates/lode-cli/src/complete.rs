@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use lode_data::{VOLUME_VOXELS, VoxelFrame, read_scan, read_voxel_bits, synth, write_voxel_labels};
+use lode_data::{VOLUME_VOXELS, VoxelFrame, synth, write_voxel_labels};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{
     carve_seen_free, input_coords, load_model, prediction_volume, semantic_prediction_volume, volume_classes,
@@ -136,23 +136,10 @@ fn vertex_class_colours(vertices: &[[f32; 3]], pred: &[u16]) -> Vec<[u8; 3]> {
 
 /// The input occupancy of a voxel `.bin` or a velodyne scan.
 fn read_input(path: &Path) -> Result<Vec<bool>> {
-    let size = std::fs::metadata(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?
-        .len();
-    let in_voxels = path
-        .parent()
-        .and_then(|p| p.file_name())
-        .is_some_and(|n| n == "voxels");
-    if in_voxels || (size == lode_data::BITS_BYTES as u64 && !path.to_string_lossy().contains("velodyne")) {
-        return Ok(read_voxel_bits(path)?);
-    }
-    let scan = read_scan(path)?;
-    let g = VoxelGrid::SEMANTIC_KITTI;
-    let mut occ = vec![false; VOLUME_VOXELS];
-    for p in &scan.points {
-        if let Some(v) = g.voxel_of(*p) {
-            occ[g.linear(v)] = true;
-        }
+    let input = lode_data::FrameInput::read(path)?;
+    let occ = input.occupancy();
+    if matches!(input, lode_data::FrameInput::Volume(_)) {
+        return Ok(occ);
     }
     if !occ.iter().any(|&b| b) {
         bail!(

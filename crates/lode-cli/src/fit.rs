@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use lode_data::{BITS_BYTES, VoxelFrame, read_scan, read_voxel_bits, synth, voxel_path, write_voxel_labels};
+use lode_data::{VoxelFrame, synth, voxel_path, write_voxel_labels};
 use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{
     BaselineConfig, EvalReport, FitProgress, Method, PREDICT_CHUNK, REFERENCE_THRESHOLDS, ScanPoints,
@@ -113,19 +113,10 @@ fn frame_of(input: &Path) -> Option<(PathBuf, u32)> {
 /// The points of an input file: the occupied voxel centres of a `voxels/*.bin` volume, or the
 /// points of a raw scan inside the completion grid.
 pub(crate) fn read_points(path: &Path, config: &BaselineConfig) -> Result<ScanPoints> {
-    let size = std::fs::metadata(path)
-        .with_context(|| format!("{}: cannot read the input", path.display()))?
-        .len();
     let grid = VoxelGrid::SEMANTIC_KITTI;
-    let in_voxels = path
-        .parent()
-        .and_then(|p| p.file_name())
-        .is_some_and(|n| n == "voxels");
-    let is_volume = in_voxels || (size == BITS_BYTES as u64 && !path.to_string_lossy().contains("velodyne"));
-    let scan = if is_volume {
-        ScanPoints::from_voxels(&read_voxel_bits(path)?, &grid, &config.fit)
-    } else {
-        ScanPoints::from_scan(&read_scan(path)?.points, &grid, &config.fit)
+    let scan = match lode_data::FrameInput::read(path)? {
+        lode_data::FrameInput::Volume(bits) => ScanPoints::from_voxels(&bits, &grid, &config.fit),
+        lode_data::FrameInput::Scan(scan) => ScanPoints::from_scan(&scan.points, &grid, &config.fit),
     };
     if scan.points.is_empty() {
         bail!(

@@ -27,11 +27,6 @@ pub struct Args {
 pub fn run(a: Args) -> Result<()> {
     let p = &a.input;
     let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
-    let parent = p
-        .parent()
-        .and_then(|d| d.file_name())
-        .and_then(|n| n.to_str())
-        .unwrap_or("");
     let size = std::fs::metadata(p)
         .with_context(|| format!("{}: cannot read", p.display()))?
         .len();
@@ -40,9 +35,7 @@ pub fn run(a: Args) -> Result<()> {
     let labels: Vec<u16> = match ext {
         "label" if size == lode_data::LABEL_BYTES as u64 => read_voxel_labels(p)?,
         "invalid" | "occluded" => read_voxel_bits(p)?.iter().map(|&b| b as u16).collect(),
-        "bin" if parent == "voxels" || (parent != "velodyne" && size == lode_data::BITS_BYTES as u64) => {
-            read_voxel_bits(p)?.iter().map(|&b| b as u16).collect()
-        }
+        "bin" if lode_data::is_voxel_volume(p)? => read_voxel_bits(p)?.iter().map(|&b| b as u16).collect(),
         "bin" => {
             let scan = read_scan(p)?;
             let label_path = p.parent().and_then(|d| d.parent()).map(|s| {

@@ -23,6 +23,7 @@
 mod error;
 mod fsutil;
 mod index;
+mod input;
 mod inspect;
 mod labelmap;
 mod metric;
@@ -38,6 +39,7 @@ mod voxels;
 pub use error::{DataError, Result};
 pub use fsutil::write_atomic;
 pub use index::{DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits};
+pub use input::{FrameInput, is_voxel_volume};
 pub use inspect::{
     ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats, TagStats,
     VoxelBitsStats, VoxelLabelStats, dataset_kind_of, inspect, point_label_stats, scan_stats, sequence_stats,
