@@ -27,7 +27,7 @@ pub fn is_voxel_volume(path: &Path) -> Result<bool> {
         .len();
     let parent = path.parent().and_then(|p| p.file_name());
     Ok(parent.is_some_and(|n| n == "voxels")
-        || (size == BITS_BYTES as u64 && !parent.is_some_and(|n| n == "velodyne")))
+        || (size == BITS_BYTES as u64 && parent.is_none_or(|n| n != "velodyne")))
 }
 
 impl FrameInput {
