@@ -56,7 +56,13 @@ pub fn sparse_path() -> SparsePath {
         _ => {
             let p = match std::env::var("LODE_SPARSE_PATH").as_deref() {
                 Ok("portable") => SparsePath::Portable,
-                _ => SparsePath::Auto,
+                Ok("auto") | Err(_) => SparsePath::Auto,
+                Ok(other) => {
+                    eprintln!(
+                        "warning: LODE_SPARSE_PATH={other:?} is neither `auto` nor `portable`; using auto"
+                    );
+                    SparsePath::Auto
+                }
             };
             set_sparse_path(p);
             p
