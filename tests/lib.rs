@@ -99,6 +99,31 @@ fn shared_data(name: &str) -> Option<PathBuf> {
     None
 }
 
+/// A LODE small enough to train two steps in seconds (two frames a step, two epochs over a
+/// two-frame training split, no validation before the end), for the hand-made datasets.
+pub const TINY_TRAIN_CONFIG: &str = r#"
+epochs = 2
+batch_size = 2
+checkpoint_every = 2
+validate_every = 0
+validation_frames = 1
+thresholds = [0.004, 0.002]
+[model.unet]
+channels = [4, 8]
+res_blocks = 1
+prune = [true]
+embedding_hidden = []
+embedding_dim = 8
+[model.mlp]
+embed_dim = 8
+width = 16
+hidden_layers = 2
+[samples]
+on_surface = 300
+off_uniform = 150
+off_empty = 150
+"#;
+
 /// Writes `lode-dataset.toml` for a SemanticKITTI-kind root with sequence 00 as the training
 /// split and 01 as the validation split (the hand-made datasets of the tests).
 pub fn write_two_split_dataset(data: &Path) {

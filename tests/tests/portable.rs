@@ -6,31 +6,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-use lode_e2e::{Wall, lode_bin, workspace_root, write_street_frame, write_two_split_dataset};
+use lode_e2e::{
+    TINY_TRAIN_CONFIG, Wall, lode_bin, workspace_root, write_street_frame, write_two_split_dataset,
+};
 use serde_json::Value;
-
-const CONFIG: &str = r#"
-epochs = 2
-batch_size = 2
-checkpoint_every = 4
-validate_every = 0
-validation_frames = 1
-thresholds = [0.004, 0.002]
-[model.unet]
-channels = [4, 8]
-res_blocks = 1
-prune = [true]
-embedding_hidden = []
-embedding_dim = 8
-[model.mlp]
-embed_dim = 8
-width = 16
-hidden_layers = 2
-[samples]
-on_surface = 300
-off_uniform = 150
-off_empty = 150
-"#;
 
 /// The f32 tensors of a safetensors file by name.
 fn tensors(path: &Path) -> BTreeMap<String, Vec<f32>> {
@@ -80,7 +59,7 @@ fn training_on_the_portable_path_matches_the_fast_path() {
         );
     }
     let cfg = d.path().join("tiny.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
+    std::fs::write(&cfg, TINY_TRAIN_CONFIG).unwrap();
     let train = |path: &str| {
         let run = d.path().join(path);
         let out = Command::new(lode_bin())

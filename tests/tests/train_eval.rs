@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use lode_e2e::{Wall, lode, lode_ok, write_street_frame, write_two_split_dataset};
+use lode_e2e::{TINY_TRAIN_CONFIG, Wall, lode, lode_ok, write_street_frame, write_two_split_dataset};
 use serde_json::Value;
 
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
@@ -19,29 +19,6 @@ fn checkpoint_threshold(ckpt: &Path) -> Option<f64> {
     header["__metadata__"]["lode.threshold"].as_str()?.parse().ok()
 }
 
-const CONFIG: &str = r#"
-epochs = 2
-batch_size = 2
-checkpoint_every = 2
-validate_every = 0
-validation_frames = 1
-thresholds = [0.004, 0.002]
-[model.unet]
-channels = [4, 8]
-res_blocks = 1
-prune = [true]
-embedding_hidden = []
-embedding_dim = 8
-[model.mlp]
-embed_dim = 8
-width = 16
-hidden_layers = 2
-[samples]
-on_surface = 300
-off_uniform = 150
-off_empty = 150
-"#;
-
 #[test]
 fn train_eval_score_agree() {
     let d = tempfile::tempdir().unwrap();
@@ -52,7 +29,7 @@ fn train_eval_score_agree() {
     write_frame(&data.join("sequences/01"), 0, 6);
     write_frame(&data.join("sequences/01"), 5, 18);
     let cfg = d.path().join("tiny.toml");
-    std::fs::write(&cfg, CONFIG).unwrap();
+    std::fs::write(&cfg, TINY_TRAIN_CONFIG).unwrap();
     let run = d.path().join("run");
     let s = |p: &Path| p.to_str().unwrap().to_string();
 
@@ -307,7 +284,7 @@ fn train_eval_score_agree() {
         String::from_utf8_lossy(&out.stderr).contains("lode synth"),
         "points to lode synth"
     );
-    std::fs::write(&cfg, format!("{CONFIG}\nbatch_szie = 1\n")).unwrap();
+    std::fs::write(&cfg, format!("{TINY_TRAIN_CONFIG}\nbatch_szie = 1\n")).unwrap();
     let out = lode(&[
         "train",
         "--config",

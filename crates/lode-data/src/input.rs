@@ -70,7 +70,7 @@ mod tests {
         for dir in ["voxels", "velodyne", "elsewhere"] {
             std::fs::create_dir_all(d.path().join(dir)).unwrap();
         }
-        // A file of a volume's size is a volume, except under velodyne/ (a scan of 4,096
+        // A file of a volume's size is a volume, except under velodyne/ (a scan of 16,384
         // points has exactly that size).
         let volume_sized = vec![0u8; BITS_BYTES];
         let small = vec![0u8; 16 * 10];

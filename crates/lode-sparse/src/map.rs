@@ -540,7 +540,8 @@ impl KernelMap {
 
     /// The pairs `[input row, output row]` of kernel offset `k`, ascending output row (each
     /// output row at most once): what a backend on another device uploads, one gather and
-    /// one scatter index list per offset. Built on first use, then kept.
+    /// one scatter index list per offset. Built on first use, then kept. Panics if `k` is not
+    /// below [`KernelMap::kernel_volume`].
     ///
     /// ```
     /// # use lode_sparse::{CoordSet, KernelMap};

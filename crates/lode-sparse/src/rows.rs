@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use crate::error::{Result, SparseError, check_len};
 
 /// `(rows.len(), C)` features: row `r` is row `rows[r]` of the `(N, C)` `features` (pruning:
-/// keep the features of the rows that [`CoordSet::prune`] kept).
+/// keep the features of the rows that [`CoordSet::prune`](crate::CoordSet::prune) kept).
 pub fn gather_rows(features: &[f32], rows: &[u32], channels: usize) -> Result<Vec<f32>> {
     if channels == 0 {
         return Ok(Vec::new());
