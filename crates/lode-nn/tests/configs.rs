@@ -22,6 +22,7 @@ fn every_config_parses_and_builds_a_model() {
         "semanticposs.toml",
         "cpu-small.toml",
         "cpu-small-400.toml",
+        "cpu-small-realsel.toml",
         "cpu-small-b.toml",
         "cpu-small-a.toml",
         "semantickitti-a.toml",
@@ -35,6 +36,20 @@ fn every_config_parses_and_builds_a_model() {
             let rv = c.real_validation.as_ref().expect("[real_validation]");
             assert!(rv.data.ends_with("semantickitti-proxy") && rv.frames == 12);
         }
+        if name == "cpu-small-realsel.toml" {
+            // The shipped recipe exactly, its checkpoint chosen on the proxy's selection half.
+            let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();
+            let rv = c.real_validation.clone().expect("[real_validation]");
+            assert_eq!(
+                TrainConfig {
+                    real_validation: None,
+                    ..c.clone()
+                },
+                shipped
+            );
+            assert!(rv.data.ends_with("semantickitti-proxy") && rv.carve);
+            assert_eq!(rv.sequences, ["01", "04", "06", "09"]);
+        }
         if name.starts_with("semantickitti-") {
             // The reference LODE plus the extension: only [model.semantic] (and, for A, the
             // U-Net's input channels) differ from configs/semantickitti.toml.
@@ -43,7 +58,8 @@ fn every_config_parses_and_builds_a_model() {
             geometry.model.unet.in_channels = 1;
             assert_eq!(geometry, TrainConfig::default(), "{name}");
         }
-        if name.starts_with("cpu-small-") && name != "cpu-small-400.toml" {
+        if name.starts_with("cpu-small-") && !["cpu-small-400.toml", "cpu-small-realsel.toml"].contains(&name)
+        {
             // Extension A and B at CPU size: the shipped geometry recipe plus the extension.
             let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();
             let mut geometry = c.model.clone();
