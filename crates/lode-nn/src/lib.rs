@@ -49,8 +49,8 @@ pub use lode::{
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use semantic_a::{ExtAConfig, SegNet, SscDecoder, full_set, nearest_class, pixel_shuffle_3d};
 pub use sparse::{
-    SparsePath, SparseTensor, densify, prune, set_sparse_path, sparse_avg_pool, sparse_conv,
-    sparse_conv_portable, sparse_path, union_add,
+    SparsePath, SparseTensor, densify, prune, set_sparse_path, sparse_avg_pool, sparse_conv, sparse_path,
+    union_add,
 };
 pub use train::{
     BestCheckpoint, OptimConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, TrainSummary,

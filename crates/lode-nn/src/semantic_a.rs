@@ -531,7 +531,7 @@ impl SscDecoder {
         // voxels onto every voxel (the map's pairs are the input's only). That map depends on
         // this call's input, so it is built in a cache of its own, dropped with the call: kept
         // in the grid's cache, every step's map stayed (a new input set each time, about
-        // 250 MB a step at 256 x 256 x 32) until training ran out of memory.
+        // 280 MB a step at 256 x 256 x 32: 24 GB after 84 steps) until training ran out of memory.
         let mut x = self.first.forward(seg, &g.fine, &KernelMapCache::new(), train)?;
         for c in &self.stem {
             x = c.forward(&x, cache, train)?;

@@ -162,15 +162,9 @@ impl CustomOp2 for ConvOp {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (n, cin) = l1.shape().dims2()?;
-        let (k, cin2, cout) = l2.shape().dims3()?;
-        if n != self.map.in_len() || k != self.map.kernel_volume() || cin != cin2 {
-            candle_core::bail!(
-                "sparse-conv: features ({n}, {cin}) and weights ({k}, {cin2}, {cout}) do not fit a map of {} inputs and {} offsets",
-                self.map.in_len(),
-                self.map.kernel_volume()
-            );
-        }
+        // Shapes checked by `sparse_conv`, the only caller.
+        let (_, cin) = l1.shape().dims2()?;
+        let (_, _, cout) = l2.shape().dims3()?;
         let x = cpu_f32(s1, l1, "sparse-conv features")?;
         let w = cpu_f32(s2, l2, "sparse-conv weights")?;
         let out = lode_sparse::conv_forward(&self.map, x, w, cin, cout).map_err(sparse_err)?;
@@ -196,6 +190,15 @@ impl CustomOp2 for ConvOp {
 
 /// `out = conv(map, features, weights)`: features `(N_in, C_in)`, weights `(K, C_in, C_out)`.
 pub fn sparse_conv(map: &Arc<KernelMap>, features: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    let (n, cin) = features.dims2()?;
+    let (k, cin2, cout) = weights.dims3()?;
+    if n != map.in_len() || k != map.kernel_volume() || cin != cin2 {
+        candle_core::bail!(
+            "sparse-conv: features ({n}, {cin}) and weights ({k}, {cin2}, {cout}) do not fit a map of {} inputs and {} offsets",
+            map.in_len(),
+            map.kernel_volume()
+        );
+    }
     if portable(features) {
         return sparse_conv_portable(map, features, weights);
     }
@@ -233,16 +236,8 @@ fn offset_indices(map: &KernelMap, device: &Device) -> Result<Arc<OffsetIndices>
 
 /// [`sparse_conv`] in candle tensor ops, on any device: per offset, the input rows of its
 /// pairs times the offset's weights, added into the output rows.
-pub fn sparse_conv_portable(map: &Arc<KernelMap>, features: &Tensor, weights: &Tensor) -> Result<Tensor> {
-    let (n, cin) = features.dims2()?;
-    let (k, cin2, cout) = weights.dims3()?;
-    if n != map.in_len() || k != map.kernel_volume() || cin != cin2 {
-        candle_core::bail!(
-            "sparse-conv: features ({n}, {cin}) and weights ({k}, {cin2}, {cout}) do not fit a map of {} inputs and {} offsets",
-            map.in_len(),
-            map.kernel_volume()
-        );
-    }
+fn sparse_conv_portable(map: &KernelMap, features: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    let (_, _, cout) = weights.dims3()?;
     let features = features.contiguous()?;
     let mut out = Tensor::zeros((map.out_len(), cout), features.dtype(), features.device())?;
     for (k, inputs, outputs) in offset_indices(map, features.device())?.iter() {

@@ -3,6 +3,8 @@
 //! every kernel-map kind, pooling, union, densify and the trilinear sampler with its Jacobian
 //! term. One test function: the path is a process-wide switch, so the comparisons run in turn.
 
+mod sparse_support;
+
 use std::sync::Arc;
 
 use candle_core::{Device, Tensor, Var};
@@ -13,20 +15,7 @@ use lode_nn::{
 use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn random_set(r: &mut ChaCha8Rng, n: usize, extent: i32, batches: i32, stride: i32) -> CoordSet {
-    let coords: Vec<[i32; 4]> = (0..n)
-        .map(|_| {
-            [
-                r.random_range(0..batches),
-                r.random_range(0..extent) * stride,
-                r.random_range(0..extent) * stride,
-                r.random_range(0..extent) * stride,
-            ]
-        })
-        .collect();
-    CoordSet::from_unsorted(&coords, stride).unwrap()
-}
+use sparse_support::random_set;
 
 fn var(r: &mut ChaCha8Rng, shape: &[usize]) -> Var {
     let n: usize = shape.iter().product();

@@ -63,7 +63,7 @@ fn tiny_ext_a() -> ExtAConfig {
 
 /// The decoder keeps only the maps of its full grid between calls: a new input set each call
 /// (every training step) adds none, and the logits are the same as from a fresh decoder's
-/// first call. (Keeping each input's map grew training by about 250 MB a step.)
+/// first call. (Keeping each input's map grew training by about 280 MB a step.)
 #[test]
 fn ssc_decoder_keeps_no_map_of_an_input() {
     let dev = Device::Cpu;

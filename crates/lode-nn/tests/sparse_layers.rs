@@ -1,6 +1,8 @@
 //! The candle wrappers of the sparse kernels, batch norm, pruning targets and the trilinear
 //! sampler, against dense references and finite differences.
 
+mod sparse_support;
+
 use std::sync::Arc;
 
 use candle_core::{D, Device, Tensor, Var};
@@ -11,23 +13,10 @@ use lode_nn::{
 use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use sparse_support::random_set;
 
 fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
-}
-
-fn random_set(r: &mut ChaCha8Rng, n: usize, extent: i32, batches: i32, stride: i32) -> CoordSet {
-    let coords: Vec<[i32; 4]> = (0..n)
-        .map(|_| {
-            [
-                r.random_range(0..batches),
-                r.random_range(0..extent) * stride,
-                r.random_range(0..extent) * stride,
-                r.random_range(0..extent) * stride,
-            ]
-        })
-        .collect();
-    CoordSet::from_unsorted(&coords, stride).unwrap()
 }
 
 fn randn(r: &mut ChaCha8Rng, shape: &[usize]) -> Tensor {
