@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use serde::Deserialize;
+use lode_nn::EvalJson;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -16,39 +16,6 @@ pub struct Args {
     /// Where to write the IoU-versus-threshold PNG.
     #[arg(long, default_value = "compare-iou.png")]
     plot: PathBuf,
-}
-
-#[derive(Debug, Deserialize)]
-struct Scores {
-    iou: f64,
-}
-
-#[derive(Debug, Deserialize)]
-struct PerThreshold {
-    threshold: f64,
-    iou: f64,
-}
-
-#[derive(Debug, Deserialize)]
-struct ClassIou {
-    name: String,
-    iou: f64,
-}
-
-/// `lode eval --json`'s `semantic` object (a semantic model): at its best threshold.
-#[derive(Debug, Deserialize)]
-struct Semantic {
-    miou: f64,
-    class_iou: Vec<ClassIou>,
-}
-
-#[derive(Debug, Deserialize)]
-struct EvalJson {
-    frames: usize,
-    input: Scores,
-    thresholds: Vec<PerThreshold>,
-    #[serde(default)]
-    semantic: Option<Semantic>,
 }
 
 pub fn run(a: Args) -> Result<()> {

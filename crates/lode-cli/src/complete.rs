@@ -4,9 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use lode_data::{VOLUME_VOXELS, VoxelFrame, synth, write_voxel_labels};
-use lode_geom::{Lattice, VoxelGrid, marching_cubes};
+use lode_geom::VoxelGrid;
 use lode_nn::{
-    carve_seen_free, input_coords, load_model, prediction_volume, semantic_prediction_volume, volume_classes,
+    completion_field, input_coords, load_model, mesh_completion, prediction_volume,
+    semantic_prediction_volume, volume_classes,
 };
 
 #[derive(Debug, clap::Args)]
@@ -40,57 +41,6 @@ pub struct Args {
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
-}
-
-/// The shipped SemanticKITTI model: `models/lode-cpu-small.safetensors` next to the working
-/// directory or in the source tree this binary was built from.
-pub fn shipped_model() -> Result<PathBuf> {
-    shipped_model_for(lode_data::DatasetKind::SemanticKitti)
-}
-
-/// The shipped model for a dataset: `models/lode-cpu-small.safetensors` for SemanticKITTI,
-/// `models/lode-cpu-small-semanticposs.safetensors` for SemanticPOSS (trained on the
-/// simulated Pandar40), next to the working directory or in the source tree.
-pub fn shipped_model_for(kind: lode_data::DatasetKind) -> Result<PathBuf> {
-    let name = match kind {
-        lode_data::DatasetKind::SemanticKitti => "models/lode-cpu-small.safetensors",
-        lode_data::DatasetKind::SemanticPoss => "models/lode-cpu-small-semanticposs.safetensors",
-    };
-    let candidates = [
-        PathBuf::from(name),
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(name),
-    ];
-    candidates
-        .iter()
-        .find(|p| p.exists())
-        .cloned()
-        .with_context(|| format!("no --checkpoint given and the shipped model {name} is not there"))
-}
-
-/// The operating threshold a checkpoint records (`threshold` in its metadata: the best
-/// threshold of the validation that selected it), if any.
-pub fn checkpoint_threshold(ckpt: &Path) -> Result<Option<f32>> {
-    let ck = lode_nn::Checkpoint::read(ckpt)?;
-    match ck.extra("threshold") {
-        None => Ok(None),
-        Some(t) => t
-            .parse::<f32>()
-            .map(Some)
-            .with_context(|| format!("{}: metadata threshold {t:?} is not a number", ckpt.display())),
-    }
-}
-
-/// The carving a checkpoint's operating point records (`carving` in its metadata, `MIN,REL`),
-/// if any.
-pub fn checkpoint_carving(ckpt: &Path) -> Result<Option<lode_geom::Carving>> {
-    let ck = lode_nn::Checkpoint::read(ckpt)?;
-    match ck.extra("carving") {
-        None => Ok(None),
-        Some(c) => c
-            .parse::<lode_geom::Carving>()
-            .map(Some)
-            .map_err(|e| anyhow::anyhow!("{}: metadata {e}", ckpt.display())),
-    }
 }
 
 /// The class colour of every mesh vertex: the class of the voxel it lies in, else of the
@@ -155,7 +105,7 @@ pub fn run(a: Args) -> Result<()> {
     let kind = lode_data::dataset_kind_of(&a.input)?.unwrap_or_default();
     let ckpt = match &a.checkpoint {
         Some(p) => p.clone(),
-        None => shipped_model_for(kind)?,
+        None => crate::output::shipped_model_for(kind)?,
     };
     let occupied_label = a
         .occupied_label
@@ -163,33 +113,24 @@ pub fn run(a: Args) -> Result<()> {
     let model = load_model(&ckpt, &device)?;
     let (threshold, origin) = match a.threshold {
         Some(t) => (t, "--threshold"),
-        None => match checkpoint_threshold(&ckpt)? {
+        None => match lode_nn::Checkpoint::read(&ckpt)?.operating_threshold()? {
             Some(t) => (t, "the checkpoint's"),
             None => (0.015, "the reference's"),
         },
     };
     let carving = a.carve.carving(Some(&ckpt))?;
     let input = read_input(&a.input)?;
-    let stem = a
-        .input
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("frame")
-        .to_string();
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let stem = crate::output::output_stem(&a.input, &a.out)?;
     let frame = VoxelFrame {
         input,
         labels: None,
         invalid: vec![false; VOLUME_VOXELS],
     };
     let region = a.region.region();
-    crate::background::prepare(&model, &ckpt, 1, region)?;
+    crate::prepare_background(&model, &ckpt, 1, region)?;
     let t = std::time::Instant::now();
     let encoded = model.encode(&input_coords(&frame)?)?;
-    let mut sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
-    if let Some(c) = &carving {
-        carve_seen_free(&mut sdf, &frame.input, 1, c);
-    }
+    let sdf = completion_field(&model, &encoded, &frame.input, 1, region, carving.as_ref())?;
     // A semantic model writes each kept voxel's class (raw ids of the dataset its class count
     // names); a geometry-only one `--occupied-label`.
     let classes = volume_classes(&model, &encoded, &sdf, &[threshold])?;
@@ -225,17 +166,11 @@ pub fn run(a: Args) -> Result<()> {
     let field = if r == 1 {
         sdf.clone()
     } else {
-        crate::background::prepare(&model, &ckpt, r, region)?;
-        let mut f = model.sdf_on_lattice_in(&encoded, r, region)?;
-        if let Some(c) = &carving {
-            carve_seen_free(&mut f, &frame.input, r, c);
-        }
-        f
+        crate::prepare_background(&model, &ckpt, r, region)?;
+        completion_field(&model, &encoded, &frame.input, r, region, carving.as_ref())?
     };
-    let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
-    let g = VoxelGrid::SEMANTIC_KITTI;
-    let dims = g.dims.map(|d| d * r);
-    let mut mesh = marching_cubes(&abs, dims, threshold, Lattice::voxel_centres(&g, r))?;
+    let mut mesh = mesh_completion(&field, r, threshold)?;
+    let dims = VoxelGrid::SEMANTIC_KITTI.dims.map(|d| d * r);
     if classes.is_some() {
         mesh.colors = Some(vertex_class_colours(&mesh.vertices, &pred));
     }
@@ -267,8 +202,8 @@ pub fn run(a: Args) -> Result<()> {
             .collect();
         eprintln!("classes in the completion: {}", names.join(", "));
     }
-    crate::render::save_picture(synth::birds_eye(&[(&input_labels, None)], 2), &before)?;
-    crate::render::save_picture(synth::birds_eye(&[(&pred, None)], 2), &after)?;
+    crate::output::save_picture(synth::birds_eye(&[(&input_labels, None)], 2), &before)?;
+    crate::output::save_picture(synth::birds_eye(&[(&pred, None)], 2), &after)?;
     eprintln!("pictures: {} and {}", before.display(), after.display());
     Ok(())
 }

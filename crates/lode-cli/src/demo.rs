@@ -10,9 +10,9 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::synth::{self, SynthConfig};
 use lode_data::{DatasetIndex, Split, VoxelFrame};
-use lode_geom::{Lattice, VoxelGrid, marching_cubes};
 use lode_nn::{
-    REFERENCE_THRESHOLDS, carve_seen_free, evaluate_frames, input_coords, load_model, prediction_volume,
+    REFERENCE_THRESHOLDS, completion_field, evaluate_frames, input_coords, load_model, mesh_completion,
+    prediction_volume,
 };
 
 #[derive(Debug, clap::Args)]
@@ -39,11 +39,11 @@ pub fn run(a: Args) -> Result<()> {
     let start = Instant::now();
     let ckpt = match &a.checkpoint {
         Some(p) => p.clone(),
-        None => crate::complete::shipped_model()?,
+        None => crate::output::shipped_model()?,
     };
     let model = load_model(&ckpt, &candle_core::Device::Cpu)?;
     let carving = a.carve.carving(Some(&ckpt))?;
-    crate::background::prepare(&model, &ckpt, 1, a.region.region())?;
+    crate::prepare_background(&model, &ckpt, 1, a.region.region())?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
 
     // 1. A small synthetic dataset (seed unseen in training).
@@ -116,32 +116,29 @@ pub fn run(a: Args) -> Result<()> {
         .zip(&gt)
         .map(|(&p, &l)| if p != 0 { l.max(1) } else { 0 })
         .collect();
-    crate::render::save_picture(
+    crate::output::save_picture(
         synth::birds_eye(&[(&input, None)], 2),
         &pictures.join("input.png"),
     )?;
-    crate::render::save_picture(
+    crate::output::save_picture(
         synth::birds_eye(&[(&completed, None)], 2),
         &pictures.join("completed.png"),
     )?;
-    crate::render::save_picture(
+    crate::output::save_picture(
         synth::birds_eye(&[(&gt, Some(&frame.invalid))], 2),
         &pictures.join("ground_truth.png"),
     )?;
-    let g = VoxelGrid::SEMANTIC_KITTI;
     let encoded = model.encode(&input_coords(&frame)?)?;
-    crate::background::prepare(&model, &ckpt, 2, a.region.region())?;
-    let mut fine = model.sdf_on_lattice_in(&encoded, 2, a.region.region())?;
-    if let Some(c) = &carving {
-        carve_seen_free(&mut fine, &frame.input, 2, c);
-    }
-    let abs: Vec<f32> = fine.iter().map(|f| f.abs()).collect();
-    let mesh = marching_cubes(
-        &abs,
-        g.dims.map(|d| d * 2),
-        best.threshold,
-        Lattice::voxel_centres(&g, 2),
+    crate::prepare_background(&model, &ckpt, 2, a.region.region())?;
+    let fine = completion_field(
+        &model,
+        &encoded,
+        &frame.input,
+        2,
+        a.region.region(),
+        carving.as_ref(),
     )?;
+    let mesh = mesh_completion(&fine, 2, best.threshold)?;
     let ply = a.out.join("scene.ply");
     mesh.write_ply(&ply)?;
     let pts: Vec<(f64, f64)> = report

@@ -154,7 +154,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let checkpoint = match (&a.checkpoint, a.method) {
         (Some(c), _) => Some(c.clone()),
-        (None, EvalMethod::Lode) => Some(crate::complete::shipped_model_for(index.config.kind)?),
+        (None, EvalMethod::Lode) => Some(crate::output::shipped_model_for(index.config.kind)?),
         (None, _) => None,
     };
     let carving = a.carve.carving(checkpoint.as_deref())?;
@@ -164,7 +164,7 @@ pub fn run(a: Args) -> Result<()> {
             let device = crate::device(a.device)?;
             let model = load_model(checkpoint, &device)?;
             let region = a.region.region();
-            crate::background::prepare(&model, checkpoint, 1, region)?;
+            crate::prepare_background(&model, checkpoint, 1, region)?;
             evaluate_frames(
                 &model,
                 &frames,
@@ -182,8 +182,8 @@ pub fn run(a: Args) -> Result<()> {
             )?
         }
         Some(method) => {
-            let e = crate::baseline_eval::BaselineEval {
-                config: crate::fit::load_config(method, a.config.as_deref(), a.iters)?,
+            let e = lode_nn::BaselineEval {
+                config: lode_nn::BaselineConfig::load(method, a.config.as_deref(), a.iters)?,
                 out: a
                     .out
                     .clone()
@@ -194,7 +194,7 @@ pub fn run(a: Args) -> Result<()> {
                 keep: a.write_predictions.is_some(),
                 carving,
             };
-            let (report, k, fitted) = crate::baseline_eval::evaluate(&e, &frames, map, &bar)?;
+            let (report, k, fitted) = lode_nn::evaluate_baseline(&e, &frames, map, &|| bar.inc(1))?;
             kept = k.into_iter().map(|(d, f, sdf)| (d, f, sdf, None)).collect();
             if !a.json {
                 eprintln!(
@@ -255,21 +255,10 @@ pub fn run(a: Args) -> Result<()> {
     let name = a.method.baseline().map_or("LODE", |m| m.label());
     crate::plot::iou_chart(&a.plot, &[(name, pts)], 100.0 * report.input.iou, 600, 400)?;
     if a.json {
-        let mut v = crate::fit::report_json(&report);
-        v["sequences"] = serde_json::json!(names);
-        v["carving"] = match carving {
-            Some(c) => serde_json::json!({"min_margin": c.min_margin, "rel_margin": c.rel_margin}),
-            None => serde_json::Value::Null,
-        };
-        if a.per_layer {
-            v["per_layer"] = crate::fit::layers_json(&report);
-        }
-        if report.semantic {
-            v["semantic"] = crate::fit::semantic_json(&report, map);
-        }
-        if let Some(ck) = &checkpoint {
-            v["checkpoint"] = serde_json::Value::String(ck.display().to_string());
-        }
+        let mut v = report.to_json(map, a.per_layer);
+        v.sequences = Some(names.iter().map(|n| n.to_string()).collect());
+        v.carving = carving.as_ref().map(lode_nn::CarvingJson::from);
+        v.checkpoint = checkpoint.as_ref().map(|ck| ck.display().to_string());
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
@@ -285,14 +274,14 @@ pub fn run(a: Args) -> Result<()> {
         }
     );
     println!();
-    crate::fit::print_report_table(&report);
+    crate::output::print_report_table(&report);
     println!();
     if a.per_layer {
-        crate::fit::print_layer_table(&report);
+        crate::output::print_layer_table(&report);
         println!();
     }
     if report.semantic {
-        crate::fit::print_semantic_table(&report, map);
+        crate::output::print_semantic_table(&report, map);
         println!();
     }
     println!(

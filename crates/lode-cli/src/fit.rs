@@ -5,13 +5,13 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{VoxelFrame, synth, voxel_path, write_voxel_labels};
-use lode_geom::{Lattice, VoxelGrid, marching_cubes};
+use lode_geom::VoxelGrid;
 use lode_nn::{
-    BaselineConfig, EvalReport, FitProgress, Method, PREDICT_CHUNK, REFERENCE_THRESHOLDS, ScanPoints,
-    ThresholdEvaluator, fit_scan, predict_grid, prediction_volume,
+    BaselineConfig, FitProgress, Method, PREDICT_CHUNK, REFERENCE_THRESHOLDS, ScanPoints, ThresholdEvaluator,
+    fit_scan, predict_grid, prediction_volume,
 };
 
 #[derive(Debug, clap::Args)]
@@ -45,42 +45,6 @@ pub struct Args {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
-}
-
-/// The configuration of `method`: the file (which must not name another method) or the
-/// built-in defaults, with `--iters` applied.
-pub(crate) fn load_config(
-    method: Method,
-    path: Option<&Path>,
-    iters: Option<usize>,
-) -> Result<BaselineConfig> {
-    let mut config = match path {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?;
-            let config = BaselineConfig::from_toml(&text)
-                .map_err(|e| anyhow::anyhow!("{}: invalid baseline configuration: {e}", p.display()))?;
-            let names_method = text
-                .parse::<toml::Table>()
-                .is_ok_and(|t| t.contains_key("method"));
-            if names_method && config.method != method {
-                bail!(
-                    "{} configures method {} but --method is {method}",
-                    p.display(),
-                    config.method
-                );
-            }
-            config
-        }
-        None => BaselineConfig::for_method(method),
-    };
-    config.method = method;
-    if let Some(n) = iters {
-        config.fit.iterations = n;
-    }
-    if config.fit.iterations == 0 {
-        bail!("--iters / fit.iterations must be at least 1");
-    }
-    Ok(config)
 }
 
 /// A progress bar over iterations showing the loss.
@@ -127,142 +91,10 @@ pub(crate) fn read_points(path: &Path, config: &BaselineConfig) -> Result<ScanPo
     Ok(scan)
 }
 
-/// The scores of a report as JSON (the format of `lode eval --json`).
-pub(crate) fn report_json(report: &EvalReport) -> serde_json::Value {
-    let best = &report.thresholds[report.best];
-    serde_json::json!({
-        "frames": report.frames,
-        "input": { "iou": report.input.iou, "precision": report.input.precision, "recall": report.input.recall },
-        "best_threshold": best.threshold,
-        "thresholds": report.thresholds.iter().map(|t| serde_json::json!({
-            "threshold": t.threshold, "iou": t.scores.iou, "precision": t.scores.precision, "recall": t.scores.recall,
-            "true_positive": t.scores.true_positive, "false_positive": t.scores.false_positive,
-            "false_negative": t.scores.false_negative,
-        })).collect::<Vec<_>>(),
-    })
-}
-
-/// The semantic scores of a semantic model's report as JSON: mIoU per threshold and the
-/// per-class IoU at the best threshold, classes named by the dataset's label map.
-pub(crate) fn semantic_json(report: &EvalReport, map: &lode_data::LabelMap) -> serde_json::Value {
-    let best = &report.thresholds[report.best];
-    serde_json::json!({
-        "miou": best.scores.miou,
-        "miou_per_threshold": report.thresholds.iter().map(|t| serde_json::json!({
-            "threshold": t.threshold, "miou": t.scores.miou,
-        })).collect::<Vec<_>>(),
-        "class_iou": best.scores.class_iou.iter().enumerate().skip(1).map(|(c, iou)| serde_json::json!({
-            "class": c, "name": map.classes.get(c).cloned().unwrap_or_default(), "iou": iou,
-        })).collect::<Vec<_>>(),
-    })
-}
-
-/// The per-class table of a semantic model's report at the best threshold, and its mIoU
-/// (over classes 1.., as semantic-kitti-api's evaluate_completion.py).
-pub(crate) fn print_semantic_table(report: &EvalReport, map: &lode_data::LabelMap) {
-    let best = &report.thresholds[report.best];
-    println!("per class at v_th {}:", best.threshold);
-    println!("  class             IoU %");
-    for (c, iou) in best.scores.class_iou.iter().enumerate().skip(1) {
-        println!(
-            "  {:<16} {:6.2}",
-            map.classes.get(c).map_or("?", String::as_str),
-            100.0 * iou
-        );
-    }
-    println!("  mIoU             {:6.2}", 100.0 * best.scores.miou);
-}
-
-/// The per-threshold table of a report.
-pub(crate) fn print_report_table(report: &EvalReport) {
-    let best = report.thresholds[report.best].threshold;
-    println!("  v_th      IoU %   precision %   recall %");
-    for t in &report.thresholds {
-        println!(
-            "  {:<7} {:7.2}   {:11.2}   {:8.2}{}",
-            t.threshold,
-            100.0 * t.scores.iou,
-            100.0 * t.scores.precision,
-            100.0 * t.scores.recall,
-            if t.threshold == best { "   <- best" } else { "" }
-        );
-    }
-    println!(
-        "  input   {:7.2}   {:11.2}   {:8.2}",
-        100.0 * report.input.iou,
-        100.0 * report.input.precision,
-        100.0 * report.input.recall
-    );
-}
-
-/// The per-layer table of a report (`lode eval --per-layer`): per z-layer at the best
-/// threshold, the scored voxels, true and false positives, false negatives and IoU, beside
-/// the input's IoU of the layer, and the false positives at the ground's level
-/// (`lode_nn::ground_level`). Layers with nothing scored are left out.
-pub(crate) fn print_layer_table(report: &EvalReport) {
-    let best = report.thresholds[report.best].threshold;
-    let (fp, fn_, fpg, tp) = report.per_layer.iter().fold((0, 0, 0, 0), |(a, b, c, d), l| {
-        (
-            a + l.false_positive,
-            b + l.false_negative,
-            c + l.false_positive_at_ground,
-            d + l.true_positive,
-        )
-    });
-    println!("per z-layer at v_th {best} (z 0 = bottom of the grid, 0.2 m a layer):");
-    println!(
-        "   z    scored   true pos   false pos (share)   false neg (share)   IoU %   input IoU %   false pos at ground"
-    );
-    let share = |x: u64, t: u64| if t == 0 { 0.0 } else { 100.0 * x as f64 / t as f64 };
-    for (l, i) in report.per_layer.iter().zip(&report.input_per_layer) {
-        if l.voxels == 0 {
-            continue;
-        }
-        println!(
-            "  {:2}  {:8}   {:8}   {:9} ({:5.1} %)   {:9} ({:5.1} %)   {:5.1}   {:11.1}   {:19}",
-            l.z,
-            l.voxels,
-            l.true_positive,
-            l.false_positive,
-            share(l.false_positive, fp),
-            l.false_negative,
-            share(l.false_negative, fn_),
-            100.0 * l.iou(),
-            100.0 * i.iou(),
-            l.false_positive_at_ground
-        );
-    }
-    println!(
-        "false positives at the ground's level (the lowest occupied layer of the ground truth within {} columns): {fpg} of {fp} ({:.1} %); precision without them {:.2} %",
-        lode_nn::GROUND_RADIUS,
-        share(fpg, fp),
-        share(tp, tp + fp - fpg)
-    );
-}
-
-/// The per-layer counts as JSON.
-pub(crate) fn layers_json(report: &EvalReport) -> serde_json::Value {
-    serde_json::json!({
-        "threshold": report.thresholds[report.best].threshold,
-        "layers": report.per_layer.iter().zip(&report.input_per_layer).map(|(l, i)| serde_json::json!({
-            "z": l.z, "voxels": l.voxels, "true_positive": l.true_positive,
-            "false_positive": l.false_positive, "false_negative": l.false_negative,
-            "false_positive_at_ground": l.false_positive_at_ground,
-            "iou": l.iou(), "input_iou": i.iou(),
-        })).collect::<Vec<_>>(),
-    })
-}
-
 pub fn run(a: Args) -> Result<()> {
-    let config = load_config(a.method, a.config.as_deref(), a.iters)?;
+    let config = BaselineConfig::load(a.method, a.config.as_deref(), a.iters)?;
     let scan = read_points(&a.input, &config)?;
-    let stem = a
-        .input
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("frame")
-        .to_string();
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let stem = crate::output::output_stem(&a.input, &a.out)?;
     let device = candle_core::Device::Cpu;
 
     let bar = iteration_bar(config.fit.iterations, a.json);
@@ -291,12 +123,11 @@ pub fn run(a: Args) -> Result<()> {
     let occupied = pred.iter().filter(|&&l| l != 0).count();
     let label_path = a.out.join(format!("{stem}.label"));
     write_voxel_labels(&label_path, &pred)?;
-    let abs: Vec<f32> = sdf.iter().map(|f| f.abs()).collect();
-    let mesh = marching_cubes(&abs, grid.dims, a.threshold, Lattice::voxel_centres(&grid, 1))?;
+    let mesh = lode_nn::mesh_completion(&sdf, 1, a.threshold)?;
     let ply = a.out.join(format!("{stem}.ply"));
     mesh.write_ply(&ply)?;
     let png = a.out.join(format!("{stem}.png"));
-    crate::render::save_picture(synth::birds_eye(&[(&pred, None)], 2), &png)?;
+    crate::output::save_picture(synth::birds_eye(&[(&pred, None)], 2), &png)?;
 
     // Scores when the frame's ground truth is next to the input.
     let report = match frame_of(&a.input) {
@@ -327,7 +158,7 @@ pub fn run(a: Args) -> Result<()> {
             "label": label_path.display().to_string(),
             "mesh": ply.display().to_string(),
             "picture": png.display().to_string(),
-            "scores": report.as_ref().map(report_json),
+            "scores": report.as_ref().map(|r| r.to_json(lode_data::LabelMap::semantic_kitti(), false)),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
@@ -349,7 +180,7 @@ pub fn run(a: Args) -> Result<()> {
     match &report {
         Some(r) => {
             println!();
-            print_report_table(r);
+            crate::output::print_report_table(r);
         }
         None => println!("(no ground truth next to the input: no scores)"),
     }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use lode_data::{ClassCount, DatasetKind, Inspection, SequenceStats, inspect};
 
-use crate::score::KindArg;
+use crate::KindArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

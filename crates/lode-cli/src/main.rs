@@ -5,8 +5,6 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-mod background;
-mod baseline_eval;
 mod compare;
 mod complete;
 mod curves;
@@ -14,6 +12,7 @@ mod demo;
 mod eval;
 mod fit;
 mod inspect;
+mod output;
 mod plot;
 mod render;
 mod score;
@@ -119,7 +118,7 @@ impl CarveArgs {
             return Ok(Some(c));
         }
         match checkpoint {
-            Some(ck) => complete::checkpoint_carving(ck),
+            Some(ck) => Ok(lode_nn::Checkpoint::read(ck)?.operating_carving()?),
             None => Ok(None),
         }
     }
@@ -190,6 +189,39 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+/// Makes `model`'s background field at `resolution` ready (from the cache in
+/// [`lode_nn::cache_dir`], else computed and cached), saying on stderr when it was computed.
+fn prepare_background(
+    model: &lode_nn::Lode,
+    checkpoint: &std::path::Path,
+    resolution: usize,
+    region: lode_nn::QueryRegion,
+) -> anyhow::Result<()> {
+    let dir = lode_nn::cache_dir();
+    let source = lode_nn::prepare_background(model, checkpoint, resolution, region, dir.as_deref())?;
+    let line = source.to_string();
+    if !line.is_empty() {
+        eprintln!("{line}");
+    }
+    Ok(())
+}
+
+/// A dataset kind on the command line.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum KindArg {
+    SemanticKitti,
+    SemanticPoss,
+}
+
+impl From<KindArg> for lode_data::DatasetKind {
+    fn from(k: KindArg) -> Self {
+        match k {
+            KindArg::SemanticKitti => Self::SemanticKitti,
+            KindArg::SemanticPoss => Self::SemanticPoss,
         }
     }
 }

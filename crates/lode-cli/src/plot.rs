@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 /// A series: points `(x, y)`, an RGB colour, and the name shown in the legend (an empty
 /// name leaves the series out of the legend).
@@ -103,7 +103,7 @@ pub fn line_chart(
     h: u32,
 ) -> Result<([f64; 2], [f64; 2])> {
     let (img, xr, yr) = draw_line_chart(labels, series, log_y, w, h);
-    save_png(path, &img)?;
+    crate::output::save_png(path, &img)?;
     Ok((xr, yr))
 }
 
@@ -117,22 +117,7 @@ pub fn stacked_png(path: &Path, panels: &[image::RgbImage]) -> Result<()> {
         image::imageops::replace(&mut img, p, 0, y as i64);
         y += p.height();
     }
-    save_png(path, &img)
-}
-
-/// Writes a PNG through a temporary file in the same folder and a rename, so that a reader
-/// never sees a half-written picture.
-pub(crate) fn save_png(path: &Path, img: &image::RgbImage) -> Result<()> {
-    if let Some(dir) = path.parent()
-        && !dir.as_os_str().is_empty()
-    {
-        std::fs::create_dir_all(dir)?;
-    }
-    let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .with_context(|| format!("encoding {}", path.display()))?;
-    lode_data::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    crate::output::save_png(path, &img)
 }
 
 /// [`line_chart`]'s picture, not written: the image and the data's (x, y) ranges.

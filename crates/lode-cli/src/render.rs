@@ -70,18 +70,7 @@ pub fn run(a: Args) -> Result<()> {
     };
     let pic = synth::birds_eye(&[(&labels, invalid.as_deref())], a.scale.max(1));
     let (w, h) = (pic.width, pic.height);
-    save_picture(pic, &a.out)?;
+    crate::output::save_picture(pic, &a.out)?;
     println!("{} ({w}x{h} pixels)", a.out.display());
     Ok(())
-}
-
-/// Writes a rendered picture as PNG, creating the directory.
-pub fn save_picture(pic: synth::Picture, path: &std::path::Path) -> Result<()> {
-    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(d)?;
-    }
-    image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
-        .context("picture buffer size")?
-        .save(path)
-        .with_context(|| format!("writing {}", path.display()))
 }

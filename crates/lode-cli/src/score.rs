@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use lode_data::{DatasetConfig, DatasetIndex, DatasetKind, Split, score_predictions};
+use lode_data::{DatasetConfig, DatasetIndex, Split, score_predictions};
+
+use crate::KindArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -25,21 +27,6 @@ pub struct Args {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
-}
-
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-pub enum KindArg {
-    SemanticKitti,
-    SemanticPoss,
-}
-
-impl From<KindArg> for DatasetKind {
-    fn from(k: KindArg) -> Self {
-        match k {
-            KindArg::SemanticKitti => DatasetKind::SemanticKitti,
-            KindArg::SemanticPoss => DatasetKind::SemanticPoss,
-        }
-    }
 }
 
 pub fn run(a: Args) -> Result<()> {

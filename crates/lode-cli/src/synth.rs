@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::DatasetKind;
 use lode_data::synth::{self, SynthConfig};
 
-use crate::score::KindArg;
+use crate::KindArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -186,5 +186,5 @@ fn write_preview(seq_dir: &std::path::Path, png: &std::path::Path, kind: Dataset
     let pic = synth::birds_eye(&[(&input, None), (&gt, Some(&frame.invalid))], 2);
     let img = image::RgbImage::from_raw(pic.width as u32, pic.height as u32, pic.rgb)
         .context("picture buffer size")?;
-    crate::plot::save_png(png, &img)
+    crate::output::save_png(png, &img)
 }

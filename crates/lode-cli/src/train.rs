@@ -120,7 +120,7 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
 }
 
 pub fn run(a: Args) -> Result<()> {
-    let config = TrainConfig::load(&a.config).map_err(anyhow::Error::msg)?;
+    let config = TrainConfig::load(&a.config)?;
     if !a.data.join("sequences").is_dir() {
         bail!(
             "{}: no dataset there (no sequences/); make one with `lode synth --out {}`",

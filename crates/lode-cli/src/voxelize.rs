@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::voxelize::{VoxelizeConfig, voxelize_sequence};
 use lode_data::{DatasetKind, PossSequence};
 
-use crate::score::KindArg;
+use crate::KindArg;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

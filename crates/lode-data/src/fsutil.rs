@@ -1,5 +1,6 @@
 //! File helpers: whole-file reads with typed errors, and atomic writes.
 
+use std::borrow::Cow;
 use std::fs;
 use std::io::Write;
 use std::path::Path;
@@ -89,9 +90,48 @@ pub(crate) fn expect_multiple(
     Ok(())
 }
 
+/// The little-endian bytes of `values`, the byte order of every f32 file this workspace
+/// writes (checkpoints, caches, scans): a view of the same memory on a little-endian target.
+pub fn f32_le_bytes(values: &[f32]) -> Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        Cow::Borrowed(bytemuck::cast_slice(values))
+    } else {
+        Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }
+}
+
+/// f32 values from little-endian bytes; `None` when the length is not a multiple of 4.
+pub fn f32s_from_le_bytes(bytes: &[u8]) -> Option<Vec<f32>> {
+    if !bytes.len().is_multiple_of(4) {
+        return None;
+    }
+    // pod_collect_to_vec copies into an f32-aligned vector (the bytes need not be aligned).
+    let mut v: Vec<f32> = bytemuck::pod_collect_to_vec(bytes);
+    if cfg!(target_endian = "big") {
+        for x in &mut v {
+            *x = f32::from_bits(x.to_bits().swap_bytes());
+        }
+    }
+    Some(v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn f32_bytes_are_little_endian_and_round_trip() {
+        let v = [1.0f32, -2.5, f32::MAX, 0.1];
+        let bytes = f32_le_bytes(&v);
+        let expected: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+        assert_eq!(&bytes[..], &expected[..]);
+        // An odd offset: the bytes need not be aligned.
+        let mut shifted = vec![0u8];
+        shifted.extend_from_slice(&bytes);
+        assert_eq!(f32s_from_le_bytes(&shifted[1..]).unwrap(), v);
+        assert_eq!(f32s_from_le_bytes(&shifted[..7]), None);
+        assert_eq!(f32s_from_le_bytes(&[]), Some(vec![]));
+    }
 
     #[test]
     fn threads_writing_one_path_each_leave_a_whole_file() {

@@ -37,7 +37,7 @@ pub mod voxelize;
 mod voxels;
 
 pub use error::{DataError, Result};
-pub use fsutil::write_atomic;
+pub use fsutil::{f32_le_bytes, f32s_from_le_bytes, write_atomic};
 pub use index::{DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits};
 pub use input::{FrameInput, is_voxel_volume};
 pub use inspect::{

@@ -71,12 +71,10 @@ impl CompletionEvaluator {
         target: &[u8],
         invalid: &[bool],
     ) -> Result<(), MetricInputError> {
-        assert_eq!(pred.len(), target.len(), "prediction and ground truth lengths");
-        assert_eq!(pred.len(), invalid.len(), "prediction and invalid-mask lengths");
         let n = self.n;
-        for (k, ((&p, &t), &inv)) in pred.iter().zip(target).zip(invalid).enumerate() {
-            if t == IGNORED || inv {
-                continue;
+        self.add_with(pred, target, invalid, |k, p, t| {
+            if t == IGNORED {
+                return Ok(None);
             }
             if t as usize >= n {
                 return Err(MetricInputError {
@@ -98,10 +96,8 @@ impl CompletionEvaluator {
                     },
                 });
             }
-            self.conf[p as usize * n + t as usize] += 1;
-        }
-        self.frames += 1;
-        Ok(())
+            Ok(Some((p as usize, t as usize)))
+        })
     }
 
     /// Adds one frame given in raw label ids (the files' content), mapping both through `lut`.
@@ -112,13 +108,11 @@ impl CompletionEvaluator {
         invalid: &[bool],
         lut: &CompletionLut,
     ) -> Result<(), MetricInputError> {
-        assert_eq!(pred.len(), target.len(), "prediction and ground truth lengths");
-        assert_eq!(pred.len(), invalid.len(), "prediction and invalid-mask lengths");
         let n = self.n;
-        for (k, ((&p, &t), &inv)) in pred.iter().zip(target).zip(invalid).enumerate() {
+        self.add_with(pred, target, invalid, |k, p, t| {
             let t = lut.map(t);
-            if t == IGNORED || inv {
-                continue;
+            if t == IGNORED {
+                return Ok(None);
             }
             let pm = lut.map(p);
             if pm as usize >= n {
@@ -132,8 +126,33 @@ impl CompletionEvaluator {
                     ),
                 });
             }
-            self.conf[pm as usize * n + t as usize] += 1;
+            Ok(Some((pm as usize, t as usize)))
+        })
+    }
+
+    /// Adds one frame: `cell(k, pred, target)` gives voxel `k`'s (predicted, true) class, or
+    /// `None` for a voxel the metric ignores. Counted into a copy that is kept only when every
+    /// voxel is valid: a frame is added whole or not at all.
+    fn add_with<T: Copy>(
+        &mut self,
+        pred: &[T],
+        target: &[T],
+        invalid: &[bool],
+        cell: impl Fn(usize, T, T) -> Result<Option<(usize, usize)>, MetricInputError>,
+    ) -> Result<(), MetricInputError> {
+        assert_eq!(pred.len(), target.len(), "prediction and ground truth lengths");
+        assert_eq!(pred.len(), invalid.len(), "prediction and invalid-mask lengths");
+        let n = self.n;
+        let mut conf = self.conf.clone();
+        for (k, ((&p, &t), &inv)) in pred.iter().zip(target).zip(invalid).enumerate() {
+            if inv {
+                continue;
+            }
+            if let Some((p, t)) = cell(k, p, t)? {
+                conf[p * n + t] += 1;
+            }
         }
+        self.conf = conf;
         self.frames += 1;
         Ok(())
     }
@@ -237,6 +256,21 @@ pub struct CompletionScores {
 mod tests {
     use super::*;
     use crate::labelmap::LabelMap;
+
+    #[test]
+    fn a_frame_with_a_bad_voxel_is_not_counted_at_all() {
+        // The bad voxel comes last, after valid ones that the old loop had already counted.
+        let mut e = CompletionEvaluator::new(4);
+        e.add_mapped(&[1, 0], &[1, 0], &[false; 2]).unwrap();
+        let before: Vec<u64> = (0..16).map(|k| e.confusion(k / 4, k % 4)).collect();
+        assert!(e.add_mapped(&[1, 1, 0, 7], &[1, 1, 0, 2], &[false; 4]).is_err());
+        let lut = LabelMap::semantic_kitti().completion_lut();
+        // Raw 10 (car) then raw 52 (other-structure: mapped to 0, then ignored as a prediction).
+        assert!(e.add_raw(&[10, 52], &[10, 10], &[false; 2], &lut).is_err());
+        let after: Vec<u64> = (0..16).map(|k| e.confusion(k / 4, k % 4)).collect();
+        assert_eq!(before, after);
+        assert_eq!(e.frames(), 1);
+    }
 
     #[test]
     fn hand_computed_binary() {

@@ -19,6 +19,17 @@ pub enum NormalOrient {
     Sensor,
 }
 
+impl NormalOrient {
+    /// The orientation [`pca_normals`] takes, for points whose sensor sits at `sensor` in
+    /// their coordinates: the one mapping of the configuration's choice to the geometry's.
+    pub fn with_sensor_at(self, sensor: [f32; 3]) -> NormalOrientation {
+        match self {
+            Self::PositiveZ => NormalOrientation::PositiveZ,
+            Self::Sensor => NormalOrientation::Towards(sensor),
+        }
+    }
+}
+
 /// Counts and options of the sample recipe; the defaults are the reference's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -94,10 +105,7 @@ impl FrameGeometry {
             -grid.origin[1] / grid.voxel_size,
             -grid.origin[2] / grid.voxel_size,
         ];
-        let orient = match config.normal_orient {
-            NormalOrient::PositiveZ => NormalOrientation::PositiveZ,
-            NormalOrient::Sensor => NormalOrientation::Towards(sensor.map(|v| v - 0.5)),
-        };
+        let orient = config.normal_orient.with_sensor_at(sensor.map(|v| v - 0.5));
         let normals = pca_normals(&pts, config.normal_neighbours, orient);
         Self {
             occupied,

@@ -23,6 +23,17 @@ impl VoxelGrid {
         dims: [256, 256, 32],
     };
 
+    /// SemanticKITTI's completion volume at another voxel size (256 x 256 x 32 at 0.2 m,
+    /// 1024 x 1024 x 128 at 0.05 m).
+    pub fn semantic_kitti_at(voxel_size: f32) -> Self {
+        let n = |len: f32| (len / voxel_size).round() as usize;
+        Self {
+            voxel_size,
+            dims: [n(51.2), n(51.2), n(6.4)],
+            ..Self::SEMANTIC_KITTI
+        }
+    }
+
     /// Total number of voxels.
     pub const fn len(&self) -> usize {
         self.dims[0] * self.dims[1] * self.dims[2]
@@ -90,6 +101,12 @@ mod tests {
         for k in [0, 1, 31, 32, 8191, 8192, 2_097_151] {
             assert_eq!(g.linear(g.unlinear(k)), k);
         }
+    }
+
+    #[test]
+    fn semantic_kitti_at_0_2_m_is_the_benchmark_grid() {
+        assert_eq!(VoxelGrid::semantic_kitti_at(0.2), VoxelGrid::SEMANTIC_KITTI);
+        assert_eq!(VoxelGrid::semantic_kitti_at(0.05).dims, [1024, 1024, 128]);
     }
 
     #[test]

@@ -13,60 +13,18 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
+use crate::error::{CheckpointError, NnError};
 use crate::layers::Params;
 
 /// The format tag written into every checkpoint.
 pub const CHECKPOINT_FORMAT: &str = "lode-rs-checkpoint-v1";
-
-/// Why a checkpoint could not be written or loaded.
-#[derive(Debug, thiserror::Error)]
-pub enum CheckpointError {
-    /// Reading or writing the file failed.
-    #[error("{path}: {message}")]
-    Io {
-        /// The checkpoint file.
-        path: PathBuf,
-        /// What failed.
-        message: String,
-    },
-    /// Not a LODE-rs checkpoint (or a corrupt one).
-    #[error("{path}: not a LODE-rs checkpoint: {message}")]
-    Format {
-        /// The checkpoint file.
-        path: PathBuf,
-        /// What is wrong.
-        message: String,
-    },
-    /// The checkpoint was saved from a model with another configuration.
-    #[error(
-        "{path}: the checkpoint's model configuration does not match this model's\n  checkpoint: {found}\n  model:      {expected}"
-    )]
-    ConfigMismatch {
-        /// The checkpoint file.
-        path: PathBuf,
-        /// The model's configuration (JSON).
-        expected: String,
-        /// The checkpoint's configuration (JSON).
-        found: String,
-    },
-    /// A tensor is missing or has the wrong shape.
-    #[error("{path}: tensor {name}: {message}")]
-    Tensor {
-        /// The checkpoint file.
-        path: PathBuf,
-        /// The tensor's name.
-        name: String,
-        /// What is wrong.
-        message: String,
-    },
-}
 
 fn f32_bytes(t: &Tensor) -> candle_core::Result<Vec<u8>> {
     let v = t
         .flatten_all()?
         .to_dtype(candle_core::DType::F32)?
         .to_vec1::<f32>()?;
-    Ok(v.iter().flat_map(|x| x.to_le_bytes()).collect())
+    Ok(lode_data::f32_le_bytes(&v).into_owned())
 }
 
 /// Saves `params` (parameters, then buffers) with the configuration `config_json` and extra
@@ -194,25 +152,62 @@ impl Checkpoint {
         self.metadata.get(&format!("lode.{key}")).map(String::as_str)
     }
 
+    /// The operating threshold the checkpoint records (`threshold` in its metadata: the best
+    /// threshold of the validation that selected it, or `lode eval --save-operating-point`'s).
+    pub fn operating_threshold(&self) -> Result<Option<f32>, CheckpointError> {
+        self.extra("threshold")
+            .map(|t| {
+                t.parse::<f32>()
+                    .map_err(|_| self.metadata_error(format!("metadata threshold {t:?} is not a number")))
+            })
+            .transpose()
+    }
+
+    /// The carving the checkpoint's operating point records (`carving` in its metadata,
+    /// `MIN,REL`).
+    pub fn operating_carving(&self) -> Result<Option<lode_geom::Carving>, CheckpointError> {
+        self.extra("carving")
+            .map(|c| {
+                c.parse::<lode_geom::Carving>()
+                    .map_err(|e| self.metadata_error(format!("metadata {e}")))
+            })
+            .transpose()
+    }
+
+    fn metadata_error(&self, message: String) -> CheckpointError {
+        CheckpointError::Format {
+            path: self.path.clone(),
+            message,
+        }
+    }
+
+    /// The file it was read from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn format_error(&self, message: String) -> NnError {
+        NnError::Checkpoint(self.metadata_error(message))
+    }
+
     /// One f32 tensor of the checkpoint by name, checked against `dims`.
     pub fn tensor(&self, name: &str, dims: &[usize], device: &Device) -> candle_core::Result<Tensor> {
-        let st = SafeTensors::deserialize(&self.bytes).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let st = SafeTensors::deserialize(&self.bytes).map_err(|e| self.format_error(e.to_string()))?;
         let v = st
             .tensor(name)
-            .map_err(|_| candle_core::Error::Msg(format!("{}: no tensor {name}", self.path.display())))?;
+            .map_err(|_| self.format_error(format!("no tensor {name}")))?;
         if v.dtype() != Dtype::F32 || v.shape() != dims {
-            candle_core::bail!(
-                "{}: tensor {name} is {:?} {:?}, expected F32 {dims:?}",
-                self.path.display(),
-                v.dtype(),
-                v.shape()
-            );
+            return Err(self
+                .format_error(format!(
+                    "tensor {name} is {:?} {:?}, expected F32 {dims:?}",
+                    v.dtype(),
+                    v.shape()
+                ))
+                .into());
         }
-        let data: Vec<f32> = v
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-            .collect();
+        // An F32 tensor of `dims` (checked above) has a multiple of 4 bytes.
+        let data = lode_data::f32s_from_le_bytes(v.data())
+            .ok_or_else(|| self.format_error(format!("tensor {name}: a partial f32")))?;
         Tensor::from_vec(data, dims, device)
     }
 
@@ -254,11 +249,8 @@ impl Checkpoint {
                     ),
                 ));
             }
-            let data: Vec<f32> = v
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-                .collect();
+            let data =
+                lode_data::f32s_from_le_bytes(v.data()).ok_or_else(|| terr(name, "a partial f32".into()))?;
             Tensor::from_vec(data, dims, device).map_err(|e| terr(name, e.to_string()))
         };
         for (name, var) in params.vars() {

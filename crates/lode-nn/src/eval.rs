@@ -8,10 +8,11 @@ use std::sync::Arc;
 
 use candle_core::Result;
 use lode_data::{CompletionEvaluator, CompletionLut, CompletionScores, VoxelFrame};
-use lode_geom::{Carving, VoxelGrid};
+use lode_geom::{Carving, Lattice, TriangleMesh, VoxelGrid, marching_cubes};
 use lode_sparse::CoordSet;
 use serde::Serialize;
 
+use crate::error::{NnError, NnResult};
 use crate::lode::{Lode, OUTSIDE_BAND, QueryRegion};
 use crate::unet::UNetOutput;
 
@@ -198,7 +199,7 @@ impl ThresholdEvaluator {
             candle_core::bail!("evaluation needs ground truth: the frame has no voxels/*.label");
         };
         let target: Vec<u8> = labels.iter().map(|&l| self.lut.map(l)).collect();
-        let err = |e: lode_data::MetricInputError| candle_core::Error::Msg(e.to_string());
+        let err = |e: lode_data::MetricInputError| candle_core::Error::from(NnError::Metric(e));
         // Without semantics, every occupied voxel is predicted as class 1: the completion
         // scores only look at occupied vs empty.
         let occ = |b: bool| if b { 1u8 } else { 0 };
@@ -310,9 +311,9 @@ pub fn input_coords(frame: &VoxelFrame) -> Result<Arc<CoordSet>> {
             [0, v[0] as i32, v[1] as i32, v[2] as i32]
         })
         .collect();
-    CoordSet::from_unsorted(&coords, 1)
-        .map(Arc::new)
-        .map_err(|e| candle_core::Error::Msg(e.to_string()))
+    Ok(Arc::new(
+        CoordSet::from_unsorted(&coords, 1).map_err(NnError::Sparse)?,
+    ))
 }
 
 /// The raw prediction volume for a threshold: occupied voxels get `raw_label` (a raw id that
@@ -403,6 +404,41 @@ pub fn volume_classes(
     Ok(Some(out))
 }
 
+/// The SDF of an encoded scan at every point of the lattice that subdivides each voxel
+/// `resolution` times (z fastest), the MLP queried in `region`, and the space the scan
+/// (`input`, its voxel occupancy) saw empty carved out when `carving` is given. With
+/// [`QueryRegion::Support`], the model's background field at `resolution` must be ready
+/// ([`crate::prepare_background`]) or it is computed here.
+pub fn completion_field(
+    model: &Lode,
+    encoded: &UNetOutput,
+    input: &[bool],
+    resolution: usize,
+    region: QueryRegion,
+    carving: Option<&Carving>,
+) -> Result<Vec<f32>> {
+    let mut sdf = model.sdf_on_lattice_in(encoded, resolution, region)?;
+    if let Some(c) = carving {
+        carve_seen_free(&mut sdf, input, resolution, c);
+    }
+    Ok(sdf)
+}
+
+/// The surface of a completion: marching cubes on `abs(f) = threshold` over `field`, the SDF
+/// on the lattice of `resolution` ([`completion_field`]), vertices in metres of the
+/// SemanticKITTI grid.
+pub fn mesh_completion(field: &[f32], resolution: usize, threshold: f32) -> NnResult<TriangleMesh> {
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let r = resolution.max(1);
+    let abs: Vec<f32> = field.iter().map(|f| f.abs()).collect();
+    Ok(marching_cubes(
+        &abs,
+        g.dims.map(|d| d * r),
+        threshold,
+        Lattice::voxel_centres(&g, r),
+    )?)
+}
+
 /// Evaluates `model` on frames `(sequence_dir, frame)`, the MLP queried in `region`, the space
 /// each scan saw empty carved out when `carving` is given ([`carve_seen_free`]), calling
 /// `on_frame` after each with the frame and its SDF (to write predictions or pictures).
@@ -414,16 +450,13 @@ pub fn evaluate_frames(
     region: QueryRegion,
     carving: Option<&Carving>,
     mut on_frame: impl FnMut(&Path, u32, &VoxelFrame, &[f32], Option<&[u8]>) -> Result<()>,
-) -> Result<EvalReport> {
+) -> NnResult<EvalReport> {
     model.check_classes(map)?;
     let mut ev = ThresholdEvaluator::new(thresholds, map);
     for (dir, f) in frames {
-        let frame = VoxelFrame::read(dir, *f).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        let frame = VoxelFrame::read(dir, *f)?;
         let encoded = model.encode(&input_coords(&frame)?)?;
-        let mut sdf = model.sdf_on_lattice_in(&encoded, 1, region)?;
-        if let Some(c) = carving {
-            carve_seen_free(&mut sdf, &frame.input, 1, c);
-        }
+        let sdf = completion_field(model, &encoded, &frame.input, 1, region, carving)?;
         let classes = volume_classes(model, &encoded, &sdf, thresholds)?;
         ev.add_with_classes(&sdf, classes.as_deref(), &frame)?;
         on_frame(dir, *f, &frame, &sdf, classes.as_deref())?;

@@ -9,6 +9,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 pub use crate::bn::Activation;
+use crate::error::NnError;
 use crate::sparse::{SparseTensor, sparse_conv};
 
 /// The parameters and buffers of a model, in construction order (deterministic), by name.
@@ -97,6 +98,34 @@ pub struct SparseConv {
     bias: Option<Var>,
 }
 
+/// The `name.weight` of `dims` (the last is the output channels) and, with `bias`, the
+/// `name.bias`, registered in `params` and drawn in this order from U(-b, b) with
+/// b = 1 / sqrt(fan-in), the fan-in being the product of the other dims (PyTorch's default).
+pub(crate) fn weight_and_bias(
+    params: &mut Params,
+    name: &str,
+    dims: &[usize],
+    bias: bool,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<(Var, Option<Var>)> {
+    let (&cout, fan_in) = dims.split_last().expect("weight dims");
+    let bound = 1.0 / (fan_in.iter().product::<usize>() as f64).sqrt();
+    let weight = params.add(
+        format!("{name}.weight"),
+        Var::from_tensor(&uniform(rng, dims, bound, device)?)?,
+    );
+    let bias = if bias {
+        Some(params.add(
+            format!("{name}.bias"),
+            Var::from_tensor(&uniform(rng, &[cout], bound, device)?)?,
+        ))
+    } else {
+        None
+    };
+    Ok((weight, bias))
+}
+
 impl SparseConv {
     /// A convolution registered in `params` under `name`.
     #[allow(clippy::too_many_arguments)]
@@ -112,19 +141,7 @@ impl SparseConv {
         device: &Device,
     ) -> Result<Self> {
         let k = kernel * kernel * kernel;
-        let bound = 1.0 / ((cin * k) as f64).sqrt();
-        let weight = params.add(
-            format!("{name}.weight"),
-            Var::from_tensor(&uniform(rng, &[k, cin, cout], bound, device)?)?,
-        );
-        let bias = if bias {
-            Some(params.add(
-                format!("{name}.bias"),
-                Var::from_tensor(&uniform(rng, &[cout], bound, device)?)?,
-            ))
-        } else {
-            None
-        };
+        let (weight, bias) = weight_and_bias(params, name, &[k, cin, cout], bias, rng, device)?;
         Ok(Self {
             kind,
             kernel,
@@ -135,7 +152,7 @@ impl SparseConv {
 
     /// Applies the convolution; kernel maps come from (and go into) `cache`.
     pub fn forward(&self, x: &SparseTensor, cache: &KernelMapCache) -> Result<SparseTensor> {
-        let err = |e: lode_sparse::SparseError| candle_core::Error::Msg(e.to_string());
+        let err = NnError::Sparse;
         let (coords, map): (Arc<CoordSet>, Arc<KernelMap>) = match self.kind {
             ConvKind::Submanifold => (
                 x.coords.clone(),

@@ -9,10 +9,13 @@
 mod simd;
 
 mod adam;
+mod background;
 mod baselines;
 mod bn;
 mod checkpoint;
+mod error;
 mod eval;
+mod eval_json;
 mod layers;
 mod lode;
 mod loss;
@@ -26,18 +29,25 @@ mod train;
 mod unet;
 
 pub use adam::Adam;
+pub use background::{BackgroundSource, cache_dir, prepare_background};
 pub use baselines::{
-    Bacon, BaconConfig, BaselineConfig, BaselineLoss, BaselineNet, DigsConfig, FieldDerivatives, FitBatch,
-    FitConfig, FitProgress, FourierConfig, FourierNet, Jet, Method, PREDICT_CHUNK, ScanPoints, SineNet,
-    SirenConfig, baseline_loss, fit_scan, grid_box, predict_grid, sensor_position,
+    Bacon, BaconConfig, BaselineConfig, BaselineEval, BaselineLoss, BaselineNet, DigsConfig,
+    FieldDerivatives, FitBatch, FitConfig, FitProgress, FourierConfig, FourierNet, Jet, KeptSdf, Method,
+    PREDICT_CHUNK, ScanPoints, SineNet, SirenConfig, baseline_loss, evaluate_baseline, fit_scan, grid_box,
+    predict_grid, sensor_position,
 };
 pub use checkpoint::{
-    CHECKPOINT_FORMAT, Checkpoint, CheckpointError, save_checkpoint, update_checkpoint_extras,
+    CHECKPOINT_FORMAT, Checkpoint, save_checkpoint, update_checkpoint_extras,
 };
+pub use error::{CheckpointError, NnError, NnResult};
 pub use eval::{
     CARVED, EvalReport, GROUND_RADIUS, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator,
-    ThresholdScores, carve_seen_free, evaluate_frames, ground_level, input_coords, prediction_volume,
-    semantic_prediction_volume, volume_classes,
+    ThresholdScores, carve_seen_free, completion_field, evaluate_frames, ground_level, input_coords,
+    mesh_completion, prediction_volume, semantic_prediction_volume, volume_classes,
+};
+pub use eval_json::{
+    CarvingJson, ClassIouJson, EvalJson, InputJson, LayerJson, MiouJson, PerLayerJson, SemanticJson,
+    ThresholdJson,
 };
 pub use layers::{
     Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,

@@ -10,6 +10,7 @@ use lode_data::TrainingSample;
 use lode_sparse::CoordSet;
 use serde::{Deserialize, Serialize};
 
+use crate::error::NnError;
 use crate::layers::Params;
 use crate::loss::{SdfLossWeights, SdfLosses, sdf_losses};
 use crate::mlp::{InputGradMode, Mlp, MlpConfig};
@@ -227,7 +228,7 @@ pub struct LodeBatch {
 }
 
 fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
-    candle_core::Error::Msg(e.to_string())
+    NnError::Sparse(e).into()
 }
 
 impl LodeBatch {
@@ -481,7 +482,7 @@ impl Lode {
                 config.unet.embedding_dim
             );
         }
-        config.check_semantic().map_err(candle_core::Error::Msg)?;
+        config.check_semantic().map_err(NnError::Model)?;
         if config.semantic.mode == SemanticMode::A {
             // Absent: the reference's networks (and the same configuration JSON either way).
             config.semantic.a.get_or_insert_with(ExtAConfig::default);
@@ -786,15 +787,11 @@ impl Lode {
             return Ok(None);
         };
         let mut out = Vec::with_capacity(points.len());
-        let emb = encoded.embedding.features.detach();
-        for (p, b) in points.chunks(chunk.max(1)).zip(batch.chunks(chunk.max(1))) {
-            let plan = self.plan(encoded, p, b)?;
-            let e = sample_embeddings(&emb, &plan)?;
-            let xs = flat3(p, &self.device)?;
-            let input = self.mlp.input(Some(&e), &xs)?;
-            let arg = head.forward(&input)?.detach().argmax(1)?;
+        self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
+            let arg = head.forward(input)?.detach().argmax(1)?;
             out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
-        }
+            Ok(())
+        })?;
         Ok(Some(out))
     }
 
@@ -863,16 +860,32 @@ impl Lode {
         chunk: usize,
     ) -> Result<Vec<f32>> {
         let mut out = Vec::with_capacity(points.len());
+        self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
+            let f = self.mlp.forward(input)?.detach();
+            out.extend(f.flatten_all()?.to_vec1::<f32>()?);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// Calls `f` with the MLP input `[e(x), PE(x)]` of every chunk of `chunk` points (in
+    /// order), the embeddings sampled from `encoded` without gradient.
+    fn for_mlp_inputs(
+        &self,
+        encoded: &UNetOutput,
+        points: &[[f32; 3]],
+        batch: &[u32],
+        chunk: usize,
+        mut f: impl FnMut(&Tensor) -> Result<()>,
+    ) -> Result<()> {
         let emb = encoded.embedding.features.detach();
         for (p, b) in points.chunks(chunk.max(1)).zip(batch.chunks(chunk.max(1))) {
             let plan = self.plan(encoded, p, b)?;
             let e = sample_embeddings(&emb, &plan)?;
             let xs = flat3(p, &self.device)?;
-            let input = self.mlp.input(Some(&e), &xs)?;
-            let f = self.mlp.forward(&input)?.detach();
-            out.extend(f.flatten_all()?.to_vec1::<f32>()?);
+            f(&self.mlp.input(Some(&e), &xs)?)?;
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Completes one frame: the SDF at every voxel centre of the fine grid (z fastest, the

@@ -74,6 +74,17 @@ pub struct SdfLossValues {
     pub total: f64,
 }
 
+impl SdfLossValues {
+    /// Adds `scale` times `v` to every term (the share of a chunk or of a scale).
+    pub fn add_scaled(&mut self, v: &SdfLossValues, scale: f64) {
+        self.sdf += scale * v.sdf;
+        self.inter += scale * v.inter;
+        self.normal += scale * v.normal;
+        self.eikonal += scale * v.eikonal;
+        self.total += scale * v.total;
+    }
+}
+
 impl SdfLosses {
     /// Copies the five scalars to the host.
     pub fn values(&self) -> Result<SdfLossValues> {
@@ -198,12 +209,7 @@ pub fn sdf_backward_chunked(
             &on_surface.narrow(0, start, len)?,
             weights,
         )?;
-        let v = losses.values()?;
-        values.sdf += share * v.sdf;
-        values.inter += share * v.inter;
-        values.normal += share * v.normal;
-        values.eikonal += share * v.eikonal;
-        values.total += share * v.total;
+        values.add_scaled(&losses.values()?, share);
         let mut g = (losses.total * share)?.backward()?;
         if let Some(leaf) = &e_leaf {
             let ge = g.remove(leaf.as_tensor()).map_or_else(|| leaf.zeros_like(), Ok)?;

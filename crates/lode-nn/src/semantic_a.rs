@@ -29,7 +29,8 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::layers::{Activation, BatchNorm, ConvBnAct, ConvKind, Params, uniform};
+use crate::error::NnError;
+use crate::layers::{Activation, BatchNorm, ConvBnAct, ConvKind, Params, uniform, weight_and_bias};
 use crate::sparse::{SparseTensor, sparse_conv};
 
 /// `[model.semantic.a]`: extension A's networks and losses; the defaults are the reference's.
@@ -145,19 +146,7 @@ impl Linear {
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Result<Self> {
-        let bound = 1.0 / (cin as f64).sqrt();
-        let weight = p.add(
-            format!("{name}.weight"),
-            Var::from_tensor(&uniform(rng, &[cin, cout], bound, device)?)?,
-        );
-        let bias = if bias {
-            Some(p.add(
-                format!("{name}.bias"),
-                Var::from_tensor(&uniform(rng, &[cout], bound, device)?)?,
-            ))
-        } else {
-            None
-        };
+        let (weight, bias) = weight_and_bias(p, name, &[cin, cout], bias, rng, device)?;
         Ok(Self { weight, bias })
     }
 
@@ -282,7 +271,7 @@ impl OntoCbr {
         } else {
             cache.onto(&x.coords, targets, 3)
         }
-        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        .map_err(NnError::Sparse)?;
         let f = sparse_conv(&map, &x.features, self.weight.as_tensor())?;
         let f = self.bn.forward_act(&f, train, Some(Activation::RELU))?;
         SparseTensor::new(targets.clone(), f)
@@ -568,7 +557,7 @@ pub fn full_set(batches: usize, dims: [usize; 3]) -> Result<CoordSet> {
             }
         }
     }
-    CoordSet::new(&v, 1).map_err(|e| candle_core::Error::Msg(e.to_string()))
+    Ok(CoordSet::new(&v, 1).map_err(NnError::Sparse)?)
 }
 
 /// Checks that stride-1 voxels lie inside `batches` grids of `dims`.
@@ -658,7 +647,7 @@ impl ExtA {
         p: &mut Params,
         device: &Device,
     ) -> Result<Self> {
-        config.validate(classes, dims).map_err(candle_core::Error::Msg)?;
+        config.validate(classes, dims).map_err(NnError::Model)?;
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let seg = SegNet::new(&config, classes, p, &mut rng, device)?;
         let ssc = SscDecoder::new(&config, classes, dims, p, &mut rng, device)?;

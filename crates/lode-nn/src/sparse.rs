@@ -21,7 +21,9 @@ use std::sync::{Arc, Mutex};
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, DType, Device, DeviceLocation, Layout, Result, Shape, Tensor,
 };
-use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap, UnionMap};
+use lode_sparse::{Backend as _, CoordSet, DenseGrid, KernelMap, PoolMap, UnionMap};
+
+use crate::error::NnError;
 
 /// Which implementation the sparse ops (and the trilinear sampling of `crate::sampling`) use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -136,7 +138,7 @@ pub(crate) fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&
 }
 
 fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
-    candle_core::Error::Msg(e.to_string())
+    NnError::Sparse(e).into()
 }
 
 pub(crate) fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
@@ -180,11 +182,32 @@ impl CustomOp2 for ConvOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (_, cin) = x.dims2()?;
         let (_, _, cout) = w.dims3()?;
-        let g = lode_sparse::conv_backward(&self.map, &to_vec(x)?, &to_vec(w)?, &to_vec(grad)?, cin, cout)
+        // Only the gradients candle will use: an input that no variable reaches (the U-Net's
+        // first features, a frozen weight) gets none, and its GEMMs are skipped.
+        let mut gx = x.track_op().then(|| vec![0.0f32; x.elem_count()]);
+        let mut gw = w.track_op().then(|| vec![0.0f32; w.elem_count()]);
+        if gx.is_none() && gw.is_none() {
+            return Ok((None, None));
+        }
+        lode_sparse::CpuBackend::new()
+            .conv_backward(
+                &self.map,
+                &to_vec(x)?,
+                &to_vec(w)?,
+                &to_vec(grad)?,
+                cin,
+                cout,
+                gx.as_deref_mut(),
+                gw.as_deref_mut(),
+            )
             .map_err(sparse_err)?;
-        let gx = Tensor::from_vec(g.input, x.shape(), x.device())?;
-        let gw = Tensor::from_vec(g.weights, w.shape(), w.device())?;
-        Ok((Some(gx), Some(gw)))
+        let gx = gx
+            .map(|g| Tensor::from_vec(g, x.shape(), x.device()))
+            .transpose()?;
+        let gw = gw
+            .map(|g| Tensor::from_vec(g, w.shape(), w.device()))
+            .transpose()?;
+        Ok((gx, gw))
     }
 }
 
@@ -340,8 +363,12 @@ impl CustomOp2 for UnionAddOp {
         let (_, c) = a.dims2()?;
         let (ga, gb) = self.map.add_backward(&to_vec(grad)?, c).map_err(sparse_err)?;
         Ok((
-            Some(Tensor::from_vec(ga, a.shape(), a.device())?),
-            Some(Tensor::from_vec(gb, b.shape(), b.device())?),
+            a.track_op()
+                .then(|| Tensor::from_vec(ga, a.shape(), a.device()))
+                .transpose()?,
+            b.track_op()
+                .then(|| Tensor::from_vec(gb, b.shape(), b.device()))
+                .transpose()?,
         ))
     }
 }
@@ -419,8 +446,9 @@ pub fn densify(x: &SparseTensor, grid: DenseGrid) -> Result<Tensor> {
             .into_iter()
             .map(|(b, cell)| u32::try_from(b * cells + cell))
             .collect::<std::result::Result<_, _>>()
-            .map_err(|_| {
-                candle_core::Error::Msg("densify: the dense grid has more than 2^32 cells".into())
+            .map_err(|_| NnError::GridTooLarge {
+                what: "densify",
+                cells: (grid.batches * cells) as u64,
             })?;
         let (dev, c) = (x.features.device(), x.channels());
         let [gx, gy, gz] = grid.dims;

@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
 use crate::checkpoint::{Checkpoint, save_checkpoint};
+use crate::error::{NnError, NnResult};
 use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, ThresholdScores, evaluate_frames};
 use crate::lode::{Lode, LodeBatch, LodeConfig, QueryRegion};
 use crate::loss::SdfLossValues;
@@ -157,25 +158,27 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     /// Parses a TOML configuration; unknown or mistyped keys are errors naming the file.
-    pub fn load(path: impl AsRef<Path>) -> std::result::Result<Self, String> {
+    pub fn load(path: impl AsRef<Path>) -> NnResult<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path).map_err(|e| NnError::io(path, e))?;
         let config: Self = toml::from_str(&text)
-            .map_err(|e| format!("{}: invalid training configuration: {e}", path.display()))?;
+            .map_err(|e| NnError::config(path, format!("invalid training configuration: {e}")))?;
         // Semantic settings that contradict the rest of the model (extension A's U-Net input,
         // a section for another mode), named with the file.
         config
             .model
             .check_semantic()
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(|e| NnError::config(path, e))?;
         // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
         // initial value. Two different numbers would silently train with the schedule's.
         let (adam, base) = (config.optim.adam.lr, config.optim.schedule.base_lr);
         if adam != base {
-            return Err(format!(
-                "{}: optim.adam.lr ({adam}) and optim.schedule.base_lr ({base}) differ; \
-                 the schedule's base_lr is the learning rate of epoch 0: set both to it",
-                path.display()
+            return Err(NnError::config(
+                path,
+                format!(
+                    "optim.adam.lr ({adam}) and optim.schedule.base_lr ({base}) differ; \
+                     the schedule's base_lr is the learning rate of epoch 0: set both to it"
+                ),
             ));
         }
         Ok(config)
@@ -295,10 +298,6 @@ pub fn best_checkpoint(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints").join("best.safetensors")
 }
 
-fn err(e: impl std::fmt::Display) -> candle_core::Error {
-    candle_core::Error::Msg(e.to_string())
-}
-
 /// The last checkpoint of a run directory.
 pub fn last_checkpoint(run_dir: &Path) -> PathBuf {
     run_dir.join("checkpoints").join("last.safetensors")
@@ -324,13 +323,13 @@ fn step_frames(n_frames: usize, batch: usize, seed: u64, step: usize) -> (usize,
 
 /// Voxel counts of every learning class over the training frames (valid, not ignored), for
 /// the label cross-entropy's class weights.
-fn training_class_counts(frames: &[(PathBuf, u32)], map: &lode_data::LabelMap) -> Result<Vec<u64>> {
+fn training_class_counts(frames: &[(PathBuf, u32)], map: &lode_data::LabelMap) -> NnResult<Vec<u64>> {
     let lut = map.completion_lut();
     let mut counts = vec![0u64; map.num_classes()];
     for (dir, f) in frames {
-        let frame = VoxelFrame::read(dir, *f).map_err(err)?;
+        let frame = VoxelFrame::read(dir, *f)?;
         let Some(labels) = &frame.labels else {
-            return Err(err(format!("{}: frame {f:06} has no labels", dir.display())));
+            return Err(NnError::dataset(dir, format!("frame {f:06} has no labels")));
         };
         for (&l, &inv) in labels.iter().zip(&frame.invalid) {
             let c = lut.map(l);
@@ -353,19 +352,18 @@ pub fn train(
     device: &Device,
     stop: &AtomicBool,
     mut on_event: impl FnMut(&TrainEvent),
-) -> Result<TrainSummary> {
-    let index = DatasetIndex::open(data_root).map_err(err)?;
+) -> NnResult<TrainSummary> {
+    let index = DatasetIndex::open(data_root)?;
     let frames: Vec<(PathBuf, u32)> = index
-        .split_sequences(Split::Train)
-        .map_err(err)?
+        .split_sequences(Split::Train)?
         .iter()
         .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
         .collect();
     if frames.is_empty() {
-        return Err(err(format!(
-            "{}: the training split has no frames with voxels/*.label",
-            data_root.display()
-        )));
+        return Err(NnError::dataset(
+            data_root,
+            "the training split has no frames with voxels/*.label",
+        ));
     }
     let valid: Vec<(PathBuf, u32)> = index
         .split_sequences(Split::Valid)
@@ -379,19 +377,22 @@ pub fn train(
     let real = match &config.real_validation {
         None => None,
         Some(rv) => {
-            let idx = DatasetIndex::open(&rv.data).map_err(|e| err(format!("real_validation.data: {e}")))?;
+            let idx = DatasetIndex::open(&rv.data)
+                .map_err(|e| NnError::Model(format!("real_validation.data: {e}")))?;
             let all: Vec<(PathBuf, u32)> = idx
                 .sequences_or_split(Some(&rv.sequences), rv.split)
-                .map_err(|e| err(format!("real_validation: {e}")))?
+                .map_err(|e| NnError::Model(format!("real_validation: {e}")))?
                 .iter()
                 .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
                 .collect();
             if all.is_empty() {
-                return Err(err(format!(
-                    "real_validation: {} has no frames with voxels/*.label in its {:?} split",
-                    rv.data.display(),
-                    rv.split
-                )));
+                return Err(NnError::dataset(
+                    &rv.data,
+                    format!(
+                        "real_validation: no frames with voxels/*.label in its {:?} split",
+                        rv.split
+                    ),
+                ));
             }
             let every = if rv.every == 0 {
                 config.validate_every
@@ -401,21 +402,22 @@ pub fn train(
             Some((spread(&all, rv.frames), every, idx.config.kind.label_map()))
         }
     };
-    std::fs::create_dir_all(run_dir.join("checkpoints"))
-        .map_err(|e| err(format!("{}: {e}", run_dir.display())))?;
+    std::fs::create_dir_all(run_dir.join("checkpoints")).map_err(|e| NnError::io(run_dir, e))?;
     let model = Lode::new(config.model.clone(), device)?;
     let train_map = index.config.kind.label_map();
     let semantic = model.is_semantic();
     if semantic {
         let sem = &config.model.semantic;
         if sem.classes != train_map.num_classes() {
-            return Err(err(format!(
-                "[model.semantic] classes = {}, but {} is a {:?} dataset with {} learning classes",
-                sem.classes,
-                data_root.display(),
-                index.config.kind,
-                train_map.num_classes()
-            )));
+            return Err(NnError::dataset(
+                data_root,
+                format!(
+                    "[model.semantic] classes = {}, but this is a {:?} dataset with {} learning classes",
+                    sem.classes,
+                    index.config.kind,
+                    train_map.num_classes()
+                ),
+            ));
         }
         if sem.class_weights.is_empty() {
             let counts = training_class_counts(&frames, train_map)?;
@@ -429,7 +431,7 @@ pub fn train(
         cache_frames: DEFAULT_CACHE_FRAMES,
         ..config.clone()
     })
-    .map_err(err)?;
+    .map_err(NnError::Json)?;
     let model_json = model.config_json();
     let steps_per_epoch = frames.len().div_ceil(config.batch_size.max(1));
     let total = steps_per_epoch * config.epochs;
@@ -438,14 +440,14 @@ pub fn train(
     let metrics_path = run_dir.join("metrics.jsonl");
     if resume {
         let ck_path = last_checkpoint(run_dir);
-        let ck = Checkpoint::read(&ck_path).map_err(err)?;
+        let ck = Checkpoint::read(&ck_path)?;
         if ck.extra("train_config") != Some(config_json.as_str()) {
-            return Err(err(format!(
-                "{}: the run was started with another training configuration; resume with the same one",
-                ck_path.display()
-            )));
+            return Err(NnError::config(
+                &ck_path,
+                "the run was started with another training configuration; resume with the same one",
+            ));
         }
-        ck.load_into(model.params(), &model_json, device).map_err(err)?;
+        ck.load_into(model.params(), &model_json, device)?;
         opt.load_state(&ck, device)?;
         start = ck.extra("step").and_then(|s| s.parse().ok()).unwrap_or(0);
         best = best_from(&ck, run_dir);
@@ -456,16 +458,16 @@ pub fn train(
                 .filter(|l| serde_json::from_str::<StepMetrics>(l).is_ok_and(|m| m.step <= start))
                 .map(|l| format!("{l}\n"))
                 .collect();
-            lode_data::write_atomic(&metrics_path, kept.as_bytes()).map_err(err)?;
+            lode_data::write_atomic(&metrics_path, kept.as_bytes())?;
         }
     } else if metrics_path.exists() {
-        std::fs::remove_file(&metrics_path).map_err(err)?;
+        std::fs::remove_file(&metrics_path).map_err(|e| NnError::io(&metrics_path, e))?;
     }
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&metrics_path)
-        .map_err(|e| err(format!("{}: {e}", metrics_path.display())))?;
+        .map_err(|e| NnError::io(&metrics_path, e))?;
     on_event(&TrainEvent::Start {
         step: start,
         total,
@@ -543,7 +545,7 @@ pub fn train(
     let mut last_val = None;
     let mut step = start;
     let mut interrupted = false;
-    let save = |step: usize, model: &Lode, opt: &Adam, best: &Option<BestCheckpoint>| -> Result<PathBuf> {
+    let save = |step: usize, model: &Lode, opt: &Adam, best: &Option<BestCheckpoint>| -> NnResult<PathBuf> {
         let mut extra = vec![("step", step.to_string()), ("train_config", config_json.clone())];
         if let Some(b) = best {
             extra.extend(best_metadata(b));
@@ -552,7 +554,7 @@ pub fn train(
         let last = last_checkpoint(run_dir);
         let mut params = model.params().clone();
         opt.add_state_tensors(&mut params)?;
-        save_checkpoint(&last, &params, &model_json, &extra).map_err(err)?;
+        save_checkpoint(&last, &params, &model_json, &extra)?;
         Ok(last)
     };
     while step < total {
@@ -562,8 +564,8 @@ pub fn train(
         }
         let batch = rx
             .recv()
-            .map_err(|_| err("the batch producer stopped"))?
-            .map_err(err)?;
+            .map_err(|_| NnError::Worker("its channel closed".into()))?
+            .map_err(NnError::Worker)?;
         let (epoch, _) = step_frames(frames.len(), config.batch_size.max(1), config.seed, step);
         let lr = config.optim.schedule.lr_at(epoch);
         opt.set_learning_rate(lr);
@@ -676,10 +678,10 @@ pub fn train(
             };
             let mut extra = vec![("step", step.to_string())];
             extra.extend(best_metadata(&candidate));
-            save_checkpoint(&candidate.path, model.params(), &model_json, &extra).map_err(err)?;
+            save_checkpoint(&candidate.path, model.params(), &model_json, &extra)?;
             best = Some(candidate);
         }
-        writeln!(metrics, "{}", serde_json::to_string(&m).map_err(err)?).map_err(err)?;
+        writeln!(metrics, "{}", serde_json::to_string(&m)?).map_err(|e| NnError::io(&metrics_path, e))?;
         on_event(&TrainEvent::Step(m));
         if step % config.checkpoint_every.max(1) == 0 || step == total {
             let p = save(step, &model, &opt, &best)?;
@@ -732,12 +734,11 @@ fn best_from(ck: &Checkpoint, run_dir: &Path) -> Option<BestCheckpoint> {
 
 /// Loads a trained model from a checkpoint (its embedded configuration decides the
 /// architecture).
-pub fn load_model(path: impl AsRef<Path>, device: &Device) -> Result<Lode> {
-    let ck = Checkpoint::read(path.as_ref()).map_err(err)?;
+pub fn load_model(path: impl AsRef<Path>, device: &Device) -> NnResult<Lode> {
+    let ck = Checkpoint::read(path.as_ref())?;
     let config: LodeConfig = serde_json::from_str(ck.config_json())
-        .map_err(|e| err(format!("{}: model configuration: {e}", path.as_ref().display())))?;
+        .map_err(|e| NnError::config(path.as_ref(), format!("model configuration: {e}")))?;
     let model = Lode::new(config, device)?;
-    ck.load_into(model.params(), &model.config_json(), device)
-        .map_err(err)?;
+    ck.load_into(model.params(), &model.config_json(), device)?;
     Ok(model)
 }

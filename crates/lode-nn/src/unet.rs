@@ -10,6 +10,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::error::NnError;
 use crate::layers::{Activation, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows};
 use crate::sparse::{SparseTensor, densify, prune, sparse_avg_pool, union_add};
 
@@ -113,7 +114,7 @@ impl std::fmt::Debug for UNet {
 }
 
 fn err(e: lode_sparse::SparseError) -> candle_core::Error {
-    candle_core::Error::Msg(e.to_string())
+    NnError::Sparse(e).into()
 }
 
 impl UNet {
@@ -140,21 +141,19 @@ impl UNet {
         let sub = ConvKind::Submanifold;
         let elu = Activation::Elu;
         let mut encoder = Vec::new();
+        // A level's 3^3 convolution from `cin` to `c` channels and its residual blocks, in
+        // this order of weight draws.
+        let conv_and_blocks = |p: &mut Params, rng: &mut ChaCha8Rng, name: &str, cin: usize, c: usize| {
+            let conv = ConvBnAct::new(p, &format!("{name}.conv"), sub, 3, cin, c, elu, rng, device)?;
+            let blocks = (0..config.res_blocks)
+                .map(|b| ResBlock::new(p, &format!("{name}.res.{b}"), c, rng, device))
+                .collect::<Result<Vec<_>>>()?;
+            Ok::<_, candle_core::Error>((conv, blocks))
+        };
         for (l, &c) in ch.iter().enumerate() {
             let name = format!("enc.{l}");
-            let (down, conv) = if l == 0 {
-                let conv = ConvBnAct::new(
-                    &mut p,
-                    &format!("{name}.conv"),
-                    sub,
-                    3,
-                    config.in_channels,
-                    c,
-                    elu,
-                    &mut rng,
-                    device,
-                )?;
-                (None, conv)
+            let (down, cin) = if l == 0 {
+                (None, config.in_channels)
             } else {
                 let down = ConvBnAct::new(
                     &mut p,
@@ -167,22 +166,9 @@ impl UNet {
                     &mut rng,
                     device,
                 )?;
-                let conv = ConvBnAct::new(
-                    &mut p,
-                    &format!("{name}.conv"),
-                    sub,
-                    3,
-                    c,
-                    c,
-                    elu,
-                    &mut rng,
-                    device,
-                )?;
-                (Some(down), conv)
+                (Some(down), c)
             };
-            let blocks = (0..config.res_blocks)
-                .map(|b| ResBlock::new(&mut p, &format!("{name}.res.{b}"), c, &mut rng, device))
-                .collect::<Result<Vec<_>>>()?;
+            let (conv, blocks) = conv_and_blocks(&mut p, &mut rng, &name, cin, c)?;
             encoder.push(EncoderLevel { down, conv, blocks });
         }
         let mut decoder = Vec::new();
@@ -200,20 +186,7 @@ impl UNet {
                 &mut rng,
                 device,
             )?;
-            let conv = ConvBnAct::new(
-                &mut p,
-                &format!("{name}.conv"),
-                sub,
-                3,
-                c,
-                c,
-                elu,
-                &mut rng,
-                device,
-            )?;
-            let blocks = (0..config.res_blocks)
-                .map(|b| ResBlock::new(&mut p, &format!("{name}.res.{b}"), c, &mut rng, device))
-                .collect::<Result<Vec<_>>>()?;
+            let (conv, blocks) = conv_and_blocks(&mut p, &mut rng, &name, c, c)?;
             let prune_head = if config.prune[i] {
                 Some(SparseConv::new(
                     &mut p,

@@ -84,7 +84,7 @@ fn a_typo_in_a_config_is_an_error_naming_the_file_and_key() {
     let d = tempfile::tempdir().unwrap();
     let p = d.path().join("bad.toml");
     std::fs::write(&p, "epochs = 3\nbatch_szie = 2\n").unwrap();
-    let e = TrainConfig::load(&p).unwrap_err();
+    let e = TrainConfig::load(&p).unwrap_err().to_string();
     assert!(e.contains("bad.toml") && e.contains("batch_szie"), "{e}");
 }
 
@@ -97,7 +97,7 @@ fn two_different_learning_rates_are_an_error() {
         "[optim.adam]\nlr = 0.001\n[optim.schedule]\nbase_lr = 0.0001\n",
     )
     .unwrap();
-    let e = TrainConfig::load(&p).unwrap_err();
+    let e = TrainConfig::load(&p).unwrap_err().to_string();
     assert!(
         e.contains("lr.toml") && e.contains("base_lr") && e.contains("0.001"),
         "{e}"

@@ -259,7 +259,9 @@ fn write_config(dir: &std::path::Path, semantic: &str, unet_in: usize) -> std::p
 fn extension_a_configuration_errors_name_the_key() {
     let d = tempfile::tempdir().unwrap();
     let err = |semantic: &str, unet_in: usize| {
-        TrainConfig::load(write_config(d.path(), semantic, unet_in)).unwrap_err()
+        let e = TrainConfig::load(write_config(d.path(), semantic, unet_in)).unwrap_err();
+        assert!(matches!(e, lode_nn::NnError::Config { .. }), "{e:?}");
+        e.to_string()
     };
     // D_shape reads the class scores: in_channels must be the class count.
     let e = err("mode = \"a\"\n", 1);

@@ -57,6 +57,44 @@ fn check_grad(var: &Var, loss: &dyn Fn() -> Tensor, entries: usize, eps: f32, to
     }
 }
 
+/// The backward computes only what candle asks for: with constant features (the U-Net's first
+/// input) the weight gradient is the one of the tracked case to the bit, and the features get
+/// none; with constant weights the feature gradient is unchanged.
+#[test]
+fn conv_backward_skips_gradients_nobody_asks_for() {
+    let mut r = rng(7);
+    let set = random_set(&mut r, 80, 6, 2, 1);
+    let map = Arc::new(KernelMap::submanifold(&set, 3).unwrap());
+    let x = randn(&mut r, &[set.len(), 4]);
+    let w = randn(&mut r, &[27, 4, 6]);
+    let proj = randn(&mut r, &[set.len(), 6]);
+    let grads = |x: &Tensor, w: &Tensor| {
+        sparse_conv(&map, x, w)
+            .unwrap()
+            .mul(&proj)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap()
+    };
+    let (xv, wv) = (Var::from_tensor(&x).unwrap(), Var::from_tensor(&w).unwrap());
+    let both = grads(xv.as_tensor(), wv.as_tensor());
+    let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let only_w = grads(&x, wv.as_tensor());
+    assert!(only_w.get(&x).is_none());
+    assert_eq!(
+        flat(only_w.get(wv.as_tensor()).unwrap()),
+        flat(both.get(wv.as_tensor()).unwrap())
+    );
+    let only_x = grads(xv.as_tensor(), &w);
+    assert!(only_x.get(&w).is_none());
+    assert_eq!(
+        flat(only_x.get(xv.as_tensor()).unwrap()),
+        flat(both.get(xv.as_tensor()).unwrap())
+    );
+}
+
 #[test]
 fn conv_op_gradients_match_finite_differences() {
     let mut r = rng(1);

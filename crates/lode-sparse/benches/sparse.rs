@@ -41,7 +41,7 @@ fn read_scan_voxels(dir: &Path, voxel_size: f32) -> CoordSet {
         .chunks_exact(16)
         .flat_map(|p| (0..3).map(move |a| f32::from_le_bytes(p[4 * a..4 * a + 4].try_into().unwrap())))
         .collect();
-    voxelize(&xyz, &VoxelGrid::semantic_kitti(voxel_size), 0)
+    voxelize(&xyz, &VoxelGrid::semantic_kitti_at(voxel_size), 0)
         .expect("voxelise")
         .set
 }

@@ -4,6 +4,7 @@ use std::fmt;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use lode_geom::VoxelGrid;
 use rayon::prelude::*;
 
 use crate::error::{Result, SparseError};
@@ -467,30 +468,6 @@ impl UnionMap {
     }
 }
 
-/// An axis-aligned voxel grid in metres, for [`voxelize`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VoxelGrid {
-    /// Corner of voxel (0, 0, 0), metres.
-    pub origin: [f32; 3],
-    /// Edge length of a voxel, metres.
-    pub voxel_size: f32,
-    /// Number of voxels along x, y, z.
-    pub dims: [i32; 3],
-}
-
-impl VoxelGrid {
-    /// The SemanticKITTI completion grid at a voxel size: x 0..51.2 m, y -25.6..25.6 m,
-    /// z -2.0..4.4 m (256 x 256 x 32 voxels at 0.2 m, 1024 x 1024 x 128 at 0.05 m).
-    pub fn semantic_kitti(voxel_size: f32) -> Self {
-        let n = |len: f32| (len / voxel_size).round() as i32;
-        Self {
-            origin: [0.0, -25.6, -2.0],
-            voxel_size,
-            dims: [n(51.2), n(51.2), n(6.4)],
-        }
-    }
-}
-
 /// Points voxelised onto a grid: the occupied voxels and, for every point, its row.
 #[derive(Debug, Clone)]
 pub struct Voxelized {
@@ -500,8 +477,9 @@ pub struct Voxelized {
     pub point_rows: Vec<u32>,
 }
 
-/// Voxelises `(N, 3)` row-major points (metres) into batch `batch` of a grid: voxel
-/// `floor((p - origin) / voxel_size)` on each axis; points outside `0..dims` are dropped.
+/// Voxelises `(N, 3)` row-major points (metres) into batch `batch` of a grid: each point goes
+/// to [`VoxelGrid::voxel_of`]'s voxel (the rule of the whole workspace, SemanticKITTI's
+/// voxelizer's); points outside the grid and non-finite points are dropped.
 pub fn voxelize(points_xyz: &[f32], grid: &VoxelGrid, batch: i32) -> Result<Voxelized> {
     if !points_xyz.len().is_multiple_of(3) {
         return Err(SparseError::LengthMismatch {
@@ -517,34 +495,26 @@ pub fn voxelize(points_xyz: &[f32], grid: &VoxelGrid, batch: i32) -> Result<Voxe
         });
     }
     check_coord(0, [batch, 0, 0, 0])?;
-    for (axis, &d) in grid.dims.iter().enumerate() {
-        check_coord(0, [batch, d - 1, 0, 0]).map_err(|_| SparseError::OutOfRange {
-            index: axis,
-            coord: [batch, grid.dims[0], grid.dims[1], grid.dims[2]],
-            reason: "grid dims must be in 1..=65536",
-        })?;
+    let too_large = || SparseError::OutOfRange {
+        index: 0,
+        coord: [batch; 4],
+        reason: "grid dims must be in 1..=65536",
+    };
+    for &d in &grid.dims {
         if d < 1 {
             return Err(SparseError::InvalidParameter {
                 name: "dims",
                 reason: "every axis needs at least one voxel",
             });
         }
+        let last = i32::try_from(d - 1).map_err(|_| too_large())?;
+        check_coord(0, [batch, last, 0, 0]).map_err(|_| too_large())?;
     }
     let point_keys: Vec<u64> = points_xyz
         .par_chunks_exact(3)
-        .map(|p| {
-            let mut c = [batch, 0, 0, 0];
-            for a in 0..3 {
-                // In f64 so that points on voxel boundaries land where the decimal arithmetic
-                // puts them (f32 division moved one of 62,724 KITTI points at 0.05 m).
-                let v = ((p[a] as f64 - grid.origin[a] as f64) / grid.voxel_size as f64).floor();
-                // NaN and points outside the grid are dropped.
-                if !(v >= 0.0 && v < grid.dims[a] as f64) {
-                    return u64::MAX;
-                }
-                c[a + 1] = v as i32;
-            }
-            pack(c)
+        .map(|p| match grid.voxel_of([p[0], p[1], p[2]]) {
+            Some(v) => pack([batch, v[0] as i32, v[1] as i32, v[2] as i32]),
+            None => u64::MAX,
         })
         .collect();
     let mut keys: Vec<u64> = point_keys.iter().copied().filter(|&k| k != u64::MAX).collect();

@@ -15,7 +15,7 @@
 //! // Four points (x, y, z in metres) on the 0.2 m SemanticKITTI grid; the first two share a
 //! // voxel, (5, 128, 10) in voxel units.
 //! let points = [1.1, 0.1, 0.1, 1.15, 0.12, 0.05, 1.3, 0.1, 0.1, 1.1, 0.3, 0.1];
-//! let vox = voxelize(&points, &VoxelGrid::semantic_kitti(0.2), 0)?;
+//! let vox = voxelize(&points, &VoxelGrid::SEMANTIC_KITTI, 0)?;
 //! assert_eq!(vox.set.len(), 3);
 //! assert_eq!(vox.point_rows[0], vox.point_rows[1]);
 //!
@@ -95,10 +95,12 @@ mod rows;
 pub use backend::{Backend, ConvGrads, CpuBackend, conv_backward, conv_forward};
 pub use cache::KernelMapCache;
 pub use coords::{
-    BATCH_MAX, COORD_MAX, COORD_MIN, Coord, CoordSet, STRIDE_MAX, UnionMap, VoxelGrid, Voxelized, voxelize,
+    BATCH_MAX, COORD_MAX, COORD_MIN, Coord, CoordSet, STRIDE_MAX, UnionMap, Voxelized, voxelize,
 };
 pub use error::{Result, SparseError};
 pub use gemm::Isa;
+/// The workspace's one voxel grid ([`voxelize`]'s), re-exported from lode-geom.
+pub use lode_geom::VoxelGrid;
 pub use map::{KernelMap, MapKind, PoolMap, kernel_offsets};
 pub use ops::{DenseGrid, dense_cells, densify, gather_dense, sparsify};
 pub use rows::{gather_rows, scatter_add_rows};

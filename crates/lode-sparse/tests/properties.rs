@@ -311,7 +311,7 @@ fn bad_input_is_an_error_not_a_panic() {
         densify(&set, &[0.0; 3], 1, &grid),
         Err(SparseError::OutOfRange { index: 2, .. })
     ));
-    let e = lode_sparse::voxelize(&[0.0; 4], &lode_sparse::VoxelGrid::semantic_kitti(0.2), 0).unwrap_err();
+    let e = lode_sparse::voxelize(&[0.0; 4], &lode_sparse::VoxelGrid::SEMANTIC_KITTI, 0).unwrap_err();
     assert!(matches!(e, SparseError::LengthMismatch { .. }));
 }
 

@@ -18,6 +18,7 @@
 //!
 //! Everything is deterministic for a seed: sampling and initialisation use ChaCha8.
 
+mod eval;
 mod jet;
 mod kernels;
 mod nets;
@@ -27,15 +28,17 @@ use std::str::FromStr;
 
 use candle_core::{DType, Device, Result, Tensor, Var};
 use lode_data::NormalOrient;
-use lode_geom::{NormalOrientation, VoxelGrid, pca_normals};
+use lode_geom::{VoxelGrid, pca_normals};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+pub use eval::{BaselineEval, KeptSdf, evaluate_baseline};
 pub use jet::{FieldDerivatives, Jet};
 pub use nets::{Bacon, FourierNet, SineNet};
 
 use crate::Adam;
+use crate::error::{NnError, NnResult};
 use crate::loss::{SdfLossValues, SdfLossWeights, sdf_losses};
 use crate::optim::AdamConfig;
 
@@ -281,6 +284,39 @@ impl BaselineConfig {
     pub fn from_toml(text: &str) -> std::result::Result<Self, toml::de::Error> {
         toml::from_str(text)
     }
+
+    /// The configuration of `method`: the file at `path` (which must not name another
+    /// method) or the built-in defaults, with `iters` overriding `fit.iterations`.
+    pub fn load(method: Method, path: Option<&std::path::Path>, iters: Option<usize>) -> NnResult<Self> {
+        let mut config = match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| NnError::io(p, e))?;
+                let config = Self::from_toml(&text)
+                    .map_err(|e| NnError::config(p, format!("invalid baseline configuration: {e}")))?;
+                let names_method = text
+                    .parse::<toml::Table>()
+                    .is_ok_and(|t| t.contains_key("method"));
+                if names_method && config.method != method {
+                    return Err(NnError::config(
+                        p,
+                        format!("configures method {} but --method is {method}", config.method),
+                    ));
+                }
+                config
+            }
+            None => Self::for_method(method),
+        };
+        config.method = method;
+        if let Some(n) = iters {
+            config.fit.iterations = n;
+        }
+        if config.fit.iterations == 0 {
+            return Err(NnError::Model(
+                "--iters / fit.iterations must be at least 1".into(),
+            ));
+        }
+        Ok(config)
+    }
 }
 
 /// The points of one scan prepared for fitting.
@@ -340,10 +376,7 @@ impl ScanPoints {
 
     /// PCA normals of normalised `points` (a uniform scaling leaves them unchanged).
     pub fn with_normals(points: Vec<[f32; 3]>, grid: &VoxelGrid, config: &FitConfig) -> Self {
-        let orient = match config.normal_orient {
-            NormalOrient::PositiveZ => NormalOrientation::PositiveZ,
-            NormalOrient::Sensor => NormalOrientation::Towards(sensor_position(grid)),
-        };
+        let orient = config.normal_orient.with_sensor_at(sensor_position(grid));
         let normals = pca_normals(&points, config.normal_neighbours, orient);
         let (lower, upper) = grid_box(grid);
         Self {
@@ -530,12 +563,7 @@ fn fields_loss(
             &batch.on_surface,
             weights,
         )?;
-        let v = losses.values()?;
-        terms.sdf += scale * v.sdf;
-        terms.inter += scale * v.inter;
-        terms.normal += scale * v.normal;
-        terms.eikonal += scale * v.eikonal;
-        terms.total += scale * v.total;
+        terms.add_scaled(&losses.values()?, scale);
         let mut t = (losses.total * scale)?;
         if let (true, Some(lap)) = (laplacian, &field.laplacian) {
             let n = lap.dim(0)?;

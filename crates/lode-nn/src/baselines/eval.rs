@@ -1,19 +1,19 @@
-//! `lode eval --method siren|ff|bacon|digs`: every frame of a split fitted and scored, frames
-//! in parallel, each fitted SDF cached so that an interrupted run resumes where it stopped.
+//! A per-scene baseline evaluated over a split (`lode eval --method siren|ff|bacon|digs`):
+//! every frame fitted and scored, frames in parallel, each fitted SDF cached so that an
+//! interrupted run resumes where it stopped.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use anyhow::{Context, Result, bail};
-use indicatif::ProgressBar;
-use lode_data::{VOLUME_VOXELS, VoxelFrame, write_atomic};
+use lode_data::{VOLUME_VOXELS, VoxelFrame, f32_le_bytes, f32s_from_le_bytes, write_atomic};
 use lode_geom::VoxelGrid;
-use lode_nn::{
-    BaselineConfig, EvalReport, PREDICT_CHUNK, ScanPoints, ThresholdEvaluator, fit_scan, predict_grid,
-};
 
-/// What the baseline evaluation needs from `lode eval`'s arguments.
+use super::{BaselineConfig, PREDICT_CHUNK, ScanPoints, fit_scan, predict_grid};
+use crate::error::{NnError, NnResult};
+use crate::eval::{EvalReport, ThresholdEvaluator, carve_seen_free};
+
+/// A baseline evaluation: the method's configuration, the cache and how to score.
 #[derive(Debug)]
 pub struct BaselineEval<'a> {
     /// Its configuration.
@@ -43,25 +43,21 @@ fn read_cached(path: &Path) -> Option<Vec<f32>> {
     if bytes.len() != 4 * VOLUME_VOXELS {
         return None;
     }
-    Some(
-        bytes
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect(),
-    )
+    f32s_from_le_bytes(&bytes)
 }
 
 /// The configuration (and seed) a cache was made with must be this one: a cache of other
 /// hyperparameters would silently mix two experiments.
-fn check_cache_config(out: &Path, config: &BaselineConfig, seed: u64) -> Result<()> {
+fn check_cache_config(out: &Path, config: &BaselineConfig, seed: u64) -> NnResult<()> {
     let path = out.join("config.toml");
-    let text = format!("# the seed of every fit: {seed}\n{}", toml::to_string(config)?);
+    let toml = toml::to_string(config).map_err(|e| NnError::config(&path, e.to_string()))?;
+    let text = format!("# the seed of every fit: {seed}\n{toml}");
     match std::fs::read_to_string(&path) {
         Ok(old) if old == text => Ok(()),
-        Ok(_) => bail!(
-            "{}: the cached fits there were made with another configuration; pass another --out or delete it",
-            out.display()
-        ),
+        Ok(_) => Err(NnError::config(
+            out,
+            "the cached fits there were made with another configuration; pass another --out or delete it",
+        )),
         Err(_) => {
             write_atomic(&path, text.as_bytes())?;
             Ok(())
@@ -72,23 +68,24 @@ fn check_cache_config(out: &Path, config: &BaselineConfig, seed: u64) -> Result<
 /// A frame's SDF kept for its prediction file: (sequence directory, frame, SDF).
 pub type KeptSdf = (PathBuf, u32, Vec<f32>);
 
-/// Fits (or loads) every frame and accumulates one confusion matrix per threshold. Returns the
-/// report, the kept SDFs (with `keep`) and how many frames were fitted (not cached).
-pub fn evaluate(
+/// Fits (or loads) every frame and accumulates one confusion matrix per threshold, calling
+/// `on_frame` after each frame. Returns the report, the kept SDFs (with `keep`) and how many
+/// frames were fitted (not cached).
+pub fn evaluate_baseline(
     e: &BaselineEval<'_>,
     frames: &[(PathBuf, u32)],
     map: &lode_data::LabelMap,
-    bar: &ProgressBar,
-) -> Result<(EvalReport, Vec<KeptSdf>, usize)> {
-    std::fs::create_dir_all(&e.out).with_context(|| format!("creating {}", e.out.display()))?;
+    on_frame: &(dyn Fn() + Sync),
+) -> NnResult<(EvalReport, Vec<KeptSdf>, usize)> {
+    std::fs::create_dir_all(&e.out).map_err(|err| NnError::io(&e.out, err))?;
     check_cache_config(&e.out, &e.config, e.seed)?;
     let grid = VoxelGrid::SEMANTIC_KITTI;
     let evaluator = Mutex::new(ThresholdEvaluator::new(e.thresholds, map));
     let kept: Mutex<Vec<Option<Vec<f32>>>> = Mutex::new(vec![None; frames.len()]);
     let next = AtomicUsize::new(0);
     let fitted = AtomicUsize::new(0);
-    let first_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    let work = || -> Result<()> {
+    let first_error: Mutex<Option<NnError>> = Mutex::new(None);
+    let work = || -> NnResult<()> {
         let device = candle_core::Device::Cpu;
         loop {
             let i = next.fetch_add(1, Ordering::SeqCst);
@@ -103,18 +100,20 @@ pub fn evaluate(
                 None => {
                     let scan = ScanPoints::from_voxels(&frame.input, &grid, &e.config.fit);
                     if scan.points.is_empty() {
-                        bail!("{} frame {f}: the input has no occupied voxel", dir.display());
+                        return Err(NnError::dataset(
+                            dir,
+                            format!("frame {f:06}: the input has no occupied voxel"),
+                        ));
                     }
                     let net = fit_scan(&scan, &e.config, e.seed, &device, |_| {})?;
                     let sdf = predict_grid(&net, &grid, PREDICT_CHUNK, &device)?;
-                    let bytes: Vec<u8> = sdf.iter().flat_map(|v| v.to_le_bytes()).collect();
-                    write_atomic(&cache, &bytes)?;
+                    write_atomic(&cache, &f32_le_bytes(&sdf))?;
                     fitted.fetch_add(1, Ordering::SeqCst);
                     sdf
                 }
             };
             if let Some(c) = &e.carving {
-                lode_nn::carve_seen_free(&mut sdf, &frame.input, 1, c);
+                carve_seen_free(&mut sdf, &frame.input, 1, c);
             }
             // Confusion matrices are integer counts: the order frames are added in does not
             // change the result.
@@ -122,7 +121,7 @@ pub fn evaluate(
             if e.keep {
                 kept.lock().expect("lock")[i] = Some(sdf);
             }
-            bar.inc(1);
+            on_frame();
         }
     };
     std::thread::scope(|s| {
