@@ -159,25 +159,10 @@ impl KernelMap {
     /// # Ok::<(), lode_sparse::SparseError>(())
     /// ```
     pub fn submanifold(set: &CoordSet, kernel: usize) -> Result<Self> {
-        if kernel != 1 && kernel != 3 {
-            return Err(SparseError::UnsupportedKernel {
-                map: "submanifold convolution",
-                kernel,
-                reason: "kernel must be 1 or 3",
-            });
-        }
+        CENTRED.check("submanifold convolution", kernel)?;
+        let kind = MapKind::Submanifold { kernel: kernel as u8 };
         let offsets = kernel_offsets(kernel);
-        let s = set.stride();
-        let (out_table, counts) = build_table(set, set, &offsets, s);
-        Ok(Self::finish(
-            MapKind::Submanifold { kernel: kernel as u8 },
-            offsets,
-            set,
-            set,
-            out_table,
-            counts,
-            true,
-        ))
+        Ok(Self::build(kind, offsets, set, set, set.stride(), true))
     }
 
     /// Dilated submanifold convolution map (kernel 3): the outputs are the inputs, and output
@@ -197,13 +182,7 @@ impl KernelMap {
     /// # Ok::<(), lode_sparse::SparseError>(())
     /// ```
     pub fn submanifold_dilated(set: &CoordSet, kernel: usize, dilation: usize) -> Result<Self> {
-        if kernel != 3 {
-            return Err(SparseError::UnsupportedKernel {
-                map: "dilated submanifold convolution",
-                kernel,
-                reason: "kernel must be 3",
-            });
-        }
+        THREE.check("dilated submanifold convolution", kernel)?;
         let Some(dil) = u8::try_from(dilation).ok().filter(|&d| d >= 1) else {
             return Err(SparseError::InvalidParameter {
                 name: "dilation",
@@ -214,21 +193,12 @@ impl KernelMap {
             .into_iter()
             .map(|d| d.map(|v| v * dil as i32))
             .collect();
-        let s = set.stride();
-        let (out_table, counts) = build_table(set, set, &offsets, s);
+        let kind = MapKind::SubmanifoldDilated {
+            kernel: kernel as u8,
+            dilation: dil,
+        };
         // The scaled offsets are still centred (d_{K-1-k} = -d_k), so the map is its own mirror.
-        Ok(Self::finish(
-            MapKind::SubmanifoldDilated {
-                kernel: kernel as u8,
-                dilation: dil,
-            },
-            offsets,
-            set,
-            set,
-            out_table,
-            counts,
-            true,
-        ))
+        Ok(Self::build(kind, offsets, set, set, set.stride(), true))
     }
 
     /// Convolution map at one stride from `input` onto another set `output` (kernel 1 or 3):
@@ -249,30 +219,16 @@ impl KernelMap {
     /// # Ok::<(), lode_sparse::SparseError>(())
     /// ```
     pub fn onto(input: &CoordSet, output: &CoordSet, kernel: usize) -> Result<Self> {
-        if kernel != 1 && kernel != 3 {
-            return Err(SparseError::UnsupportedKernel {
-                map: "convolution onto given outputs",
-                kernel,
-                reason: "kernel must be 1 or 3",
-            });
-        }
+        CENTRED.check("convolution onto given outputs", kernel)?;
         if input.stride() != output.stride() {
             return Err(SparseError::StrideMismatch {
                 expected: output.stride(),
                 actual: input.stride(),
             });
         }
+        let kind = MapKind::Onto { kernel: kernel as u8 };
         let offsets = kernel_offsets(kernel);
-        let (out_table, counts) = build_table(output, input, &offsets, input.stride());
-        Ok(Self::finish(
-            MapKind::Onto { kernel: kernel as u8 },
-            offsets,
-            input,
-            output,
-            out_table,
-            counts,
-            false,
-        ))
+        Ok(Self::build(kind, offsets, input, output, input.stride(), false))
     }
 
     /// Strided convolution map, stride 2, kernel 2 or 3. Returns the output set: the input
@@ -292,13 +248,7 @@ impl KernelMap {
     /// # Ok::<(), lode_sparse::SparseError>(())
     /// ```
     pub fn strided(input: &CoordSet, kernel: usize) -> Result<(CoordSet, Self)> {
-        if kernel != 2 && kernel != 3 {
-            return Err(SparseError::UnsupportedKernel {
-                map: "strided convolution",
-                kernel,
-                reason: "kernel must be 2 or 3 (stride 2)",
-            });
-        }
+        STRIDE_TWO.check("strided convolution", kernel)?;
         let (output, _) = input.downsample(2)?;
         let map = Self::strided_onto(input, &output, kernel)?;
         Ok((output, map))
@@ -307,25 +257,10 @@ impl KernelMap {
     /// The strided map onto an output set that is `input.downsample(2)` (the cache passes its
     /// cached copy).
     pub(crate) fn strided_onto(input: &CoordSet, output: &CoordSet, kernel: usize) -> Result<Self> {
-        if kernel != 2 && kernel != 3 {
-            return Err(SparseError::UnsupportedKernel {
-                map: "strided convolution",
-                kernel,
-                reason: "kernel must be 2 or 3 (stride 2)",
-            });
-        }
-        let s = input.stride();
+        STRIDE_TWO.check("strided convolution", kernel)?;
+        let kind = MapKind::Strided { kernel: kernel as u8 };
         let offsets = kernel_offsets(kernel);
-        let (out_table, counts) = build_table(output, input, &offsets, s);
-        Ok(Self::finish(
-            MapKind::Strided { kernel: kernel as u8 },
-            offsets,
-            input,
-            output,
-            out_table,
-            counts,
-            false,
-        ))
+        Ok(Self::build(kind, offsets, input, output, input.stride(), false))
     }
 
     /// Generative transposed convolution map, kernel 2 stride 2 (MinkowskiEngine's generative
@@ -386,13 +321,7 @@ impl KernelMap {
     /// # Ok::<(), lode_sparse::SparseError>(())
     /// ```
     pub fn transposed_onto(input: &CoordSet, targets: &CoordSet, kernel: usize) -> Result<Self> {
-        if kernel != 2 && kernel != 3 {
-            return Err(SparseError::UnsupportedKernel {
-                map: "transposed convolution",
-                kernel,
-                reason: "kernel must be 2 or 3 (stride 2)",
-            });
-        }
+        STRIDE_TWO.check("transposed convolution", kernel)?;
         check_stride(targets.stride())?;
         if input.stride() != 2 * targets.stride() {
             return Err(SparseError::StrideMismatch {
@@ -400,30 +329,26 @@ impl KernelMap {
                 actual: input.stride(),
             });
         }
-        let s = targets.stride();
+        let kind = MapKind::TransposedOnto { kernel: kernel as u8 };
         let offsets = kernel_offsets(kernel);
         // Target `o` reads input `coord(o) - d_k * s`.
-        let (out_table, counts) = build_table(targets, input, &offsets, -s);
-        Ok(Self::finish(
-            MapKind::TransposedOnto { kernel: kernel as u8 },
-            offsets,
-            input,
-            targets,
-            out_table,
-            counts,
-            false,
-        ))
+        let s = targets.stride();
+        Ok(Self::build(kind, offsets, input, targets, -s, false))
     }
 
-    fn finish(
+    /// The map from `input` onto `output` through `offsets`: output `o` takes input `i`
+    /// through offset `k` when `coord(i) = coord(o) + offsets[k] * scale` (see
+    /// [`build_table`]). `mirrored` maps (the outputs are the inputs, the offsets centred)
+    /// keep no separate input table.
+    fn build(
         kind: MapKind,
         offsets: Vec<[i32; 3]>,
         input: &CoordSet,
         output: &CoordSet,
-        out_table: Vec<u32>,
-        pairs_per_offset: Vec<usize>,
+        scale: i32,
         mirrored: bool,
     ) -> Self {
+        let (out_table, pairs_per_offset) = build_table(output, input, &offsets, scale);
         let k = offsets.len();
         let in_table = (!mirrored).then(|| {
             let mut t = vec![NONE; input.len() * k];
@@ -646,6 +571,43 @@ impl KernelMap {
             self.kernel_volume() * cin * cout,
             weights.len(),
         )
+    }
+}
+
+/// The kernel sizes a map type supports, and the reason its error gives for the others.
+struct KernelSizes {
+    sizes: &'static [usize],
+    reason: &'static str,
+}
+
+/// Centred kernels (submanifold and onto maps).
+const CENTRED: KernelSizes = KernelSizes {
+    sizes: &[1, 3],
+    reason: "kernel must be 1 or 3",
+};
+/// Kernel 3 only (dilated maps).
+const THREE: KernelSizes = KernelSizes {
+    sizes: &[3],
+    reason: "kernel must be 3",
+};
+/// The kernels of the stride-2 maps (strided and transposed).
+const STRIDE_TWO: KernelSizes = KernelSizes {
+    sizes: &[2, 3],
+    reason: "kernel must be 2 or 3 (stride 2)",
+};
+
+impl KernelSizes {
+    /// Fails with [`SparseError::UnsupportedKernel`] for `map` unless `kernel` is supported.
+    fn check(&self, map: &'static str, kernel: usize) -> Result<()> {
+        if self.sizes.contains(&kernel) {
+            Ok(())
+        } else {
+            Err(SparseError::UnsupportedKernel {
+                map,
+                kernel,
+                reason: self.reason,
+            })
+        }
     }
 }
 
