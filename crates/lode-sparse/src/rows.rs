@@ -11,19 +11,11 @@ pub fn gather_rows(features: &[f32], rows: &[u32], channels: usize) -> Result<Ve
     if channels == 0 {
         return Ok(Vec::new());
     }
-    check_len(
-        "gather_rows features (N x C)",
-        features.len() / channels * channels,
-        features.len(),
+    check_row_indices(
+        ("gather_rows features (N x C)", features.len()),
+        ("gather_rows: row index beyond the feature rows", rows),
+        channels,
     )?;
-    let n = features.len() / channels;
-    if let Some(pos) = rows.iter().position(|&r| r as usize >= n) {
-        return Err(SparseError::LengthMismatch {
-            what: "gather_rows: row index beyond the feature rows",
-            expected: n,
-            actual: rows[pos] as usize + 1,
-        });
-    }
     let mut out = vec![0.0f32; rows.len() * channels];
     out.par_chunks_mut(channels)
         .zip(rows.par_iter())
@@ -42,19 +34,11 @@ pub fn scatter_add_rows(features: &[f32], rows: &[u32], channels: usize, out: &m
     if channels == 0 {
         return Ok(());
     }
-    check_len(
-        "scatter_add_rows output (M x C)",
-        out.len() / channels * channels,
-        out.len(),
+    check_row_indices(
+        ("scatter_add_rows output (M x C)", out.len()),
+        ("scatter_add_rows: row index beyond the output rows", rows),
+        channels,
     )?;
-    let m = out.len() / channels;
-    if let Some(pos) = rows.iter().position(|&r| r as usize >= m) {
-        return Err(SparseError::LengthMismatch {
-            what: "scatter_add_rows: row index beyond the output rows",
-            expected: m,
-            actual: rows[pos] as usize + 1,
-        });
-    }
     scatter_add_rows_unchecked(features, rows, channels, out);
     Ok(())
 }
@@ -66,4 +50,23 @@ pub(crate) fn scatter_add_rows_unchecked(features: &[f32], rows: &[u32], channel
         let s = &features[r * channels..][..channels];
         d.iter_mut().zip(s).for_each(|(a, b)| *a += b);
     }
+}
+
+/// Checks that `len` values (`data.1`) are whole rows of `channels > 0` values and that every
+/// index in `rows` (`index.1`) names one of them; the errors say `data.0` and `index.0`.
+fn check_row_indices(
+    (what_data, len): (&'static str, usize),
+    (what_index, rows): (&'static str, &[u32]),
+    channels: usize,
+) -> Result<()> {
+    check_len(what_data, len / channels * channels, len)?;
+    let n = len / channels;
+    if let Some(pos) = rows.iter().position(|&r| r as usize >= n) {
+        return Err(SparseError::LengthMismatch {
+            what: what_index,
+            expected: n,
+            actual: rows[pos] as usize + 1,
+        });
+    }
+    Ok(())
 }
