@@ -54,12 +54,7 @@ pub fn densify(set: &CoordSet, features: &[f32], channels: usize, grid: &DenseGr
 /// The features of `set` read from a dense `(B, C, X, Y, Z)` array (the backward of
 /// [`densify`], and its inverse on the set's voxels).
 pub fn gather_dense(set: &CoordSet, dense: &[f32], channels: usize, grid: &DenseGrid) -> Result<Vec<f32>> {
-    let cells = grid.cells();
-    check_len(
-        "dense array (B x C x X x Y x Z)",
-        grid.batches * channels * cells,
-        dense.len(),
-    )?;
+    let cells = check_dense_len(dense, channels, grid)?;
     let cell_rows = dense_cells(set, grid)?;
     let mut out = vec![0.0f32; set.len() * channels];
     for (i, &(b, cell)) in cell_rows.iter().enumerate() {
@@ -78,12 +73,7 @@ pub fn sparsify(
     grid: &DenseGrid,
     stride: i32,
 ) -> Result<(CoordSet, Vec<f32>)> {
-    let cells = grid.cells();
-    check_len(
-        "dense array (B x C x X x Y x Z)",
-        grid.batches * channels * cells,
-        dense.len(),
-    )?;
+    let cells = check_dense_len(dense, channels, grid)?;
     crate::coords::check_stride(stride)?;
     if grid.origin.iter().any(|o| o.rem_euclid(stride) != 0) {
         return Err(SparseError::InvalidParameter {
@@ -113,6 +103,18 @@ pub fn sparsify(
         }
     }
     Ok((CoordSet::from_sorted_keys(keys, stride), feats))
+}
+
+/// Checks that `dense` is a `(B, C, X, Y, Z)` array of `grid`; returns the cells per batch and
+/// channel.
+fn check_dense_len(dense: &[f32], channels: usize, grid: &DenseGrid) -> Result<usize> {
+    let cells = grid.cells();
+    check_len(
+        "dense array (B x C x X x Y x Z)",
+        grid.batches * channels * cells,
+        dense.len(),
+    )?;
+    Ok(cells)
 }
 
 /// For every voxel of `set`, its `(batch, cell)` in `grid` (cell: `(x X + y) Y + z`, z fastest),
