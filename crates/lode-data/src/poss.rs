@@ -24,7 +24,7 @@ use crate::error::{DataError, Result};
 use crate::fsutil::{expect_len, read_all, write_atomic};
 use crate::labelmap::LabelMap;
 use crate::poses::{lidar_poses, read_calib, read_poses};
-use crate::scan::{PointLabels, SCAN_POINT_BYTES, read_point_labels, read_scan_xyz};
+use crate::scan::{PointLabels, SCAN_POINT_BYTES, list_scans, read_point_labels, read_scan_xyz};
 
 /// Rows of SemanticPOSS's range image: the Pandar40's 40 laser lines, top line first.
 pub const POSS_ROWS: usize = 40;
@@ -165,18 +165,14 @@ impl PossSequence {
     pub fn open(dir: impl AsRef<Path>) -> Result<PossSequence> {
         let dir = dir.as_ref().to_path_buf();
         let vel = dir.join("velodyne");
-        let rd = std::fs::read_dir(&vel).map_err(|e| DataError::io(&vel, "velodyne directory", e))?;
-        let mut stems = Vec::new();
-        for entry in rd {
-            let entry = entry.map_err(|e| DataError::io(&vel, "velodyne directory", e))?;
-            let name = entry.file_name().to_string_lossy().into_owned();
-            match name.strip_suffix(".bin") {
-                Some(stem) if !name.starts_with('.') && entry.path().is_file() => {
-                    stems.push(stem.to_string());
-                }
-                _ => {}
-            }
-        }
+        let mut stems: Vec<String> = list_scans(&vel)?
+            .iter()
+            .map(|p| {
+                let name = p.file_name().unwrap_or_default().to_string_lossy();
+                name.strip_suffix(".bin").unwrap_or(&name).to_string()
+            })
+            .collect();
+        // Sorted by stem, which is not always file-name order (`a.b.bin` < `a.bin`, `a` < `a.b`).
         stems.sort();
         if stems.is_empty() {
             return Err(DataError::invalid(

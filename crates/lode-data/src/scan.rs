@@ -1,6 +1,6 @@
 //! LiDAR scans (`velodyne/NNNNNN.bin`) and their per-point labels (`labels/NNNNNN.label`).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::error::{DataError, Result};
 use crate::fsutil::{expect_multiple, read_all, write_atomic};
@@ -33,6 +33,22 @@ impl Scan {
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
+}
+
+/// The scans in a `velodyne` directory: its files `*.bin` (not hidden), sorted by path.
+pub(crate) fn list_scans(vel: &Path) -> Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(vel).map_err(|e| DataError::io(vel, "velodyne directory", e))?;
+    let mut scans = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| DataError::io(vel, "velodyne directory", e))?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.ends_with(".bin") && !name.starts_with('.') && entry.path().is_file() {
+            scans.push(entry.path());
+        }
+    }
+    scans.sort();
+    Ok(scans)
 }
 
 /// Every (x, y, z, remission) record of a velodyne scan, as stored. Errors on a missing file
