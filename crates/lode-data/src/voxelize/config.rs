@@ -300,13 +300,10 @@ mod tests {
         assert_eq!((ok.past_scans, ok.ignore, ok.voxel_size), (10, vec![0], 0.2));
     }
 
-    /// `configs/voxelize-semantickitti.toml` documents the defaults: it must parse to exactly
-    /// them, and name every key (a key missing from it would silently take its default).
-    #[test]
-    fn shipped_config_is_the_default() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/voxelize-semantickitti.toml");
-        assert_eq!(VoxelizeConfig::load(&path).unwrap(), VoxelizeConfig::default());
-        let file: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    /// Asserts that the config file at `path` names every key (a key missing from it would
+    /// silently take its default).
+    fn assert_names_every_key(path: &Path) {
+        let file: toml::Table = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
         let all = toml::Table::try_from(VoxelizeConfig::default()).unwrap();
         let missing: Vec<&String> = all.keys().filter(|k| !file.contains_key(*k)).collect();
         assert!(
@@ -314,6 +311,15 @@ mod tests {
             "keys missing from {}: {missing:?}",
             path.display()
         );
+    }
+
+    /// `configs/voxelize-semantickitti.toml` documents the defaults: it must parse to exactly
+    /// them, and name every key.
+    #[test]
+    fn shipped_config_is_the_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/voxelize-semantickitti.toml");
+        assert_eq!(VoxelizeConfig::load(&path).unwrap(), VoxelizeConfig::default());
+        assert_names_every_key(&path);
     }
 
     /// `configs/voxelize-semanticposs.toml` is the SemanticPOSS preset, every key named.
@@ -324,14 +330,7 @@ mod tests {
         assert_eq!(cfg, VoxelizeConfig::semantic_poss());
         assert!(!cfg.hide_car && cfg.ignore.is_empty());
         assert_eq!(cfg.grid().unwrap().size, [256, 256, 32]);
-        let file: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        let all = toml::Table::try_from(VoxelizeConfig::default()).unwrap();
-        let missing: Vec<&String> = all.keys().filter(|k| !file.contains_key(*k)).collect();
-        assert!(
-            missing.is_empty(),
-            "keys missing from {}: {missing:?}",
-            path.display()
-        );
+        assert_names_every_key(&path);
     }
 
     #[test]
