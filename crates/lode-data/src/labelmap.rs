@@ -55,6 +55,21 @@ struct LabelMapFile {
     learning_map: BTreeMap<String, u8>,
 }
 
+/// The built-in label map `data/$file`: embedded, parsed on first use, then kept. A macro
+/// because `include_str!` takes a literal and every map needs its own `static`.
+macro_rules! built_in {
+    ($file:literal) => {{
+        static MAP: OnceLock<LabelMap> = OnceLock::new();
+        MAP.get_or_init(|| {
+            LabelMap::from_toml(
+                Path::new(concat!("<built-in ", $file, ">")),
+                include_str!(concat!("../data/", $file)),
+            )
+            .expect(concat!("embedded ", $file, " is valid (tested)"))
+        })
+    }};
+}
+
 impl LabelMap {
     /// Parses a label map from TOML text (`path` is only used in errors).
     pub fn from_toml(path: &Path, text: &str) -> Result<LabelMap> {
@@ -104,26 +119,12 @@ impl LabelMap {
 
     /// SemanticKITTI's label map (the dataset's `semantic-kitti.yaml`).
     pub fn semantic_kitti() -> &'static LabelMap {
-        static MAP: OnceLock<LabelMap> = OnceLock::new();
-        MAP.get_or_init(|| {
-            LabelMap::from_toml(
-                Path::new("<built-in semantic-kitti.toml>"),
-                include_str!("../data/semantic-kitti.toml"),
-            )
-            .expect("embedded semantic-kitti.toml is valid (tested)")
-        })
+        built_in!("semantic-kitti.toml")
     }
 
     /// SemanticPOSS's 12-class completion label map.
     pub fn semantic_poss() -> &'static LabelMap {
-        static MAP: OnceLock<LabelMap> = OnceLock::new();
-        MAP.get_or_init(|| {
-            LabelMap::from_toml(
-                Path::new("<built-in semantic-poss.toml>"),
-                include_str!("../data/semantic-poss.toml"),
-            )
-            .expect("embedded semantic-poss.toml is valid (tested)")
-        })
+        built_in!("semantic-poss.toml")
     }
 
     /// Number of learning classes (20 for SemanticKITTI).
