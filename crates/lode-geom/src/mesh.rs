@@ -342,28 +342,30 @@ pub fn read_ply(path: impl AsRef<Path>) -> Result<TriangleMesh, GeomError> {
                     .map_err(|_| bad(format!("bad element count in `{l}`")))?,
                 properties: Vec::new(),
             }),
-            ["property", "list", count, item, name] => {
-                let (Some(count), Some(item)) = (Scalar::parse(count), Scalar::parse(item)) else {
-                    return Err(bad(format!("unknown type in `{l}`")));
+            ["property", rest @ ..] => {
+                let unknown_type = || bad(format!("unknown type in `{l}`"));
+                let property = match rest {
+                    ["list", count, item, name] => {
+                        let (Some(count), Some(item)) = (Scalar::parse(count), Scalar::parse(item)) else {
+                            return Err(unknown_type());
+                        };
+                        Property::List {
+                            name: name.to_string(),
+                            count,
+                            item,
+                        }
+                    }
+                    [ty, name] => Property::Scalar {
+                        name: name.to_string(),
+                        ty: Scalar::parse(ty).ok_or_else(unknown_type)?,
+                    },
+                    _ => return Err(bad(format!("unexpected header line `{l}`"))),
                 };
-                let element = elements
+                elements
                     .last_mut()
-                    .ok_or_else(|| bad(format!("`{l}` before any element")))?;
-                element.properties.push(Property::List {
-                    name: name.to_string(),
-                    count,
-                    item,
-                });
-            }
-            ["property", ty, name] => {
-                let ty = Scalar::parse(ty).ok_or_else(|| bad(format!("unknown type in `{l}`")))?;
-                let element = elements
-                    .last_mut()
-                    .ok_or_else(|| bad(format!("`{l}` before any element")))?;
-                element.properties.push(Property::Scalar {
-                    name: name.to_string(),
-                    ty,
-                });
+                    .ok_or_else(|| bad(format!("`{l}` before any element")))?
+                    .properties
+                    .push(property);
             }
             _ => return Err(bad(format!("unexpected header line `{l}`"))),
         }
@@ -600,6 +602,41 @@ mod tests {
         let into_missing_dir = dir.path().join("no/such/dir/m.ply");
         let e = tetrahedron(false).write_ply(&into_missing_dir).unwrap_err();
         assert!(e.to_string().contains("m.ply"), "{e}");
+    }
+
+    /// Each malformed `property` header line gets the error that names what is wrong with it.
+    #[test]
+    fn bad_property_lines_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("header.ply");
+        let cases = [
+            ("property float x", "`property float x` before any element"),
+            (
+                "element vertex 1\nproperty half x",
+                "unknown type in `property half x`",
+            ),
+            (
+                "element face 1\nproperty list uchar half vertex_indices",
+                "unknown type in `property list uchar half vertex_indices`",
+            ),
+            (
+                "element vertex 1\nproperty list uchar",
+                "unknown type in `property list uchar`",
+            ),
+            (
+                "element vertex 1\nproperty float x y",
+                "unexpected header line `property float x y`",
+            ),
+            (
+                "element vertex 1\nproperty x",
+                "unexpected header line `property x`",
+            ),
+        ];
+        for (lines, expected) in cases {
+            std::fs::write(&path, format!("ply\nformat ascii 1.0\n{lines}\nend_header\n")).unwrap();
+            let e = read_ply(&path).unwrap_err();
+            assert!(e.to_string().contains(expected), "{lines:?}: {e}");
+        }
     }
 
     #[test]
