@@ -41,22 +41,28 @@ simd_kernel! {
     }
 }
 
+/// `x` holds whole rows of 3, `params` 4 rows of `w` (5 with `m`), `m` is empty or `n` rows
+/// of `w` (checked by [`run`]).
 fn filter<T: Real>(x: &[T], m: &[T], params: &[T], w: usize) -> Vec<T> {
     let n = x.len() / 3;
-    filled_vec(n * w, |out| {
-        let rows = ROWS_PER_TASK * w;
-        out.par_chunks_mut(rows)
-            .zip(x.par_chunks(ROWS_PER_TASK * 3))
-            .enumerate()
-            .for_each(|(t, (o, x))| {
-                let m = if m.is_empty() {
-                    m
-                } else {
-                    &m[t * rows..t * rows + o.len()]
-                };
-                filter_rows(o, x, m, params)
-            })
-    })
+    // SAFETY: the output's `n` rows are split into blocks of the same rows as `x` (and `m`);
+    // `filter_rows` writes every element of each row, all its row inputs being `w` long.
+    unsafe {
+        filled_vec(n * w, |out| {
+            let rows = ROWS_PER_TASK * w;
+            out.par_chunks_mut(rows)
+                .zip(x.par_chunks(ROWS_PER_TASK * 3))
+                .enumerate()
+                .for_each(|(t, (o, x))| {
+                    let m = if m.is_empty() {
+                        m
+                    } else {
+                        &m[t * rows..t * rows + o.len()]
+                    };
+                    filter_rows(o, x, m, params)
+                })
+        })
+    }
 }
 
 /// `sin(x Omega^T + phi)` (N, width) from x (N, 3) and params (4, width).
