@@ -328,7 +328,7 @@ mod random_inputs {
     static POINT_LABELS: LazyLock<&[u8]> = LazyLock::new(|| {
         leak(
             (0..40u32)
-                .flat_map(|i| (i % 20 | (i << 16)).to_le_bytes())
+                .flat_map(|i| ((i % 20) | (i << 16)).to_le_bytes())
                 .collect(),
         )
     });
@@ -364,14 +364,14 @@ mod random_inputs {
     static VOXELIZE_TOML: &[u8] = include_bytes!("../../../configs/voxelize-semantickitti.toml");
 
     fn records16(n: usize) -> Option<bool> {
-        Some(n % 16 == 0)
+        Some(n.is_multiple_of(16))
     }
     fn records4(n: usize) -> Option<bool> {
-        Some(n % 4 == 0)
+        Some(n.is_multiple_of(4))
     }
     /// A scan's content can be refused too (empty, all NaN), so only its size rule binds.
     fn scan_size(n: usize) -> Option<bool> {
-        (n % 16 != 0).then_some(false)
+        (!n.is_multiple_of(16)).then_some(false)
     }
     fn bits_size(n: usize) -> Option<bool> {
         Some(n == BITS_BYTES)
