@@ -36,9 +36,7 @@ pub use baselines::{
     PREDICT_CHUNK, ScanPoints, SineNet, SirenConfig, baseline_loss, evaluate_baseline, fit_scan, grid_box,
     predict_grid, sensor_position,
 };
-pub use checkpoint::{
-    CHECKPOINT_FORMAT, Checkpoint, save_checkpoint, update_checkpoint_extras,
-};
+pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, save_checkpoint, update_checkpoint_extras};
 pub use error::{CheckpointError, NnError, NnResult};
 pub use eval::{
     CARVED, EvalReport, GROUND_RADIUS, LayerCounts, REFERENCE_THRESHOLDS, ThresholdEvaluator,
