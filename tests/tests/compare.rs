@@ -2,15 +2,20 @@
 
 use lode_e2e::{lode, lode_ok};
 
+/// A `lode eval --json` document (its whole schema: `lode compare` refuses anything else).
 fn eval_json(input: f64, ious: &[f64]) -> String {
     let th = [0.015, 0.01, 0.004];
     let rows: Vec<String> = th
         .iter()
         .zip(ious)
-        .map(|(t, i)| format!(r#"{{"threshold": {t}, "iou": {i}, "precision": 0.5, "recall": 0.5}}"#))
+        .map(|(t, i)| {
+            format!(
+                r#"{{"threshold": {t}, "iou": {i}, "precision": 0.5, "recall": 0.5, "true_positive": 10, "false_positive": 10, "false_negative": 10}}"#
+            )
+        })
         .collect();
     format!(
-        r#"{{"frames": 3, "best_threshold": 0.01, "input": {{"iou": {input}, "precision": 1.0, "recall": {input}}}, "thresholds": [{}]}}"#,
+        r#"{{"frames": 3, "best_threshold": 0.01, "carving": null, "sequences": ["08"], "input": {{"iou": {input}, "precision": 1.0, "recall": {input}}}, "thresholds": [{}]}}"#,
         rows.join(",")
     )
 }
@@ -46,12 +51,19 @@ fn compare_tabulates_methods_and_refuses_mismatched_runs() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("same frames"));
     let o = lode(&["compare", a.to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("NAME=FILE"));
+    // Not `lode eval --json`'s schema (a key it does not have): refused, naming the file.
+    let odd = d.path().join("odd.json");
+    std::fs::write(&odd, eval_json(0.2, &[0.3, 0.3, 0.3]).replacen("\"frames\"", "\"frame_count\"", 1)).unwrap();
+    let o = lode(&["compare", &format!("A={}", a.display()), &format!("X={}", odd.display())]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("odd.json") && err.contains("not the JSON of `lode eval --json`"), "{err}");
 
     // A semantic model adds the mIoU and per-class table; the geometry-only method has no row.
     let sem = d.path().join("sem.json");
     let text = eval_json(0.2, &[0.31, 0.40, 0.33]);
     let text = format!(
-        r#"{}, "semantic": {{"miou": 0.125, "class_iou": [{{"class": 1, "name": "car", "iou": 0.2}}, {{"class": 2, "name": "road", "iou": 0.05}}]}}}}"#,
+        r#"{}, "semantic": {{"miou": 0.125, "miou_per_threshold": [{{"threshold": 0.01, "miou": 0.125}}], "class_iou": [{{"class": 1, "name": "car", "iou": 0.2}}, {{"class": 2, "name": "road", "iou": 0.05}}]}}}}"#,
         &text[..text.len() - 1]
     );
     std::fs::write(&sem, text).unwrap();

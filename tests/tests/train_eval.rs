@@ -70,7 +70,7 @@ fn train_eval_score_agree() {
 
     let pred = d.path().join("pred");
     let plot = d.path().join("iou.png");
-    let v: Value = serde_json::from_str(&lode_ok(&[
+    let eval_text = lode_ok(&[
         "eval",
         "--checkpoint",
         &s(&run.join("model.safetensors")),
@@ -81,8 +81,8 @@ fn train_eval_score_agree() {
         &s(&pred),
         "--plot",
         &s(&plot),
-    ]))
-    .unwrap();
+    ]);
+    let v: Value = serde_json::from_str(&eval_text).unwrap();
     assert_eq!(v["frames"], 2);
     assert_eq!(v["thresholds"].as_array().unwrap().len(), 8);
     assert!(v["input"]["iou"].as_f64().unwrap() > 0.0);
@@ -106,7 +106,7 @@ fn train_eval_score_agree() {
     );
 
     // --per-layer: the z-layers' counts add up to the best threshold's confusion matrix.
-    let v: Value = serde_json::from_str(&lode_ok(&[
+    let layer_text = lode_ok(&[
         "eval",
         "--checkpoint",
         &s(&run.join("model.safetensors")),
@@ -116,8 +116,21 @@ fn train_eval_score_agree() {
         "--per-layer",
         "--plot",
         &s(&plot),
-    ]))
-    .unwrap();
+    ]);
+    // `lode compare` reads back what `lode eval --json` wrote (one schema), with or without
+    // the per-layer counts.
+    let (ja, jb) = (d.path().join("eval.json"), d.path().join("layers.json"));
+    std::fs::write(&ja, &eval_text).unwrap();
+    std::fs::write(&jb, &layer_text).unwrap();
+    let table = lode_ok(&[
+        "compare",
+        &format!("plain={}", s(&ja)),
+        &format!("layers={}", s(&jb)),
+        "--plot",
+        &s(&d.path().join("compare.png")),
+    ]);
+    assert!(table.contains("| plain |") && table.contains("| layers |"), "{table}");
+    let v: Value = serde_json::from_str(&layer_text).unwrap();
     let layers = v["per_layer"]["layers"].as_array().unwrap();
     assert_eq!(layers.len(), 32);
     assert_eq!(v["per_layer"]["threshold"].as_f64().unwrap(), best);

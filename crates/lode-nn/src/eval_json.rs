@@ -268,6 +268,26 @@ mod tests {
         (ev.report(), map)
     }
 
+    /// `a` and `b` have the same keys, strings and integers, and floats equal to 1e-15.
+    fn same_json(a: &serde_json::Value, b: &serde_json::Value) {
+        use serde_json::Value;
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                assert_eq!(x.keys().collect::<Vec<_>>(), y.keys().collect::<Vec<_>>());
+                x.iter().for_each(|(k, v)| same_json(v, &y[k]));
+            }
+            (Value::Array(x), Value::Array(y)) => {
+                assert_eq!(x.len(), y.len());
+                x.iter().zip(y).for_each(|(v, w)| same_json(v, w));
+            }
+            (Value::Number(x), Value::Number(y)) if x.is_f64() || y.is_f64() => {
+                let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+                assert!((x - y).abs() <= 1e-15 * x.abs().max(1.0), "{x} vs {y}");
+            }
+            _ => assert_eq!(a, b),
+        }
+    }
+
     #[test]
     fn the_json_round_trips_and_is_what_the_old_writer_printed() {
         for (semantic, per_layer) in [(false, false), (true, true)] {
@@ -281,8 +301,9 @@ mod tests {
             // field order must give the same bytes.
             let value = serde_json::to_value(&j).unwrap();
             assert_eq!(text, serde_json::to_string_pretty(&value).unwrap());
+            // Read back: the same document (serde_json's parser may move a float's last bit).
             let back: EvalJson = serde_json::from_str(&text).unwrap();
-            assert_eq!(back, j);
+            same_json(&serde_json::to_value(&back).unwrap(), &value);
             assert_eq!(j.semantic.is_some(), semantic);
             assert_eq!(j.per_layer.is_some(), per_layer);
             assert_eq!(text.contains("\"checkpoint\""), semantic);
