@@ -53,11 +53,22 @@ fn compare_tabulates_methods_and_refuses_mismatched_runs() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("NAME=FILE"));
     // Not `lode eval --json`'s schema (a key it does not have): refused, naming the file.
     let odd = d.path().join("odd.json");
-    std::fs::write(&odd, eval_json(0.2, &[0.3, 0.3, 0.3]).replacen("\"frames\"", "\"frame_count\"", 1)).unwrap();
-    let o = lode(&["compare", &format!("A={}", a.display()), &format!("X={}", odd.display())]);
+    std::fs::write(
+        &odd,
+        eval_json(0.2, &[0.3, 0.3, 0.3]).replacen("\"frames\"", "\"frame_count\"", 1),
+    )
+    .unwrap();
+    let o = lode(&[
+        "compare",
+        &format!("A={}", a.display()),
+        &format!("X={}", odd.display()),
+    ]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("odd.json") && err.contains("not the JSON of `lode eval --json`"), "{err}");
+    assert!(
+        err.contains("odd.json") && err.contains("not the JSON of `lode eval --json`"),
+        "{err}"
+    );
 
     // A semantic model adds the mIoU and per-class table; the geometry-only method has no row.
     let sem = d.path().join("sem.json");

@@ -129,7 +129,10 @@ fn train_eval_score_agree() {
         "--plot",
         &s(&d.path().join("compare.png")),
     ]);
-    assert!(table.contains("| plain |") && table.contains("| layers |"), "{table}");
+    assert!(
+        table.contains("| plain |") && table.contains("| layers |"),
+        "{table}"
+    );
     let v: Value = serde_json::from_str(&layer_text).unwrap();
     let layers = v["per_layer"]["layers"].as_array().unwrap();
     assert_eq!(layers.len(), 32);
