@@ -41,7 +41,7 @@ use crate::error::{DataError, Result};
 use crate::fsutil::read_text;
 use crate::fsutil::write_atomic;
 use crate::poses::{missing_tr, parse_calib_rows, parse_pose_rows};
-use crate::scan::{list_scans, read_point_labels, read_scan_xyz};
+use crate::scan::{read_point_labels, read_scan_xyz};
 use crate::voxels::pack_bits;
 use float::Mat4;
 use grid::{Geometry, Histogram, OCCLUDED, Occlusion, Occupancy};
@@ -143,7 +143,17 @@ impl VoxelizerInput {
     pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
         let vel = dir.join("velodyne");
-        let scans = list_scans(&vel)?;
+        let rd = std::fs::read_dir(&vel).map_err(|e| DataError::io(&vel, "velodyne directory", e))?;
+        let mut scans = Vec::new();
+        for entry in rd {
+            let entry = entry.map_err(|e| DataError::io(&vel, "velodyne directory", e))?;
+            let name = entry.file_name();
+            let name = name.to_string_lossy();
+            if name.ends_with(".bin") && !name.starts_with('.') && entry.path().is_file() {
+                scans.push(entry.path());
+            }
+        }
+        scans.sort();
         let labels = scans
             .iter()
             .map(|s| {
@@ -302,20 +312,6 @@ impl Filter {
         }
     }
 
-    /// Calls `f(voxel, label)`, in point order, for every point of `scan` that is inserted
-    /// and that `m` (the scan's pose in the frame's lidar frame) moves into the grid.
-    #[inline(always)]
-    fn for_each_voxel(&self, g: &Geometry, m: &Mat4, scan: &LabelledScan, mut f: impl FnMut(usize, u16)) {
-        for (&p, &l) in scan.points.iter().zip(&scan.labels) {
-            if !self.keeps(p, l) {
-                continue;
-            }
-            if let Some(v) = g.voxel_of(float::transform_point(m, p)) {
-                f(v, l);
-            }
-        }
-    }
-
     /// Whether a point (in its own sensor frame) with this raw label is inserted.
     #[inline(always)]
     fn keeps(&self, p: [f32; 3], label: u16) -> bool {
@@ -442,13 +438,27 @@ fn frame_volumes(
     let mut target_hist = Histogram::with_capacity(past.len().max(1) << 17);
     for &s in &prior {
         let scan = scans.get(s)?;
-        filter.for_each_voxel(g, &relative(s), &scan, |v, l| {
-            input_hist.insert(v, l);
-            target_hist.insert(v, l);
-        });
+        let m = relative(s);
+        for (&p, &l) in scan.points.iter().zip(&scan.labels) {
+            if !filter.keeps(p, l) {
+                continue;
+            }
+            if let Some(v) = g.voxel_of(float::transform_point(&m, p)) {
+                input_hist.insert(v, l);
+                target_hist.insert(v, l);
+            }
+        }
     }
     for (&s, scan) in past.iter().zip(&past_scans) {
-        filter.for_each_voxel(g, &relative(s), scan, |v, l| target_hist.insert(v, l));
+        let m = relative(s);
+        for (&p, &l) in scan.points.iter().zip(&scan.labels) {
+            if !filter.keeps(p, l) {
+                continue;
+            }
+            if let Some(v) = g.voxel_of(float::transform_point(&m, p)) {
+                target_hist.insert(v, l);
+            }
+        }
     }
     drop(past_scans);
     let (_, input_labels) = input_hist.finish(g.len());
