@@ -62,21 +62,6 @@ impl Geometry {
         self.spec.len()
     }
 
-    /// Calls `f(voxel, index)` for every voxel of every column in [`Geometry::visits`] order
-    /// (z = 0 .. nz within a column), revisits included.
-    #[inline(always)]
-    fn for_each_pass_voxel(&self, mut f: impl FnMut([usize; 3], usize)) {
-        let nz = self.spec.size[2];
-        let ny = self.spec.size[1];
-        for &col in &self.visits {
-            let col = col as usize;
-            let (x, y) = (col / ny, col % ny);
-            for z in 0..nz {
-                f([x, y, z], col * nz + z);
-            }
-        }
-    }
-
     /// Index of voxel (x, y, z).
     #[inline(always)]
     pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
@@ -210,8 +195,19 @@ impl<'g> Occlusion<'g> {
         let walks = Walks::new(self.g, [0.0; 3]);
         self.cache.fill(UNSET);
         let mut occl = vec![VISIBLE; self.g.len()];
-        let g = self.g;
-        g.for_each_pass_voxel(|voxel, idx| occl[idx] = self.cached_walk(occupied, &walks, voxel, idx));
+        let nz = self.g.spec.size[2];
+        let ny = self.g.spec.size[1];
+        for vi in 0..self.g.visits.len() {
+            let col = self.g.visits[vi] as usize;
+            let (x, y) = (col / ny, col % ny);
+            for z in 0..nz {
+                let idx = col * nz + z;
+                if self.cache[idx] == UNSET {
+                    self.cache[idx] = self.walk(occupied, &walks, [x, y, z], idx);
+                }
+                occl[idx] = self.cache[idx];
+            }
+        }
         occl
     }
 
@@ -220,22 +216,24 @@ impl<'g> Occlusion<'g> {
     pub fn update_invalid(&mut self, occupied: &Occupancy, invalid: &mut [i8], viewpoint: [f32; 3]) {
         let walks = Walks::new(self.g, viewpoint);
         self.cache.fill(UNSET);
-        let g = self.g;
-        g.for_each_pass_voxel(|voxel, idx| {
-            if invalid[idx] != VISIBLE && self.cached_walk(occupied, &walks, voxel, idx) == VISIBLE {
-                invalid[idx] = VISIBLE;
+        let nz = self.g.spec.size[2];
+        let ny = self.g.spec.size[1];
+        for vi in 0..self.g.visits.len() {
+            let col = self.g.visits[vi] as usize;
+            let (x, y) = (col / ny, col % ny);
+            for z in 0..nz {
+                let idx = col * nz + z;
+                if invalid[idx] == VISIBLE {
+                    continue;
+                }
+                if self.cache[idx] == UNSET {
+                    self.cache[idx] = self.walk(occupied, &walks, [x, y, z], idx);
+                }
+                if self.cache[idx] == VISIBLE {
+                    invalid[idx] = VISIBLE;
+                }
             }
-        });
-    }
-
-    /// The walk result of voxel `idx` (at `voxel`) in the current pass: the cached one, or a
-    /// new walk's.
-    #[inline(always)]
-    fn cached_walk(&mut self, occupied: &Occupancy, w: &Walks, voxel: [usize; 3], idx: usize) -> i8 {
-        if self.cache[idx] == UNSET {
-            self.cache[idx] = self.walk(occupied, w, voxel, idx);
         }
-        self.cache[idx]
     }
 
     /// `occludedBy(voxel, viewpoint)`: an Amanatides-Woo walk from the voxel's centre; every
