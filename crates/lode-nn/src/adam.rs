@@ -6,7 +6,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{Device, Result, Var};
 
 use crate::checkpoint::Checkpoint;
-use crate::error::{CheckpointError, NnError};
+use crate::error::NnError;
 use crate::layers::Params;
 use crate::optim::AdamConfig;
 
@@ -101,10 +101,7 @@ impl Adam {
             .extra("adam_steps")
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| {
-                NnError::Checkpoint(CheckpointError::Format {
-                    path: ck.path().to_path_buf(),
-                    message: "no optimiser state (adam_steps)".into(),
-                })
+                NnError::Checkpoint(ck.metadata_error("no optimiser state (adam_steps)".into()))
             })?;
         for (i, var) in self.vars.iter().enumerate() {
             self.m[i].set(&ck.tensor(&format!("adam.m.{i}"), var.dims(), device)?)?;

@@ -23,6 +23,8 @@ pub enum BackgroundSource {
     Cached(PathBuf),
     /// Computed in `seconds`, then written to the cache (`Ok(file)`) or not (`Err(why)`).
     Computed {
+        /// The lattice resolution.
+        resolution: usize,
         /// Seconds the computation took.
         seconds: f64,
         /// The cache file written, or why none was.
@@ -36,11 +38,12 @@ impl std::fmt::Display for BackgroundSource {
         match self {
             Self::NotNeeded | Self::Cached(_) => Ok(()),
             Self::Computed {
+                resolution,
                 seconds,
                 cached: Ok(file),
             } => write!(
                 f,
-                "computed the model's background field in {seconds:.1} s, cached in {}",
+                "computed the model's background field at resolution {resolution} in {seconds:.1} s, cached in {}",
                 file.display()
             ),
             Self::Computed { cached: Err(why), .. } => {
@@ -103,5 +106,9 @@ pub fn prepare_background(
             .map(|()| f)
             .map_err(|e| e.to_string()),
     };
-    Ok(BackgroundSource::Computed { seconds, cached })
+    Ok(BackgroundSource::Computed {
+        resolution,
+        seconds,
+        cached,
+    })
 }

@@ -158,7 +158,7 @@ impl Checkpoint {
         self.extra("threshold")
             .map(|t| {
                 t.parse::<f32>()
-                    .map_err(|_| self.metadata_error(format!("metadata threshold {t:?} is not a number")))
+                    .map_err(|_| self.metadata_error(format!("threshold {t:?} is not a number")))
             })
             .transpose()
     }
@@ -169,13 +169,14 @@ impl Checkpoint {
         self.extra("carving")
             .map(|c| {
                 c.parse::<lode_geom::Carving>()
-                    .map_err(|e| self.metadata_error(format!("metadata {e}")))
+                    .map_err(|e| self.metadata_error(e.to_string()))
             })
             .transpose()
     }
 
-    fn metadata_error(&self, message: String) -> CheckpointError {
-        CheckpointError::Format {
+    /// A fault of a metadata entry.
+    pub(crate) fn metadata_error(&self, message: String) -> CheckpointError {
+        CheckpointError::Metadata {
             path: self.path.clone(),
             message,
         }
@@ -186,28 +187,31 @@ impl Checkpoint {
         &self.path
     }
 
-    fn format_error(&self, message: String) -> NnError {
-        NnError::Checkpoint(self.metadata_error(message))
+    fn tensor_error(&self, name: &str, message: String) -> NnError {
+        NnError::Checkpoint(CheckpointError::Tensor {
+            path: self.path.clone(),
+            name: name.to_string(),
+            message,
+        })
     }
 
     /// One f32 tensor of the checkpoint by name, checked against `dims`.
     pub fn tensor(&self, name: &str, dims: &[usize], device: &Device) -> candle_core::Result<Tensor> {
-        let st = SafeTensors::deserialize(&self.bytes).map_err(|e| self.format_error(e.to_string()))?;
+        let st = SafeTensors::deserialize(&self.bytes).map_err(|e| self.tensor_error(name, e.to_string()))?;
         let v = st
             .tensor(name)
-            .map_err(|_| self.format_error(format!("no tensor {name}")))?;
+            .map_err(|_| self.tensor_error(name, "missing".into()))?;
         if v.dtype() != Dtype::F32 || v.shape() != dims {
             return Err(self
-                .format_error(format!(
-                    "tensor {name} is {:?} {:?}, expected F32 {dims:?}",
-                    v.dtype(),
-                    v.shape()
-                ))
+                .tensor_error(
+                    name,
+                    format!("{:?} {:?}, expected F32 {dims:?}", v.dtype(), v.shape()),
+                )
                 .into());
         }
         // An F32 tensor of `dims` (checked above) has a multiple of 4 bytes.
         let data = lode_data::f32s_from_le_bytes(v.data())
-            .ok_or_else(|| self.format_error(format!("tensor {name}: a partial f32")))?;
+            .ok_or_else(|| self.tensor_error(name, "a partial f32".into()))?;
         Tensor::from_vec(data, dims, device)
     }
 

@@ -42,6 +42,15 @@ pub enum NnError {
         /// What is wrong.
         message: String,
     },
+    /// The `[real_validation]` dataset cannot be opened (`key` "data") or lacks the named
+    /// sequences (`key` "sequences").
+    #[error("real_validation.{key}: {source}")]
+    RealValidation {
+        /// The configuration key at fault.
+        key: &'static str,
+        /// The dataset's error.
+        source: lode_data::DataError,
+    },
     /// The model configuration contradicts itself.
     #[error("model configuration: {0}")]
     Model(String),
@@ -104,6 +113,14 @@ pub enum CheckpointError {
         expected: String,
         /// The checkpoint's configuration (JSON).
         found: String,
+    },
+    /// A metadata entry is missing or unreadable.
+    #[error("{path}: metadata {message}")]
+    Metadata {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
     },
     /// A tensor is missing or has the wrong shape.
     #[error("{path}: tensor {name}: {message}")]

@@ -378,10 +378,13 @@ pub fn train(
         None => None,
         Some(rv) => {
             let idx = DatasetIndex::open(&rv.data)
-                .map_err(|e| NnError::Model(format!("real_validation.data: {e}")))?;
+                .map_err(|source| NnError::RealValidation { key: "data", source })?;
             let all: Vec<(PathBuf, u32)> = idx
                 .sequences_or_split(Some(&rv.sequences), rv.split)
-                .map_err(|e| NnError::Model(format!("real_validation: {e}")))?
+                .map_err(|source| NnError::RealValidation {
+                    key: "sequences",
+                    source,
+                })?
                 .iter()
                 .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
                 .collect();
