@@ -76,6 +76,10 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
         .iter()
         .filter_map(|m| Some((m.step as f64, 100.0 * m.real_val_iou?)))
         .collect();
+    let miou: Vec<(f64, f64)> = m
+        .iter()
+        .filter_map(|m| Some((m.step as f64, 100.0 * m.val_miou?)))
+        .collect();
     let mut panels = vec![loss];
     if !synthetic.is_empty() || !real.is_empty() {
         let (val, _, _) = draw_line_chart(
@@ -95,6 +99,11 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
                     colour: [200, 130, 0],
                     name: if real.is_empty() { "" } else { "real frames" },
                 },
+                Series {
+                    points: &miou,
+                    colour: [130, 50, 170],
+                    name: if miou.is_empty() { "" } else { "synthetic mIoU" },
+                },
             ],
             false,
             800,
@@ -110,10 +119,10 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
         xr[1],
         yr[0],
         yr[1],
-        if panels.len() > 1 {
-            "; below: validation IoU (green synthetic, orange real)"
-        } else {
-            ""
+        match (panels.len() > 1, miou.is_empty()) {
+            (false, _) => "",
+            (true, true) => "; below: validation IoU (green synthetic, orange real)",
+            (true, false) => "; below: validation IoU (green synthetic, orange real) and mIoU (purple)",
         }
     );
     Ok(png)
@@ -202,14 +211,21 @@ pub fn run(a: Args) -> Result<()> {
     // The last checkpoint holds the optimiser moments for --resume; model.safetensors holds
     // the weights only, for eval / complete / shipping.
     // model.safetensors: the selected checkpoint (best validation IoU, on the real set when
-    // the configuration has one) with its threshold, else the last one.
+    // the configuration has one, or best synthetic mIoU with `select_by = "miou"`) with its
+    // threshold, else the last one.
     let (source, mut meta) = match &summary.best {
         Some(b) => (
             b.path.clone(),
             vec![
                 ("steps", b.step.to_string()),
                 ("threshold", b.threshold.to_string()),
-                ("selected_by", format!("{} validation IoU {:.4}", b.set, b.iou)),
+                (
+                    "selected_by",
+                    match b.miou {
+                        Some(m) => format!("{} validation mIoU {m:.4} (IoU {:.4})", b.set, b.iou),
+                        None => format!("{} validation IoU {:.4}", b.set, b.iou),
+                    },
+                ),
             ],
         ),
         None => (
@@ -226,14 +242,23 @@ pub fn run(a: Args) -> Result<()> {
     let model = lode_nn::load_model(&source, &device)?;
     let out = run.join("model.safetensors");
     lode_nn::save_checkpoint(&out, model.params(), &model.config_json(), &meta)?;
-    if let Some(b) = &summary.best {
-        eprintln!(
+    match &summary.best {
+        Some(b @ lode_nn::BestCheckpoint { miou: Some(miou), .. }) => eprintln!(
+            "selected step {} by its {} validation mIoU {:.1} % (completion IoU {:.1} % at v_th {})",
+            b.step,
+            b.set,
+            100.0 * miou,
+            100.0 * b.iou,
+            b.threshold
+        ),
+        Some(b) => eprintln!(
             "selected step {} by its {} validation IoU {:.1} % at v_th {}",
             b.step,
             b.set,
             100.0 * b.iou,
             b.threshold
-        );
+        ),
+        None => {}
     }
     println!(
         "{} after {} steps: {} (weights only: {}){}",

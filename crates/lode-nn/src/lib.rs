@@ -61,8 +61,8 @@ pub use sparse::{
     union_add,
 };
 pub use train::{
-    BestCheckpoint, OptimConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, TrainSummary,
-    best_checkpoint, last_checkpoint, load_model, train,
+    BestCheckpoint, OptimConfig, RealValidation, Selection, StepMetrics, TrainConfig, TrainEvent,
+    TrainSummary, best_checkpoint, last_checkpoint, load_model, train,
 };
 pub use unet::{PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_targets};
 

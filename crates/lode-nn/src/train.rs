@@ -27,7 +27,7 @@ use crate::adam::Adam;
 use crate::checkpoint::{Checkpoint, save_checkpoint};
 use crate::error::{NnError, NnResult};
 use crate::eval::{EvalReport, REFERENCE_THRESHOLDS, ThresholdScores, evaluate_frames};
-use crate::lode::{Lode, LodeBatch, LodeConfig, QueryRegion};
+use crate::lode::{Lode, LodeBatch, LodeConfig, QueryRegion, SemanticMode};
 use crate::loss::SdfLossValues;
 use crate::optim::{AdamConfig, StepLr, clip_grad_norm};
 
@@ -78,8 +78,14 @@ pub struct TrainConfig {
     /// Thresholds of the validation sweep.
     pub thresholds: Vec<f32>,
     /// A second validation set, judged beside the first (the real-frame proxy
-    /// `../shared/data/semantickitti-proxy`); when present, it selects the best checkpoint.
+    /// `../shared/data/semantickitti-proxy`); when present, it selects the best checkpoint
+    /// (unless `select_by = "miou"`).
     pub real_validation: Option<RealValidation>,
+    /// What selects the best checkpoint: the completion IoU (`"iou"`, the default: of the real
+    /// set when there is one) or, for a semantic model, the mIoU of the synthetic validation
+    /// (`"miou"`; a real set, which has no classes, is then only logged).
+    #[serde(skip_serializing_if = "Selection::is_default")]
+    pub select_by: Selection,
     /// Training frames kept in memory with their geometry (about 18 MB each; 400, about
     /// 7 GB); beyond it the oldest is dropped and read again when drawn. It does not change
     /// what is trained, so it is not part of the configuration a resumed run must match.
@@ -88,6 +94,24 @@ pub struct TrainConfig {
 }
 
 const DEFAULT_CACHE_FRAMES: usize = 400;
+
+/// The figure that selects a run's best checkpoint (`select_by`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Selection {
+    /// The completion IoU at the best threshold (of the real set when there is one).
+    #[default]
+    Iou,
+    /// A semantic model's mIoU on the synthetic validation frames, at the threshold of the
+    /// best completion IoU (the figure `lode eval` reports).
+    Miou,
+}
+
+impl Selection {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
 
 fn is_default_cache(n: &usize) -> bool {
     *n == DEFAULT_CACHE_FRAMES
@@ -151,6 +175,7 @@ impl Default for TrainConfig {
             validation_frames: 4,
             thresholds: REFERENCE_THRESHOLDS.to_vec(),
             real_validation: None,
+            select_by: Selection::Iou,
             cache_frames: DEFAULT_CACHE_FRAMES,
         }
     }
@@ -169,6 +194,12 @@ impl TrainConfig {
             .model
             .check_semantic()
             .map_err(|e| NnError::config(path, e))?;
+        if config.select_by == Selection::Miou && config.model.semantic.mode == SemanticMode::None {
+            return Err(NnError::config(
+                path,
+                "select_by = \"miou\" needs a semantic model ([model.semantic] mode = \"a\" or \"b\")",
+            ));
+        }
         // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
         // initial value. Two different numbers would silently train with the schedule's.
         let (adam, base) = (config.optim.adam.lr, config.optim.schedule.base_lr);
@@ -219,6 +250,9 @@ pub struct StepMetrics {
     /// Best validation IoU, on steps that validated.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub val_iou: Option<f64>,
+    /// A semantic model's validation mIoU at the threshold of `val_iou`.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub val_miou: Option<f64>,
     /// Best IoU on the second (real) validation set, on steps that judged it.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub real_val_iou: Option<f64>,
@@ -287,6 +321,8 @@ pub struct BestCheckpoint {
     pub step: usize,
     /// Its IoU (0..1) on the selecting set.
     pub iou: f64,
+    /// Its mIoU (0..1) there, when the mIoU selected it (`select_by = "miou"`).
+    pub miou: Option<f64>,
     /// The threshold of that IoU: the model's operating point.
     pub threshold: f32,
     /// The selecting set (`"real"` or `"synthetic"`).
@@ -560,6 +596,7 @@ pub fn train(
         save_checkpoint(&last, &params, &model_json, &extra)?;
         Ok(last)
     };
+    let by_miou = config.select_by == Selection::Miou;
     while step < total {
         if stop.load(Ordering::Relaxed) {
             interrupted = true;
@@ -602,6 +639,7 @@ pub fn train(
             grad_norm,
             seconds: t.elapsed().as_secs_f64(),
             val_iou: None,
+            val_miou: None,
             real_val_iou: None,
             real_val_precision: None,
             real_val_threshold: None,
@@ -631,7 +669,10 @@ pub fn train(
             )?;
             let b = &report.thresholds[report.best];
             m.val_iou = Some(b.scores.iou);
-            if real.is_none() {
+            if report.semantic {
+                m.val_miou = Some(b.scores.miou);
+            }
+            if real.is_none() || by_miou {
                 selected = Some(("synthetic", b.clone()));
             }
             on_event(&TrainEvent::Validation {
@@ -659,7 +700,9 @@ pub fn train(
             m.real_val_iou = Some(b.scores.iou);
             m.real_val_precision = Some(b.scores.precision);
             m.real_val_threshold = Some(b.threshold);
-            selected = Some(("real", b.clone()));
+            if !by_miou {
+                selected = Some(("real", b.clone()));
+            }
             on_event(&TrainEvent::Validation {
                 step,
                 set: "real",
@@ -670,12 +713,19 @@ pub fn train(
             model.forget_background();
         }
         if let Some((set, b)) = selected
-            && best.as_ref().is_none_or(|x| b.scores.iou > x.iou)
+            && best.as_ref().is_none_or(|x| {
+                if by_miou {
+                    x.miou.is_none_or(|y| b.scores.miou > y)
+                } else {
+                    b.scores.iou > x.iou
+                }
+            })
         {
             let candidate = BestCheckpoint {
                 path: best_checkpoint(run_dir),
                 step,
                 iou: b.scores.iou,
+                miou: by_miou.then_some(b.scores.miou),
                 threshold: b.threshold,
                 set: set.to_string(),
             };
@@ -715,12 +765,16 @@ pub fn train(
 
 /// The metadata that records a best checkpoint (in it and in `last.safetensors`).
 fn best_metadata(b: &BestCheckpoint) -> Vec<(&'static str, String)> {
-    vec![
+    let mut out = vec![
         ("best_step", b.step.to_string()),
         ("best_iou", format!("{:e}", b.iou)),
         ("threshold", b.threshold.to_string()),
         ("best_set", b.set.clone()),
-    ]
+    ];
+    if let Some(miou) = b.miou {
+        out.push(("best_miou", format!("{miou:e}")));
+    }
+    out
 }
 
 /// The best checkpoint as of the resumed checkpoint `ck` (the best file may be newer when a
@@ -730,6 +784,10 @@ fn best_from(ck: &Checkpoint, run_dir: &Path) -> Option<BestCheckpoint> {
         path: best_checkpoint(run_dir),
         step: ck.extra("best_step")?.parse().ok()?,
         iou: ck.extra("best_iou")?.parse().ok()?,
+        miou: match ck.extra("best_miou") {
+            Some(m) => Some(m.parse().ok()?),
+            None => None,
+        },
         threshold: ck.extra("threshold")?.parse().ok()?,
         set: ck.extra("best_set")?.to_string(),
     })

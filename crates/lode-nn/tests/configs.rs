@@ -110,6 +110,23 @@ fn two_different_learning_rates_are_an_error() {
     assert_eq!(TrainConfig::load(&p).unwrap().optim.schedule.lr_at(0), 0.001);
 }
 
+#[test]
+fn selection_by_miou_needs_a_semantic_model() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("sel.toml");
+    std::fs::write(&p, "select_by = \"miou\"\n").unwrap();
+    let e = TrainConfig::load(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("sel.toml") && e.contains("select_by") && e.contains("semantic"),
+        "{e}"
+    );
+    std::fs::write(&p, "select_by = \"miou\"\n[model.semantic]\nmode = \"b\"\n").unwrap();
+    assert_eq!(TrainConfig::load(&p).unwrap().select_by, lode_nn::Selection::Miou);
+    std::fs::write(&p, "select_by = \"miuo\"\n").unwrap();
+    let e = TrainConfig::load(&p).unwrap_err().to_string();
+    assert!(e.contains("sel.toml") && e.contains("miuo"), "{e}");
+}
+
 /// Prints the reference configuration as TOML (`cargo test -p lode-nn --test configs --
 /// --ignored --nocapture print_reference`), the source of configs/semantickitti.toml.
 #[test]

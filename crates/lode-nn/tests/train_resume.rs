@@ -11,8 +11,8 @@ use lode_data::{
 };
 use lode_geom::VoxelGrid;
 use lode_nn::{
-    Checkpoint, LodeConfig, MlpConfig, RealValidation, StepMetrics, TrainConfig, TrainEvent, UNetConfig,
-    best_checkpoint, last_checkpoint, load_model, train,
+    Checkpoint, LodeConfig, MlpConfig, RealValidation, Selection, SemanticConfig, SemanticMode, StepMetrics,
+    TrainConfig, TrainEvent, UNetConfig, best_checkpoint, last_checkpoint, load_model, train,
 };
 
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
@@ -341,4 +341,74 @@ fn real_validation_judges_the_named_sequences() {
     .unwrap_err();
     assert!(e.to_string().contains("sequences/07"), "{e}");
     assert!(!d.path().join("bad/metrics.jsonl").exists());
+}
+
+/// `select_by = "miou"`: a semantic model's synthetic validation mIoU is logged and selects
+/// the best checkpoint even with a real set (which has no classes and is only logged), and a
+/// resumed run selects the same one.
+#[test]
+fn miou_selects_the_best_checkpoint_of_a_semantic_model() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    dataset(&data);
+    let mut cfg = config();
+    cfg.model.semantic = SemanticConfig {
+        mode: SemanticMode::B,
+        ..SemanticConfig::default()
+    };
+    cfg.validate_every = 2;
+    cfg.select_by = Selection::Miou;
+    cfg.real_validation = Some(RealValidation {
+        data: data.clone(),
+        split: Split::Valid,
+        sequences: vec![],
+        frames: 0,
+        every: 3,
+        carve: false,
+    });
+    let never = AtomicBool::new(false);
+    let run_a = d.path().join("a");
+    let a = train(&cfg, &data, &run_a, false, &Device::Cpu, &never, |_| {}).unwrap();
+    let lines: Vec<StepMetrics> = std::fs::read_to_string(run_a.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let miou: Vec<(usize, f64)> = lines.iter().filter_map(|m| Some((m.step, m.val_miou?))).collect();
+    assert_eq!(miou.iter().map(|r| r.0).collect::<Vec<_>>(), vec![2, 4, 6]);
+    assert!(lines.iter().all(|m| m.val_miou.is_some() == m.val_iou.is_some()));
+    assert_eq!(lines.iter().filter(|m| m.real_val_iou.is_some()).count(), 2);
+    let top = miou.iter().map(|r| r.1).fold(f64::NEG_INFINITY, f64::max);
+    let want = miou.iter().find(|r| r.1 == top).unwrap().0;
+    let best = a.best.clone().expect("a best checkpoint");
+    assert_eq!(
+        (best.set.as_str(), best.step, best.miou),
+        ("synthetic", want, Some(top))
+    );
+    let at = lines.iter().find(|m| m.step == want).unwrap();
+    assert_eq!(Some(best.iou), at.val_iou);
+    let ck = Checkpoint::read(&best.path).unwrap();
+    assert_eq!(ck.extra("best_miou"), Some(format!("{top:e}").as_str()));
+
+    // Interrupted after step 3, then resumed: the same selection, the same weights.
+    let run_b = d.path().join("b");
+    let stop = AtomicBool::new(false);
+    train(&cfg, &data, &run_b, false, &Device::Cpu, &stop, |e| {
+        if let TrainEvent::Step(m) = e
+            && m.step == 3
+        {
+            stop.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    let b = train(&cfg, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
+    let best_b = b.best.expect("a best checkpoint after resuming");
+    assert_eq!(
+        (best_b.step, best_b.miou, best_b.iou),
+        (best.step, best.miou, best.iou)
+    );
+    assert_eq!(
+        params_of(&best_checkpoint(&run_a)),
+        params_of(&best_checkpoint(&run_b))
+    );
 }
