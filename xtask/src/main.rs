@@ -81,8 +81,8 @@ const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
 
 /// The semantic model (extension B): the same data, its operating point on the real frames.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
-    synth: &["--out", "data/synth"],
-    data: "data/synth",
+    synth: KITTI_GEOMETRY.synth,
+    data: KITTI_GEOMETRY.data,
     config: "configs/cpu-small-b.toml",
     run: "runs/cpu-small-b",
     shipped: SHIPPED_SEMANTIC,
