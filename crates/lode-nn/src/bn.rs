@@ -279,13 +279,7 @@ impl candle_core::CustomOp2 for BnAct {
         "lode-bn-act"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), {
         let (_, c) = l1.shape().dims2()?;
         let (x, p) = (contiguous::<f32>(s1, l1)?, contiguous::<f32>(s2, l2)?);
         if p.len() != 4 * c {
@@ -297,7 +291,7 @@ impl candle_core::CustomOp2 for BnAct {
             .zip(x.par_chunks(BLOCK_ROWS * c))
             .for_each(|(o, x)| fwd_rows(o, x, p, act));
         Ok((CpuStorage::F32(out), l1.shape().clone()))
-    }
+    });
 
     fn bwd(
         &self,
@@ -324,15 +318,7 @@ impl candle_core::CustomOp3 for BnActBwd {
         "lode-bn-act-bwd"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), (s3, l3), {
         let (n, c) = l1.shape().dims2()?;
         let (x, p, dy) = (
             contiguous::<f32>(s1, l1)?,
@@ -375,7 +361,7 @@ impl candle_core::CustomOp3 for BnActBwd {
             *t = *v as f32;
         }
         Ok((CpuStorage::F32(out), Shape::from((n + 2, c))))
-    }
+    });
 }
 
 /// Whether [`bn_act`] runs fused for this input.

@@ -7,6 +7,8 @@
 
 #[macro_use]
 mod simd;
+#[macro_use]
+mod custom_op;
 
 mod adam;
 mod background;

@@ -313,13 +313,7 @@ impl CustomOp2 for JacobianTermOp {
         "trilinear-jacobian-term"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), {
         let (_, c) = l1.shape().dims2()?;
         let (n, c2) = l2.shape().dims2()?;
         if c != c2 || n != self.plan.len() {
@@ -343,7 +337,7 @@ impl CustomOp2 for JacobianTermOp {
             }
         });
         Ok((CpuStorage::F32(out), Shape::from((n, 3))))
-    }
+    });
 
     fn bwd(
         &self,

@@ -157,13 +157,7 @@ impl CustomOp2 for ConvOp {
         "sparse-conv"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), {
         // Shapes checked by `sparse_conv`, the only caller.
         let (_, cin) = l1.shape().dims2()?;
         let (_, _, cout) = l2.shape().dims3()?;
@@ -171,7 +165,7 @@ impl CustomOp2 for ConvOp {
         let w = cpu_f32(s2, l2, "sparse-conv weights")?;
         let out = lode_sparse::conv_forward(&self.map, x, w, cin, cout).map_err(sparse_err)?;
         Ok((CpuStorage::F32(out), Shape::from((self.map.out_len(), cout))))
-    }
+    });
 
     fn bwd(
         &self,
@@ -333,13 +327,7 @@ impl CustomOp2 for UnionAddOp {
         "sparse-union-add"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), {
         let (_, c) = l1.shape().dims2()?;
         let out = self
             .map
@@ -351,7 +339,7 @@ impl CustomOp2 for UnionAddOp {
             .map_err(sparse_err)?;
         let n = out.len() / c.max(1);
         Ok((CpuStorage::F32(out), Shape::from((n, c))))
-    }
+    });
 
     fn bwd(
         &self,

@@ -89,23 +89,10 @@ fn run(
             m.map(|(_, l)| l.dims().to_vec())
         );
     }
-    let out = match x.0.dtype() {
-        DType::F32 => {
-            let mv = m
-                .map(|(s, l)| contiguous::<f32>(s, l))
-                .transpose()?
-                .unwrap_or(&[]);
-            CpuStorage::F32(filter(contiguous(x.0, x.1)?, mv, contiguous(p.0, p.1)?, w))
-        }
-        DType::F64 => {
-            let mv = m
-                .map(|(s, l)| contiguous::<f64>(s, l))
-                .transpose()?
-                .unwrap_or(&[]);
-            CpuStorage::F64(filter(contiguous(x.0, x.1)?, mv, contiguous(p.0, p.1)?, w))
-        }
-        d => candle_core::bail!("BACON filter: unsupported dtype {d:?}"),
-    };
+    let out = float_storage!(x.0.dtype(), "BACON filter", |T| {
+        let mv = m.map(|(s, l)| contiguous::<T>(s, l)).transpose()?.unwrap_or(&[]);
+        filter(contiguous(x.0, x.1)?, mv, contiguous(p.0, p.1)?, w)
+    });
     Ok((out, Shape::from((n, w))))
 }
 
@@ -114,15 +101,7 @@ impl candle_core::CustomOp2 for Filter {
         "lode-bacon-filter"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        run((s1, l1), None, (s2, l2))
-    }
+    cpu_fwd!(self, (s1, l1), (s2, l2), { run((s1, l1), None, (s2, l2)) });
 }
 
 impl candle_core::CustomOp3 for FilterProduct {
@@ -130,17 +109,9 @@ impl candle_core::CustomOp3 for FilterProduct {
         "lode-bacon-filter-product"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), (s3, l3), {
         run((s1, l1), Some((s2, l2)), (s3, l3))
-    }
+    });
 }
 
 /// Whether the fused inference kernel applies (CPU, f32 or f64).

@@ -215,13 +215,7 @@ impl candle_core::CustomOp2 for ConstInputLinear {
         "lode-const-input-linear"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), {
         let (m, k) = rows_cols(l1)?;
         let (n, k2) = rows_cols(l2)?;
         if k != k2 {
@@ -229,7 +223,7 @@ impl candle_core::CustomOp2 for ConstInputLinear {
         }
         let out = s1.matmul(s2, (1, m, n, k), l1, &l2.transpose(0, 1)?)?;
         Ok((out, Shape::from((m, n))))
-    }
+    });
 
     fn bwd(
         &self,
@@ -269,34 +263,17 @@ impl candle_core::CustomOp2 for SineAct {
         "lode-sine-act"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), {
         let (_, w) = rows_cols(l1)?;
         if l2.dims() != [w] {
             candle_core::bail!("sine act: bias {:?} for width {w}", l2.dims());
         }
-        let out = match s1.dtype() {
-            DType::F32 => CpuStorage::F32(sine_act(
-                contiguous::<f32>(s1, l1)?,
-                contiguous::<f32>(s2, l2)?,
-                w,
-                self.omega,
-            )),
-            DType::F64 => CpuStorage::F64(sine_act(
-                contiguous::<f64>(s1, l1)?,
-                contiguous::<f64>(s2, l2)?,
-                w,
-                self.omega,
-            )),
-            d => candle_core::bail!("sine act: unsupported dtype {d:?}"),
-        };
+        let out = float_storage!(s1.dtype(), "sine act", |T| {
+            let (p, b) = (contiguous::<T>(s1, l1)?, contiguous::<T>(s2, l2)?);
+            sine_act(p, b, w, self.omega)
+        });
         Ok((out, l1.shape().clone()))
-    }
+    });
 
     fn bwd(
         &self,
@@ -363,15 +340,7 @@ impl candle_core::CustomOp3 for SineActBwd {
         "lode-sine-act-bwd"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), (s3, l3), {
         let (n, w) = rows_cols(l1)?;
         if l2.dims() != [w] || l3.dims() != [n, w] {
             candle_core::bail!(
@@ -380,25 +349,16 @@ impl candle_core::CustomOp3 for SineActBwd {
                 l3.dims()
             );
         }
-        let out = match s1.dtype() {
-            DType::F32 => CpuStorage::F32(sine_act_bwd(
-                contiguous::<f32>(s1, l1)?,
-                contiguous::<f32>(s2, l2)?,
-                contiguous::<f32>(s3, l3)?,
-                w,
-                self.omega,
-            )),
-            DType::F64 => CpuStorage::F64(sine_act_bwd(
-                contiguous::<f64>(s1, l1)?,
-                contiguous::<f64>(s2, l2)?,
-                contiguous::<f64>(s3, l3)?,
-                w,
-                self.omega,
-            )),
-            d => candle_core::bail!("sine act bwd: unsupported dtype {d:?}"),
-        };
+        let out = float_storage!(s1.dtype(), "sine act bwd", |T| {
+            let (p, b, g) = (
+                contiguous::<T>(s1, l1)?,
+                contiguous::<T>(s2, l2)?,
+                contiguous::<T>(s3, l3)?,
+            );
+            sine_act_bwd(p, b, g, w, self.omega)
+        });
         Ok((out, Shape::from((n + 1, w))))
-    }
+    });
 }
 
 /// `v = u * omega cos(omega (p + b))`: p (N, W), b (W,), u (N, W) or (1, W) -> (N, W).
@@ -439,15 +399,7 @@ impl candle_core::CustomOp3 for SineVjp {
         "lode-sine-vjp"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), (s3, l3), {
         let (n, w) = rows_cols(l1)?;
         if l2.dims() != [w] || (l3.dims() != [n, w] && l3.dims() != [1, w]) {
             candle_core::bail!(
@@ -456,25 +408,16 @@ impl candle_core::CustomOp3 for SineVjp {
                 l3.dims()
             );
         }
-        let out = match s1.dtype() {
-            DType::F32 => CpuStorage::F32(sine_vjp(
-                contiguous::<f32>(s1, l1)?,
-                contiguous::<f32>(s2, l2)?,
-                contiguous::<f32>(s3, l3)?,
-                w,
-                self.omega,
-            )),
-            DType::F64 => CpuStorage::F64(sine_vjp(
-                contiguous::<f64>(s1, l1)?,
-                contiguous::<f64>(s2, l2)?,
-                contiguous::<f64>(s3, l3)?,
-                w,
-                self.omega,
-            )),
-            d => candle_core::bail!("sine vjp: unsupported dtype {d:?}"),
-        };
+        let out = float_storage!(s1.dtype(), "sine vjp", |T| {
+            let (p, b, u) = (
+                contiguous::<T>(s1, l1)?,
+                contiguous::<T>(s2, l2)?,
+                contiguous::<T>(s3, l3)?,
+            );
+            sine_vjp(p, b, u, w, self.omega)
+        });
         Ok((out, l1.shape().clone()))
-    }
+    });
 
     fn bwd(
         &self,
@@ -568,15 +511,7 @@ impl candle_core::CustomOp3 for SineVjpBwd {
         "lode-sine-vjp-bwd"
     }
 
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
+    cpu_fwd!(self, (s1, l1), (s2, l2), (s3, l3), {
         let (n, w) = rows_cols(l1)?;
         if (l2.dims() != [n, w] && l2.dims() != [1, w]) || l3.dims() != [n, w] || self.bias.len() != w {
             candle_core::bail!(
@@ -587,30 +522,17 @@ impl candle_core::CustomOp3 for SineVjpBwd {
             );
         }
         let u_rows = l2.dims()[0];
-        let out = match s1.dtype() {
-            DType::F32 => {
-                let b: Vec<f32> = self.bias.iter().map(|&b| b as f32).collect();
-                CpuStorage::F32(sine_vjp_bwd(
-                    contiguous::<f32>(s1, l1)?,
-                    &b,
-                    contiguous::<f32>(s2, l2)?,
-                    contiguous::<f32>(s3, l3)?,
-                    w,
-                    self.omega,
-                ))
-            }
-            DType::F64 => CpuStorage::F64(sine_vjp_bwd(
-                contiguous::<f64>(s1, l1)?,
-                &self.bias,
-                contiguous::<f64>(s2, l2)?,
-                contiguous::<f64>(s3, l3)?,
-                w,
-                self.omega,
-            )),
-            d => candle_core::bail!("sine vjp bwd: unsupported dtype {d:?}"),
-        };
+        let out = float_storage!(s1.dtype(), "sine vjp bwd", |T| {
+            let b: Vec<T> = self.bias.iter().map(|&b| T::lit(b)).collect();
+            let (p, u, g) = (
+                contiguous::<T>(s1, l1)?,
+                contiguous::<T>(s2, l2)?,
+                contiguous::<T>(s3, l3)?,
+            );
+            sine_vjp_bwd(p, &b, u, g, w, self.omega)
+        });
         Ok((out, Shape::from((n + 1 + u_rows, w))))
-    }
+    });
 }
 
 #[cfg(test)]
