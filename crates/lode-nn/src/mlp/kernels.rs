@@ -125,6 +125,38 @@ simd_kernel! {
     }
 }
 
+/// One row of the backward of [`vjp_rows`]: `dp = -om^2 sin(a) u g` (and `acc_b += dp`), and
+/// `om cos(a) g` handed to `put` with its column of `du`.
+#[inline(always)]
+fn vjp_bwd_row<T: Real, D>(
+    dp: &mut [MaybeUninit<T>],
+    du: &mut [D],
+    acc_b: &mut [T],
+    p: &[T],
+    b: &[T],
+    u: &[T],
+    g: &[T],
+    om: T,
+    om2: T,
+    put: impl Fn(&mut D, T),
+) {
+    for ((((((dp, du), acc), &p), &b), &u), &g) in dp
+        .iter_mut()
+        .zip(du.iter_mut())
+        .zip(acc_b.iter_mut())
+        .zip(p)
+        .zip(b)
+        .zip(u)
+        .zip(g)
+    {
+        let (s, c) = (om * (p + b)).sin_cos_fast();
+        let v = om2 * s * u * g;
+        dp.write(v);
+        *acc += v;
+        put(du, om * c * g);
+    }
+}
+
 simd_kernel! {
     /// Rows of the backward of [`vjp_rows`] for a full `u`: `dp = -om^2 sin(a) u g` (and
     /// `acc_b += dp`), `du = om cos(a) g`.
@@ -137,21 +169,9 @@ simd_kernel! {
             .zip(u.chunks_exact(w))
             .zip(g.chunks_exact(w))
         {
-            for ((((((dp, du), acc), &p), &b), &u), &g) in dp
-                .iter_mut()
-                .zip(du.iter_mut())
-                .zip(acc_b.iter_mut())
-                .zip(p)
-                .zip(b)
-                .zip(u)
-                .zip(g)
-            {
-                let (s, c) = (om * (p + b)).sin_cos_fast();
-                let v = om2 * s * u * g;
-                dp.write(v);
-                *acc += v;
-                du.write(om * c * g);
-            }
+            vjp_bwd_row(dp, du, acc_b, p, b, u, g, om, om2, |du, v| {
+                du.write(v);
+            });
         }
     }
 }
@@ -161,21 +181,7 @@ simd_kernel! {
     fn vjp_bwd_rows_broadcast<T>(dp: &mut [MaybeUninit<T>], acc_u: &mut [T], acc_b: &mut [T], p: &[T], b: &[T], u: &[T], g: &[T], om: T, om2: T) {
         let w = b.len();
         for ((dp, p), g) in dp.chunks_exact_mut(w).zip(p.chunks_exact(w)).zip(g.chunks_exact(w)) {
-            for ((((((dp, du), acc), &p), &b), &u), &g) in dp
-                .iter_mut()
-                .zip(acc_u.iter_mut())
-                .zip(acc_b.iter_mut())
-                .zip(p)
-                .zip(b)
-                .zip(u)
-                .zip(g)
-            {
-                let (s, c) = (om * (p + b)).sin_cos_fast();
-                let v = om2 * s * u * g;
-                dp.write(v);
-                *acc += v;
-                *du += om * c * g;
-            }
+            vjp_bwd_row(dp, acc_u, acc_b, p, b, u, g, om, om2, |du, v| *du += v);
         }
     }
 }
