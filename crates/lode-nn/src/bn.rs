@@ -369,19 +369,28 @@ fn fused(x: &Tensor) -> bool {
     x.device().is_cpu() && x.dtype() == DType::F32 && x.rank() == 2
 }
 
+/// What [`bn_act`] applies after normalising: `act(weight xhat + bias)`, with `eps` added to
+/// the variance.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BnAffine<'a> {
+    /// (C,).
+    pub(crate) weight: &'a Tensor,
+    /// (C,).
+    pub(crate) bias: &'a Tensor,
+    pub(crate) eps: f64,
+    pub(crate) act: Option<Activation>,
+}
+
 /// `act(batch_norm(x))` for (N, C) features. `stats`: Some((mean, var)) (C,) constants (the
 /// running statistics, evaluation), or None for the batch's own (training; then also returns
-/// them, detached, for the running averages). `weight`, `bias`: (C,).
+/// them, detached, for the running averages).
 pub(crate) fn bn_act(
     x: &Tensor,
     stats: Option<(&Tensor, &Tensor)>,
-    weight: &Tensor,
-    bias: &Tensor,
-    eps: f64,
-    act: Option<Activation>,
+    affine: BnAffine<'_>,
 ) -> Result<(Tensor, Option<(Tensor, Tensor)>)> {
     if !fused(x) {
-        return bn_act_plain(x, stats, weight, bias, eps, act);
+        return bn_act_plain(x, stats, affine);
     }
     let x = x.contiguous()?;
     let (mean, var, batch) = match stats {
@@ -392,10 +401,10 @@ pub(crate) fn bn_act(
             (m.clone(), v.clone(), Some((m, v)))
         }
     };
-    let inv = (var + eps)?.sqrt()?.recip()?;
-    let params = Tensor::stack(&[&mean.detach(), &inv.detach(), weight, bias], 0)?;
+    let inv = (var + affine.eps)?.sqrt()?.recip()?;
+    let params = Tensor::stack(&[&mean.detach(), &inv.detach(), affine.weight, affine.bias], 0)?;
     let op = BnAct {
-        act: Act::of(act),
+        act: Act::of(affine.act),
         batch_stats: batch.is_some(),
     };
     Ok((x.apply_op2(&params, op)?, batch))
@@ -405,10 +414,7 @@ pub(crate) fn bn_act(
 pub(crate) fn bn_act_plain(
     x: &Tensor,
     stats: Option<(&Tensor, &Tensor)>,
-    weight: &Tensor,
-    bias: &Tensor,
-    eps: f64,
-    act: Option<Activation>,
+    affine: BnAffine<'_>,
 ) -> Result<(Tensor, Option<(Tensor, Tensor)>)> {
     let (mean, var, batch) = match stats {
         Some((m, v)) => (m.unsqueeze(0)?, v.unsqueeze(0)?, None),
@@ -419,13 +425,13 @@ pub(crate) fn bn_act_plain(
             (mean, var, Some(b))
         }
     };
-    let inv = (var + eps)?.sqrt()?.recip()?;
+    let inv = (var + affine.eps)?.sqrt()?.recip()?;
     let y = x
         .broadcast_sub(&mean)?
         .broadcast_mul(&inv)?
-        .broadcast_mul(&weight.unsqueeze(0)?)?
-        .broadcast_add(&bias.unsqueeze(0)?)?;
-    let y = match act {
+        .broadcast_mul(&affine.weight.unsqueeze(0)?)?
+        .broadcast_add(&affine.bias.unsqueeze(0)?)?;
+    let y = match affine.act {
         Some(a) => a.apply(&y)?,
         None => y,
     };
@@ -443,6 +449,16 @@ mod tests {
         let w = Var::from_tensor(&Tensor::randn(1f32, 0.3, c, &dev).unwrap()).unwrap();
         let b = Var::from_tensor(&Tensor::randn(0f32, 0.5, c, &dev).unwrap()).unwrap();
         (x, w, b)
+    }
+
+    /// The parameters `w`, `b` with eps 1e-5 and `act`.
+    fn affine<'a>(w: &'a Var, b: &'a Var, act: Option<Activation>) -> BnAffine<'a> {
+        BnAffine {
+            weight: w.as_tensor(),
+            bias: b.as_tensor(),
+            eps: 1e-5,
+            act,
+        }
     }
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
@@ -480,11 +496,8 @@ mod tests {
                         [x.as_tensor(), w.as_tensor(), b.as_tensor()].map(|v| g.get(v).unwrap().clone());
                     (y, s, grads)
                 };
-                let (yf, sf, gf) =
-                    run(&|| bn_act(x.as_tensor(), stats, w.as_tensor(), b.as_tensor(), 1e-5, act).unwrap());
-                let (yp, sp, gp) = run(&|| {
-                    bn_act_plain(x.as_tensor(), stats, w.as_tensor(), b.as_tensor(), 1e-5, act).unwrap()
-                });
+                let (yf, sf, gf) = run(&|| bn_act(x.as_tensor(), stats, affine(&w, &b, act)).unwrap());
+                let (yp, sp, gp) = run(&|| bn_act_plain(x.as_tensor(), stats, affine(&w, &b, act)).unwrap());
                 assert!(max_diff(&yf, &yp) < 2e-5, "{act:?} train {train}: value");
                 assert_eq!(sf.is_some(), train);
                 if let (Some(f), Some(p)) = (sf, sp) {
@@ -518,7 +531,7 @@ mod tests {
         let (x, w, b) = inputs(n, c, 3);
         let coef = Tensor::randn(0f32, 1.0, (n, c), &Device::Cpu).unwrap();
         let loss = |x: &Tensor| -> f64 {
-            let (y, _) = bn_act(x, None, w.as_tensor(), b.as_tensor(), 1e-5, Some(Activation::Elu)).unwrap();
+            let (y, _) = bn_act(x, None, affine(&w, &b, Some(Activation::Elu))).unwrap();
             (&y * &coef)
                 .unwrap()
                 .sum_all()
@@ -527,15 +540,7 @@ mod tests {
                 .unwrap() as f64
         };
         let xv = Var::from_tensor(&x).unwrap();
-        let (y, _) = bn_act(
-            xv.as_tensor(),
-            None,
-            w.as_tensor(),
-            b.as_tensor(),
-            1e-5,
-            Some(Activation::Elu),
-        )
-        .unwrap();
+        let (y, _) = bn_act(xv.as_tensor(), None, affine(&w, &b, Some(Activation::Elu))).unwrap();
         let g = (&y * &coef).unwrap().sum_all().unwrap().backward().unwrap();
         let analytic: Vec<f32> = g
             .get(xv.as_tensor())
@@ -587,15 +592,7 @@ mod tests {
                 .unwrap();
             pool.install(|| {
                 let xv = Var::from_tensor(&x).unwrap();
-                let (y, s) = bn_act(
-                    xv.as_tensor(),
-                    None,
-                    w.as_tensor(),
-                    b.as_tensor(),
-                    1e-5,
-                    Some(Activation::Elu),
-                )
-                .unwrap();
+                let (y, s) = bn_act(xv.as_tensor(), None, affine(&w, &b, Some(Activation::Elu))).unwrap();
                 let g = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
                 let gx: Vec<f32> = g
                     .get(xv.as_tensor())

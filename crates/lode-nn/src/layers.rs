@@ -9,6 +9,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 pub use crate::bn::Activation;
+use crate::bn::{BnAffine, bn_act};
 use crate::error::NnError;
 use crate::sparse::{SparseTensor, sparse_conv};
 
@@ -224,9 +225,14 @@ impl BatchNorm {
     /// otherwise.
     pub fn forward_act(&self, x: &Tensor, train: bool, act: Option<Activation>) -> Result<Tensor> {
         let (n, _) = x.dims2()?;
-        let (w, b) = (self.weight.as_tensor(), self.bias.as_tensor());
+        let affine = BnAffine {
+            weight: self.weight.as_tensor(),
+            bias: self.bias.as_tensor(),
+            eps: self.eps,
+            act,
+        };
         if train && n > 0 {
-            let (y, stats) = crate::bn::bn_act(x, None, w, b, self.eps, act)?;
+            let (y, stats) = bn_act(x, None, affine)?;
             let (mean, var) = stats.expect("batch statistics in training");
             let m = self.momentum;
             let unbiased = if n > 1 { (n as f64) / (n as f64 - 1.0) } else { 1.0 };
@@ -238,7 +244,7 @@ impl BatchNorm {
         } else {
             let rm = self.running_mean.lock().expect("running mean lock").clone();
             let rv = self.running_var.lock().expect("running var lock").clone();
-            Ok(crate::bn::bn_act(x, Some((&rm, &rv)), w, b, self.eps, act)?.0)
+            Ok(bn_act(x, Some((&rm, &rv)), affine)?.0)
         }
     }
 }
