@@ -354,23 +354,32 @@ impl Mlp {
         })
     }
 
+    /// Hidden layer `i` (`l`) of `h`: its pre-activation `p = h W^T` (bias not yet added)
+    /// and its output `act(p + b)`.
+    fn hidden_layer(&self, i: usize, l: &Linear, h: &Tensor, fused: bool) -> Result<(Tensor, Tensor)> {
+        let omega = self.config.omega;
+        let p = if i == 0 && fused && !h.track_op() {
+            // The input is a constant: candle's matmul backward would still compute its
+            // (N, 319) gradient, a GEMM as large as the layer's own; this op skips it.
+            h.apply_op2(l.weight.as_tensor(), ConstInputLinear)?
+        } else {
+            h.matmul(&l.weight.t()?)?
+        };
+        let h = match self.config.activation {
+            MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
+            MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
+            MlpActivation::Relu => p.broadcast_add(l.bias.as_tensor())?.relu()?,
+        };
+        Ok((p, h))
+    }
+
     /// f (N, 1) of an input (N, in_dim), for inference.
     pub fn forward(&self, input: &Tensor) -> Result<Tensor> {
         let fused = self.use_fused(input)?;
         let mut h = input.clone();
-        let omega = self.config.omega;
         let (out, hidden) = self.layers.split_last().expect("at least one layer");
         for (i, l) in hidden.iter().enumerate() {
-            let p = if i == 0 && fused && !h.track_op() {
-                h.apply_op2(l.weight.as_tensor(), ConstInputLinear)?
-            } else {
-                h.matmul(&l.weight.t()?)?
-            };
-            h = match self.config.activation {
-                MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
-                MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
-                MlpActivation::Relu => p.broadcast_add(l.bias.as_tensor())?.relu()?,
-            };
+            h = self.hidden_layer(i, l, &h, fused)?.1;
         }
         h.matmul(&out.weight.t()?)?.broadcast_add(out.bias.as_tensor())
     }
@@ -393,18 +402,8 @@ impl Mlp {
         let mut pre = Vec::with_capacity(hidden.len());
         let mut h = input;
         for (i, l) in hidden.iter().enumerate() {
-            let p = if i == 0 && fused && !h.track_op() {
-                // The input is a constant: candle's matmul backward would still compute its
-                // (N, 319) gradient, a GEMM as large as the layer's own; this op skips it.
-                h.apply_op2(l.weight.as_tensor(), ConstInputLinear)?
-            } else {
-                h.matmul(&l.weight.t()?)?
-            };
-            h = match self.config.activation {
-                MlpActivation::Sine if fused => p.apply_op2(l.bias.as_tensor(), SineAct { omega })?,
-                MlpActivation::Sine => (p.broadcast_add(l.bias.as_tensor())? * omega)?.sin()?,
-                MlpActivation::Relu => p.broadcast_add(l.bias.as_tensor())?.relu()?,
-            };
+            let (p, next) = self.hidden_layer(i, l, &h, fused)?;
+            h = next;
             pre.push(p);
         }
         let f = h.matmul(&out.weight.t()?)?.broadcast_add(out.bias.as_tensor())?;
