@@ -89,6 +89,19 @@ pub enum ConvKind {
     Dilated(usize),
 }
 
+/// What a convolution is apart from its weights: its kernel map, kernel size and channels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvSpec {
+    /// Which kernel map.
+    pub kind: ConvKind,
+    /// Kernel size along each axis.
+    pub kernel: usize,
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+}
+
 /// A sparse convolution without bias (the reference's convolutions), optional bias for the
 /// 1x1 classifier heads. Weights `(K, C_in, C_out)`, initialised `U(+-1/sqrt(C_in * K))`.
 #[derive(Debug, Clone)]
@@ -129,18 +142,20 @@ pub(crate) fn weight_and_bias(
 
 impl SparseConv {
     /// A convolution registered in `params` under `name`.
-    #[allow(clippy::too_many_arguments)]
     pub fn new(
         params: &mut Params,
         name: &str,
-        kind: ConvKind,
-        kernel: usize,
-        cin: usize,
-        cout: usize,
+        spec: ConvSpec,
         bias: bool,
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Result<Self> {
+        let ConvSpec {
+            kind,
+            kernel,
+            cin,
+            cout,
+        } = spec;
         let k = kernel * kernel * kernel;
         let (weight, bias) = weight_and_bias(params, name, &[k, cin, cout], bias, rng, device)?;
         Ok(Self {
@@ -259,31 +274,17 @@ pub struct ConvBnAct {
 
 impl ConvBnAct {
     /// `name.conv`, `name.bn`.
-    #[allow(clippy::too_many_arguments)]
     pub fn new(
         params: &mut Params,
         name: &str,
-        kind: ConvKind,
-        kernel: usize,
-        cin: usize,
-        cout: usize,
+        spec: ConvSpec,
         act: Activation,
         rng: &mut ChaCha8Rng,
         device: &Device,
     ) -> Result<Self> {
         Ok(Self {
-            conv: SparseConv::new(
-                params,
-                &format!("{name}.conv"),
-                kind,
-                kernel,
-                cin,
-                cout,
-                false,
-                rng,
-                device,
-            )?,
-            bn: BatchNorm::new(params, &format!("{name}.bn"), cout, device)?,
+            conv: SparseConv::new(params, &format!("{name}.conv"), spec, false, rng, device)?,
+            bn: BatchNorm::new(params, &format!("{name}.bn"), spec.cout, device)?,
             act,
         })
     }
@@ -313,17 +314,13 @@ impl ResBlock {
         device: &Device,
     ) -> Result<Self> {
         let mk = |params: &mut Params, n: &str, rng: &mut ChaCha8Rng| {
-            ConvBnAct::new(
-                params,
-                &format!("{name}.{n}"),
-                ConvKind::Submanifold,
-                3,
-                c,
-                c,
-                Activation::Elu,
-                rng,
-                device,
-            )
+            let spec = ConvSpec {
+                kind: ConvKind::Submanifold,
+                kernel: 3,
+                cin: c,
+                cout: c,
+            };
+            ConvBnAct::new(params, &format!("{name}.{n}"), spec, Activation::Elu, rng, device)
         };
         Ok(Self {
             a: mk(params, "a", rng)?,

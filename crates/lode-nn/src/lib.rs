@@ -50,7 +50,8 @@ pub use eval_json::{
     ThresholdJson,
 };
 pub use layers::{
-    Activation, BatchNorm, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows, uniform,
+    Activation, BatchNorm, ConvBnAct, ConvKind, ConvSpec, Params, ResBlock, SparseConv, l2_normalize_rows,
+    uniform,
 };
 pub use lode::{
     Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion, SemanticConfig, SemanticMode,

@@ -30,7 +30,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::NnError;
-use crate::layers::{Activation, BatchNorm, ConvBnAct, ConvKind, Params, uniform, weight_and_bias};
+use crate::layers::{Activation, BatchNorm, ConvBnAct, ConvKind, ConvSpec, Params, uniform, weight_and_bias};
 use crate::sparse::{SparseTensor, sparse_conv};
 
 /// `[model.semantic.a]`: extension A's networks and losses; the defaults are the reference's.
@@ -171,7 +171,13 @@ fn cbr(
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Result<ConvBnAct> {
-    ConvBnAct::new(p, name, kind, kernel, cin, cout, Activation::RELU, rng, device)
+    let spec = ConvSpec {
+        kind,
+        kernel,
+        cin,
+        cout,
+    };
+    ConvBnAct::new(p, name, spec, Activation::RELU, rng, device)
 }
 
 /// A ReLU residual block: `skip(x) + cbr(cbr(x))`, the skip a 1x1 projection when the channel

@@ -11,7 +11,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::NnError;
-use crate::layers::{Activation, ConvBnAct, ConvKind, Params, ResBlock, SparseConv, l2_normalize_rows};
+use crate::layers::{
+    Activation, ConvBnAct, ConvKind, ConvSpec, Params, ResBlock, SparseConv, l2_normalize_rows,
+};
 use crate::sparse::{SparseTensor, densify, prune, sparse_avg_pool, union_add};
 
 /// Configuration of the discriminative model. The defaults are the reference network
@@ -144,7 +146,13 @@ impl UNet {
         // A level's 3^3 convolution from `cin` to `c` channels and its residual blocks, in
         // this order of weight draws.
         let conv_and_blocks = |p: &mut Params, rng: &mut ChaCha8Rng, name: &str, cin: usize, c: usize| {
-            let conv = ConvBnAct::new(p, &format!("{name}.conv"), sub, 3, cin, c, elu, rng, device)?;
+            let spec = ConvSpec {
+                kind: sub,
+                kernel: 3,
+                cin,
+                cout: c,
+            };
+            let conv = ConvBnAct::new(p, &format!("{name}.conv"), spec, elu, rng, device)?;
             let blocks = (0..config.res_blocks)
                 .map(|b| ResBlock::new(p, &format!("{name}.res.{b}"), c, rng, device))
                 .collect::<Result<Vec<_>>>()?;
@@ -155,17 +163,13 @@ impl UNet {
             let (down, cin) = if l == 0 {
                 (None, config.in_channels)
             } else {
-                let down = ConvBnAct::new(
-                    &mut p,
-                    &format!("{name}.down"),
-                    ConvKind::Strided,
-                    2,
-                    ch[l - 1],
-                    c,
-                    elu,
-                    &mut rng,
-                    device,
-                )?;
+                let spec = ConvSpec {
+                    kind: ConvKind::Strided,
+                    kernel: 2,
+                    cin: ch[l - 1],
+                    cout: c,
+                };
+                let down = ConvBnAct::new(&mut p, &format!("{name}.down"), spec, elu, &mut rng, device)?;
                 (Some(down), c)
             };
             let (conv, blocks) = conv_and_blocks(&mut p, &mut rng, &name, cin, c)?;
@@ -175,26 +179,25 @@ impl UNet {
         for (i, l) in (0..levels - 1).rev().enumerate() {
             let name = format!("dec.{l}");
             let c = ch[l];
-            let up = ConvBnAct::new(
-                &mut p,
-                &format!("{name}.up"),
-                ConvKind::GenerativeTransposed,
-                2,
-                ch[l + 1],
-                c,
-                elu,
-                &mut rng,
-                device,
-            )?;
+            let spec = ConvSpec {
+                kind: ConvKind::GenerativeTransposed,
+                kernel: 2,
+                cin: ch[l + 1],
+                cout: c,
+            };
+            let up = ConvBnAct::new(&mut p, &format!("{name}.up"), spec, elu, &mut rng, device)?;
             let (conv, blocks) = conv_and_blocks(&mut p, &mut rng, &name, c, c)?;
             let prune_head = if config.prune[i] {
+                let spec = ConvSpec {
+                    kind: sub,
+                    kernel: 1,
+                    cin: c,
+                    cout: 1,
+                };
                 Some(SparseConv::new(
                     &mut p,
                     &format!("{name}.prune"),
-                    sub,
-                    1,
-                    c,
-                    1,
+                    spec,
                     true,
                     &mut rng,
                     device,
@@ -218,13 +221,16 @@ impl UNet {
             .chain([&config.embedding_dim])
             .enumerate()
         {
+            let spec = ConvSpec {
+                kind: sub,
+                kernel: 3,
+                cin,
+                cout: c,
+            };
             head.push(ConvBnAct::new(
                 &mut p,
                 &format!("se.{i}"),
-                sub,
-                3,
-                cin,
-                c,
+                spec,
                 leaky,
                 &mut rng,
                 device,
