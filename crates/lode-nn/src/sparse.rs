@@ -21,7 +21,9 @@ use std::sync::{Arc, Mutex};
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, DType, Device, DeviceLocation, Layout, Result, Shape, Tensor,
 };
-use lode_sparse::{Backend as _, CoordSet, DenseGrid, KernelMap, PoolMap, UnionMap};
+use lode_sparse::{
+    Backend as _, ConvGradsMut, ConvOperands, CoordSet, DenseGrid, KernelMap, PoolMap, UnionMap,
+};
 
 use crate::error::NnError;
 
@@ -183,17 +185,14 @@ impl CustomOp2 for ConvOp {
         if gx.is_none() && gw.is_none() {
             return Ok((None, None));
         }
+        let grads = ConvGradsMut {
+            input: gx.as_deref_mut(),
+            weights: gw.as_deref_mut(),
+        };
+        let (xv, wv) = (to_vec(x)?, to_vec(w)?);
+        let conv = ConvOperands::new(&self.map, &xv, &wv, cin, cout);
         lode_sparse::CpuBackend::new()
-            .conv_backward(
-                &self.map,
-                &to_vec(x)?,
-                &to_vec(w)?,
-                &to_vec(grad)?,
-                cin,
-                cout,
-                gx.as_deref_mut(),
-                gw.as_deref_mut(),
-            )
+            .conv_backward(conv, &to_vec(grad)?, grads)
             .map_err(sparse_err)?;
         let gx = gx
             .map(|g| Tensor::from_vec(g, x.shape(), x.device()))

@@ -13,7 +13,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
-use lode_sparse::{Backend, Coord, CoordSet, CpuBackend, KernelMap, VoxelGrid, voxelize};
+use lode_sparse::{
+    Backend, ConvGradsMut, ConvOperands, Coord, CoordSet, CpuBackend, KernelMap, VoxelGrid, voxelize,
+};
 
 fn data_dir() -> Option<PathBuf> {
     let p =
@@ -108,7 +110,10 @@ fn benches(c: &mut Criterion) {
         let mut y = vec![0.0f32; fine.len() * ch];
         g.throughput(Throughput::Elements((2 * sub.num_pairs() * ch * ch) as u64));
         g.bench_function(format!("submanifold_k3/c{ch}/kitti_0.05m"), |b| {
-            b.iter(|| be.conv_forward(&sub, &x, &w, ch, ch, &mut y).unwrap())
+            b.iter(|| {
+                be.conv_forward(ConvOperands::new(&sub, &x, &w, ch, ch), &mut y)
+                    .unwrap()
+            })
         });
     }
     let (parents, _) = fine.downsample(2).unwrap();
@@ -125,7 +130,10 @@ fn benches(c: &mut Criterion) {
         let mut y = vec![0.0f32; gen_map.out_len() * ch];
         g.throughput(Throughput::Elements((2 * gen_map.num_pairs() * ch * ch) as u64));
         g.bench_function(format!("generative_t2/c{ch}/kitti_0.05m"), |b| {
-            b.iter(|| be.conv_forward(&gen_map, &x, &w, ch, ch, &mut y).unwrap())
+            b.iter(|| {
+                be.conv_forward(ConvOperands::new(&gen_map, &x, &w, ch, ch), &mut y)
+                    .unwrap()
+            })
         });
     }
     g.finish();
@@ -145,8 +153,15 @@ fn benches(c: &mut Criterion) {
         g.throughput(Throughput::Elements((4 * sub.num_pairs() * ch * ch) as u64));
         g.bench_function(format!("submanifold_k3/c{ch}/kitti_0.05m"), |b| {
             b.iter(|| {
-                be.conv_backward(&sub, &x, &w, &gy, ch, ch, Some(&mut gx), Some(&mut gw))
-                    .unwrap()
+                be.conv_backward(
+                    ConvOperands::new(&sub, &x, &w, ch, ch),
+                    &gy,
+                    ConvGradsMut {
+                        input: Some(&mut gx),
+                        weights: Some(&mut gw),
+                    },
+                )
+                .unwrap()
             })
         });
     }

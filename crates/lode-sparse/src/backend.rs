@@ -36,38 +36,69 @@ pub struct ConvGrads {
     pub weights: Vec<f32>,
 }
 
+/// What a convolution reads: the kernel map, the input features `(N_in, C_in)` and the
+/// weights `(K, C_in, C_out)` (offset-major, `K = map.kernel_volume()`), row-major `f32`.
+#[derive(Debug, Clone, Copy)]
+pub struct ConvOperands<'a> {
+    /// The kernel map.
+    pub map: &'a KernelMap,
+    /// `(N_in, C_in)` input features.
+    pub input: &'a [f32],
+    /// `(K, C_in, C_out)` weights.
+    pub weights: &'a [f32],
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+}
+
+impl<'a> ConvOperands<'a> {
+    /// The operands from their parts.
+    pub fn new(map: &'a KernelMap, input: &'a [f32], weights: &'a [f32], cin: usize, cout: usize) -> Self {
+        Self {
+            map,
+            input,
+            weights,
+            cin,
+            cout,
+        }
+    }
+
+    /// Checks the lengths of the features and the weights against the map and the channels.
+    fn check(&self) -> Result<()> {
+        self.map
+            .check_features(self.input, self.weights, self.cin, self.cout)
+    }
+}
+
+/// Where [`Backend::conv_backward`] writes the gradients (overwritten): `None` for a gradient
+/// that is not needed.
+#[derive(Debug, Default)]
+pub struct ConvGradsMut<'a> {
+    /// `(N_in, C_in)` gradient with respect to the input features.
+    pub input: Option<&'a mut [f32]>,
+    /// `(K, C_in, C_out)` gradient with respect to the weights.
+    pub weights: Option<&'a mut [f32]>,
+}
+
 /// Sparse convolution kernels over a [`KernelMap`].
 ///
-/// Layouts, all row-major `f32`: input features `(N_in, C_in)`, weights `(K, C_in, C_out)`
-/// (offset-major, `K = map.kernel_volume()`), output features `(N_out, C_out)`. The forward is
-/// `out[o] = sum over pairs (i, o, k) of in[i] · W[k]`.
+/// Layouts, all row-major `f32`: those of [`ConvOperands`], and output features
+/// `(N_out, C_out)`. The forward is `out[o] = sum over pairs (i, o, k) of in[i] · W[k]`.
 pub trait Backend: Send + Sync + fmt::Debug {
     /// A short name for logs ("cpu-avx512", "cpu-portable", ...).
     fn name(&self) -> &'static str;
 
-    /// Writes the convolution of `input` into `output` (overwritten).
-    fn conv_forward(
-        &self,
-        map: &KernelMap,
-        input: &[f32],
-        weights: &[f32],
-        cin: usize,
-        cout: usize,
-        output: &mut [f32],
-    ) -> Result<()>;
+    /// Writes the convolution of `conv.input` into `output` (overwritten).
+    fn conv_forward(&self, conv: ConvOperands<'_>, output: &mut [f32]) -> Result<()>;
 
-    /// Writes the gradients with respect to the input features and/or the weights
-    /// (overwritten); pass `None` for a gradient that is not needed.
+    /// Writes the gradients with respect to the input features and/or the weights for the
+    /// output gradient `grad_output` `(N_out, C_out)`.
     fn conv_backward(
         &self,
-        map: &KernelMap,
-        input: &[f32],
-        weights: &[f32],
+        conv: ConvOperands<'_>,
         grad_output: &[f32],
-        cin: usize,
-        cout: usize,
-        grad_input: Option<&mut [f32]>,
-        grad_weights: Option<&mut [f32]>,
+        grads: ConvGradsMut<'_>,
     ) -> Result<()>;
 }
 
@@ -124,37 +155,44 @@ impl Backend for CpuBackend {
         }
     }
 
-    fn conv_forward(
-        &self,
-        map: &KernelMap,
-        input: &[f32],
-        weights: &[f32],
-        cin: usize,
-        cout: usize,
-        output: &mut [f32],
-    ) -> Result<()> {
-        map.check_features(input, weights, cin, cout)?;
+    fn conv_forward(&self, conv: ConvOperands<'_>, output: &mut [f32]) -> Result<()> {
+        let ConvOperands { map, cin, cout, .. } = conv;
+        conv.check()?;
         check_len(
             "convolution output (N_out x C_out)",
             map.out_len() * cout,
             output.len(),
         )?;
-        indexed_gemm(self.isa, map.out_table(), input, cin, weights, cout, output);
+        indexed_gemm(
+            self.isa,
+            map.out_table(),
+            conv.input,
+            cin,
+            conv.weights,
+            cout,
+            output,
+        );
         Ok(())
     }
 
     fn conv_backward(
         &self,
-        map: &KernelMap,
-        input: &[f32],
-        weights: &[f32],
+        conv: ConvOperands<'_>,
         grad_output: &[f32],
-        cin: usize,
-        cout: usize,
-        grad_input: Option<&mut [f32]>,
-        grad_weights: Option<&mut [f32]>,
+        grads: ConvGradsMut<'_>,
     ) -> Result<()> {
-        map.check_features(input, weights, cin, cout)?;
+        let ConvOperands {
+            map,
+            input,
+            weights,
+            cin,
+            cout,
+        } = conv;
+        let ConvGradsMut {
+            input: grad_input,
+            weights: grad_weights,
+        } = grads;
+        conv.check()?;
         check_len(
             "convolution output gradient (N_out x C_out)",
             map.out_len() * cout,
@@ -306,7 +344,7 @@ pub fn conv_forward(
     cout: usize,
 ) -> Result<Vec<f32>> {
     let mut out = vec![0.0f32; map.out_len() * cout];
-    CpuBackend::new().conv_forward(map, input, weights, cin, cout, &mut out)?;
+    CpuBackend::new().conv_forward(ConvOperands::new(map, input, weights, cin, cout), &mut out)?;
     Ok(out)
 }
 
@@ -321,16 +359,12 @@ pub fn conv_backward(
 ) -> Result<ConvGrads> {
     let mut gi = vec![0.0f32; map.in_len() * cin];
     let mut gw = vec![0.0f32; weights.len()];
-    CpuBackend::new().conv_backward(
-        map,
-        input,
-        weights,
-        grad_output,
-        cin,
-        cout,
-        Some(&mut gi),
-        Some(&mut gw),
-    )?;
+    let grads = ConvGradsMut {
+        input: Some(&mut gi),
+        weights: Some(&mut gw),
+    };
+    let conv = ConvOperands::new(map, input, weights, cin, cout);
+    CpuBackend::new().conv_backward(conv, grad_output, grads)?;
     Ok(ConvGrads {
         input: gi,
         weights: gw,

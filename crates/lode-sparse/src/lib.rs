@@ -92,7 +92,7 @@ mod map;
 mod ops;
 mod rows;
 
-pub use backend::{Backend, ConvGrads, CpuBackend, conv_backward, conv_forward};
+pub use backend::{Backend, ConvGrads, ConvGradsMut, ConvOperands, CpuBackend, conv_backward, conv_forward};
 pub use cache::KernelMapCache;
 pub use coords::{
     BATCH_MAX, COORD_MAX, COORD_MIN, Coord, CoordSet, STRIDE_MAX, UnionMap, Voxelized, voxelize,

@@ -6,7 +6,9 @@ mod common;
 use std::collections::BTreeSet;
 
 use common::*;
-use lode_sparse::{Backend, CoordSet, CpuBackend, Isa, KernelMap, kernel_offsets};
+use lode_sparse::{
+    Backend, ConvGradsMut, ConvOperands, CoordSet, CpuBackend, Isa, KernelMap, kernel_offsets,
+};
 
 /// Channel pairs: tiny, odd, not multiples of 16, and one wider than a 64-column block.
 const CHANNELS: [(usize, usize); 4] = [(1, 1), (3, 5), (17, 33), (70, 19)];
@@ -33,12 +35,20 @@ fn check_against_dense(map: &KernelMap, input: &CoordSet, output: &CoordSet, del
         for be in backends() {
             let what = format!("{:?} {} c{cin}->{cout}", map.kind(), be.name());
             let mut out = vec![f32::NAN; output.len() * cout];
-            be.conv_forward(map, &x, &w, cin, cout, &mut out).unwrap();
+            be.conv_forward(ConvOperands::new(map, &x, &w, cin, cout), &mut out)
+                .unwrap();
             assert_close(&format!("{what} forward"), &out, &want, 1e-4);
             let mut gx = vec![f32::NAN; input.len() * cin];
             let mut gw = vec![f32::NAN; w.len()];
-            be.conv_backward(map, &x, &w, &gout, cin, cout, Some(&mut gx), Some(&mut gw))
-                .unwrap();
+            be.conv_backward(
+                ConvOperands::new(map, &x, &w, cin, cout),
+                &gout,
+                ConvGradsMut {
+                    input: Some(&mut gx),
+                    weights: Some(&mut gw),
+                },
+            )
+            .unwrap();
             assert_close(&format!("{what} grad input"), &gx, &want_gx, 1e-4);
             assert_close(&format!("{what} grad weights"), &gw, &want_gw, 1e-4);
         }

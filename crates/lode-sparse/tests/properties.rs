@@ -6,8 +6,8 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use common::*;
 use lode_sparse::{
-    Backend, Coord, CoordSet, CpuBackend, DenseGrid, KernelMap, KernelMapCache, PoolMap, SparseError,
-    densify, gather_dense, gather_rows, sparsify,
+    Backend, ConvGradsMut, ConvOperands, Coord, CoordSet, CpuBackend, DenseGrid, KernelMap, KernelMapCache,
+    PoolMap, SparseError, densify, gather_dense, gather_rows, sparsify,
 };
 use proptest::prelude::*;
 
@@ -185,11 +185,19 @@ fn results_are_bitwise_identical_across_thread_counts() {
                 .unwrap();
             pool.install(|| {
                 let mut y = vec![0.0; map.out_len() * cout];
-                be.conv_forward(map, &x, &w, cin, cout, &mut y).unwrap();
+                be.conv_forward(ConvOperands::new(map, &x, &w, cin, cout), &mut y)
+                    .unwrap();
                 let mut gx = vec![0.0; x.len()];
                 let mut gw = vec![0.0; w.len()];
-                be.conv_backward(map, &x, &w, &g, cin, cout, Some(&mut gx), Some(&mut gw))
-                    .unwrap();
+                be.conv_backward(
+                    ConvOperands::new(map, &x, &w, cin, cout),
+                    &g,
+                    ConvGradsMut {
+                        input: Some(&mut gx),
+                        weights: Some(&mut gw),
+                    },
+                )
+                .unwrap();
                 (y, gx, gw)
             })
         };
