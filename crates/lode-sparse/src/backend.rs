@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use crate::error::{Result, check_len};
-use crate::gemm::{self, Isa};
+use crate::gemm::{self, Isa, PairRows};
 use crate::map::{KernelMap, NONE, PairLists, Table};
 
 /// Most output rows per rayon task in the forward and input-gradient kernels: 512 rows of 64
@@ -320,9 +320,16 @@ fn weight_grad(isa: Isa, pl: &PairLists, x: &[f32], cin: usize, g: &[f32], cout:
         .zip(tasks.par_iter())
         .for_each(|(buf, &(_, a, b))| {
             for sub in pl.pairs[a..b].chunks(WGRAD_SUB_PAIRS) {
+                let rows = PairRows {
+                    pairs: sub,
+                    x: x.as_ptr(),
+                    cin,
+                    g: g.as_ptr(),
+                    cout,
+                };
                 // SAFETY: pair rows come from the map, whose lengths `check_features` and the
                 // gradient check matched against `x` and `g`; `buf` holds `cin * cout` values.
-                unsafe { gemm::pairs_fma(isa, sub, x.as_ptr(), cin, g.as_ptr(), cout, buf.as_mut_ptr()) };
+                unsafe { gemm::pairs_fma(isa, rows, buf.as_mut_ptr()) };
             }
         });
     gw.par_chunks_mut(block).enumerate().for_each(|(kk, out)| {

@@ -59,27 +59,30 @@ pub(crate) unsafe fn rows_fma(
     }
 }
 
-/// `d[ci * cout + j] += sum_p x[i_p * cin + ci] * g[o_p * cout + j]` over `pairs = [i_p, o_p]`.
+/// The rows that [`pairs_fma`] multiplies: pairs `[i_p, o_p]` of a row `i_p` of `x` (`cin`
+/// wide) and a row `o_p` of `g` (`cout` wide), both row-major.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PairRows<'a> {
+    pub(crate) pairs: &'a [[u32; 2]],
+    pub(crate) x: *const f32,
+    pub(crate) cin: usize,
+    pub(crate) g: *const f32,
+    pub(crate) cout: usize,
+}
+
+/// `d[ci * cout + j] += sum_p x[i_p * cin + ci] * g[o_p * cout + j]` over the pairs of `rows`.
 ///
 /// # Safety
-/// Every `i_p` indexes a row of `x` (`cin` wide), every `o_p` a row of `g` (`cout` wide);
-/// `d` is valid for `cin * cout` writes and does not overlap `x` or `g`.
+/// Every `i_p` indexes a row of `x`, every `o_p` a row of `g`; `d` is valid for `cin * cout`
+/// writes and does not overlap `x` or `g`.
 #[inline]
-pub(crate) unsafe fn pairs_fma(
-    isa: Isa,
-    pairs: &[[u32; 2]],
-    x: *const f32,
-    cin: usize,
-    g: *const f32,
-    cout: usize,
-    d: *mut f32,
-) {
+pub(crate) unsafe fn pairs_fma(isa: Isa, rows: PairRows<'_>, d: *mut f32) {
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller upholds the contract; `Avx512` is only chosen when detected.
-        Isa::Avx512 => unsafe { avx512::pairs_fma(pairs, x, cin, g, cout, d) },
+        Isa::Avx512 => unsafe { avx512::pairs_fma(rows.pairs, rows.x, rows.cin, rows.g, rows.cout, d) },
         // SAFETY: as above.
-        _ => unsafe { portable_pairs_fma(pairs, x, cin, g, cout, d) },
+        _ => unsafe { portable_pairs_fma(rows, d) },
     }
 }
 
@@ -101,17 +104,12 @@ unsafe fn portable_rows_fma(a: &[*const f32], c: &[*mut f32], w: *const f32, kdi
     }
 }
 
-unsafe fn portable_pairs_fma(
-    pairs: &[[u32; 2]],
-    x: *const f32,
-    cin: usize,
-    g: *const f32,
-    cout: usize,
-    d: *mut f32,
-) {
+#[inline]
+unsafe fn portable_pairs_fma(rows: PairRows<'_>, d: *mut f32) {
+    let PairRows { x, cin, g, cout, .. } = rows;
     // SAFETY: the caller guarantees the extents (see `pairs_fma`).
     let d = unsafe { std::slice::from_raw_parts_mut(d, cin * cout) };
-    for p in pairs {
+    for p in rows.pairs {
         // SAFETY: as above.
         let (xr, gr) = unsafe {
             (
