@@ -62,6 +62,21 @@ impl Geometry {
         self.spec.len()
     }
 
+    /// Calls `f(x, y, z, index)` for every voxel of every column in [`Geometry::visits`] order
+    /// (z = 0 .. nz within a column), revisits included: the order of an occlusion pass.
+    #[inline(always)]
+    fn for_each_pass_voxel(&self, mut f: impl FnMut(usize, usize, usize, usize)) {
+        let nz = self.spec.size[2];
+        let ny = self.spec.size[1];
+        for vi in 0..self.visits.len() {
+            let col = self.visits[vi] as usize;
+            let (x, y) = (col / ny, col % ny);
+            for z in 0..nz {
+                f(x, y, z, col * nz + z);
+            }
+        }
+    }
+
     /// Index of voxel (x, y, z).
     #[inline(always)]
     pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
@@ -195,19 +210,12 @@ impl<'g> Occlusion<'g> {
         let walks = Walks::new(self.g, [0.0; 3]);
         self.cache.fill(UNSET);
         let mut occl = vec![VISIBLE; self.g.len()];
-        let nz = self.g.spec.size[2];
-        let ny = self.g.spec.size[1];
-        for vi in 0..self.g.visits.len() {
-            let col = self.g.visits[vi] as usize;
-            let (x, y) = (col / ny, col % ny);
-            for z in 0..nz {
-                let idx = col * nz + z;
-                if self.cache[idx] == UNSET {
-                    self.cache[idx] = self.walk(occupied, &walks, [x, y, z], idx);
-                }
-                occl[idx] = self.cache[idx];
+        self.g.for_each_pass_voxel(|x, y, z, idx| {
+            if self.cache[idx] == UNSET {
+                self.cache[idx] = self.walk(occupied, &walks, [x, y, z], idx);
             }
-        }
+            occl[idx] = self.cache[idx];
+        });
         occl
     }
 
@@ -216,24 +224,17 @@ impl<'g> Occlusion<'g> {
     pub fn update_invalid(&mut self, occupied: &Occupancy, invalid: &mut [i8], viewpoint: [f32; 3]) {
         let walks = Walks::new(self.g, viewpoint);
         self.cache.fill(UNSET);
-        let nz = self.g.spec.size[2];
-        let ny = self.g.spec.size[1];
-        for vi in 0..self.g.visits.len() {
-            let col = self.g.visits[vi] as usize;
-            let (x, y) = (col / ny, col % ny);
-            for z in 0..nz {
-                let idx = col * nz + z;
-                if invalid[idx] == VISIBLE {
-                    continue;
-                }
-                if self.cache[idx] == UNSET {
-                    self.cache[idx] = self.walk(occupied, &walks, [x, y, z], idx);
-                }
-                if self.cache[idx] == VISIBLE {
-                    invalid[idx] = VISIBLE;
-                }
+        self.g.for_each_pass_voxel(|x, y, z, idx| {
+            if invalid[idx] == VISIBLE {
+                return;
             }
-        }
+            if self.cache[idx] == UNSET {
+                self.cache[idx] = self.walk(occupied, &walks, [x, y, z], idx);
+            }
+            if self.cache[idx] == VISIBLE {
+                invalid[idx] = VISIBLE;
+            }
+        });
     }
 
     /// `occludedBy(voxel, viewpoint)`: an Amanatides-Woo walk from the voxel's centre; every
