@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::builder::Builder;
 use super::shapes::{lbox, mirror_y, sorted2};
-use super::sides::{Lines, Stretch};
+use super::sides::Span;
 use super::uniform;
 use crate::synth::classes::class;
 
@@ -102,13 +102,8 @@ pub(super) fn add_sign(b: &mut Builder<'_>, rng: &mut ChaCha8Rng, s: f64, l: f64
 }
 
 /// Lamp poles and traffic signs by the curb.
-pub(super) fn add_poles_and_signs(
-    b: &mut Builder<'_>,
-    lines: &Lines<'_>,
-    st: &Stretch,
-    s_end: f64,
-    rng: &mut ChaCha8Rng,
-) {
+pub(super) fn add_poles_and_signs(b: &mut Builder<'_>, span: &Span<'_>, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     let cfg = b.cfg;
     let (sg, lc, h) = (lines.side.sign, lines.curb, lines.walk_height());
     let mut s = st.s0 + uniform(rng, cfg.pole_spacing) as f64 * rng.random::<f64>();
@@ -144,13 +139,8 @@ pub(super) fn add_poles_and_signs(
 
 /// Parked two-wheelers and street furniture on the sidewalk: other objects, and trash cans and
 /// cones or stones when the configuration asks for them.
-pub(super) fn add_sidewalk_objects(
-    b: &mut Builder<'_>,
-    lines: &Lines<'_>,
-    st: &Stretch,
-    s_end: f64,
-    rng: &mut ChaCha8Rng,
-) {
+pub(super) fn add_sidewalk_objects(b: &mut Builder<'_>, span: &Span<'_>, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     let cfg = b.cfg;
     let side = lines.side;
     let (sg, lc, ls, h) = (side.sign, lines.curb, lines.walk_back, lines.walk_height());

@@ -123,6 +123,15 @@ impl Lines<'_> {
     }
 }
 
+/// One stretch of a side as the functions that furnish it see it: the side's lines, the
+/// stretch, and where it ends (its own end, or the route's when that comes first).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Span<'a> {
+    pub(super) lines: &'a Lines<'a>,
+    pub(super) st: &'a Stretch,
+    pub(super) s_end: f64,
+}
+
 /// The buildings of a built-up stretch and what stands between them and the sidewalk.
 mod built {
     use std::ops::Range;
@@ -234,29 +243,34 @@ pub(super) fn populate_side(b: &mut Builder<'_>, side: &Side, road_half: f64, rn
     };
     let len = b.route.length();
     for st in &side.stretches {
-        let s_end = st.s1.min(len);
+        let span = Span {
+            lines: &lines,
+            st,
+            s_end: st.s1.min(len),
+        };
         match st.zone {
-            Zone::Built => add_buildings(b, &lines, st, s_end, rng),
-            Zone::Park => add_greenery(b, &lines, st, s_end, &PARK, rng),
-            Zone::Open => add_greenery(b, &lines, st, s_end, &OPEN, rng),
+            Zone::Built => add_buildings(b, &span, rng),
+            Zone::Park => add_greenery(b, &span, &PARK, rng),
+            Zone::Open => add_greenery(b, &span, &OPEN, rng),
         }
         if st.hedge {
-            add_hedges(b, &lines, st, s_end, rng);
+            add_hedges(b, &span, rng);
         }
         if st.trees {
-            add_street_trees(b, &lines, st, s_end, rng);
+            add_street_trees(b, &span, rng);
         }
         if st.parking {
-            add_parked_vehicles(b, &lines, road_half, st, s_end, rng);
+            add_parked_vehicles(b, &span, road_half, rng);
         }
-        add_poles_and_signs(b, &lines, st, s_end, rng);
-        add_sidewalk_objects(b, &lines, st, s_end, rng);
+        add_poles_and_signs(b, &span, rng);
+        add_sidewalk_objects(b, &span, rng);
     }
 }
 
 /// The buildings of a built-up stretch, with fences in the gaps between them and shrubs in
 /// their front yards.
-fn add_buildings(b: &mut Builder<'_>, lines: &Lines<'_>, st: &Stretch, s_end: f64, rng: &mut ChaCha8Rng) {
+fn add_buildings(b: &mut Builder<'_>, span: &Span<'_>, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     use built::*;
     let cfg = b.cfg;
     let sg = lines.side.sign;
@@ -348,14 +362,8 @@ fn add_buildings(b: &mut Builder<'_>, lines: &Lines<'_>, st: &Stretch, s_end: f6
 }
 
 /// The trees and bushes of a park or open stretch, and a park's fence.
-fn add_greenery(
-    b: &mut Builder<'_>,
-    lines: &Lines<'_>,
-    st: &Stretch,
-    s_end: f64,
-    zone: &GreenZone,
-    rng: &mut ChaCha8Rng,
-) {
+fn add_greenery(b: &mut Builder<'_>, span: &Span<'_>, zone: &GreenZone, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     use green::*;
     let sg = lines.side.sign;
     let ls = lines.walk_back;
@@ -398,7 +406,8 @@ fn add_greenery(
 }
 
 /// Hedges along the back of the sidewalk.
-fn add_hedges(b: &mut Builder<'_>, lines: &Lines<'_>, st: &Stretch, s_end: f64, rng: &mut ChaCha8Rng) {
+fn add_hedges(b: &mut Builder<'_>, span: &Span<'_>, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     let sg = lines.side.sign;
     let ls = lines.walk_back;
     let mut s = st.s0 + 1.0;
@@ -424,7 +433,8 @@ fn add_hedges(b: &mut Builder<'_>, lines: &Lines<'_>, st: &Stretch, s_end: f64, 
 }
 
 /// Street trees on the sidewalk, near the curb.
-fn add_street_trees(b: &mut Builder<'_>, lines: &Lines<'_>, st: &Stretch, s_end: f64, rng: &mut ChaCha8Rng) {
+fn add_street_trees(b: &mut Builder<'_>, span: &Span<'_>, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     let cfg = b.cfg;
     let mut s = st.s0 + uniform(rng, cfg.tree_spacing) as f64 * 0.5;
     while s < s_end {
@@ -436,14 +446,8 @@ fn add_street_trees(b: &mut Builder<'_>, lines: &Lines<'_>, st: &Stretch, s_end:
 }
 
 /// Parked vehicles on the parking strip.
-fn add_parked_vehicles(
-    b: &mut Builder<'_>,
-    lines: &Lines<'_>,
-    road_half: f64,
-    st: &Stretch,
-    s_end: f64,
-    rng: &mut ChaCha8Rng,
-) {
+fn add_parked_vehicles(b: &mut Builder<'_>, span: &Span<'_>, road_half: f64, rng: &mut ChaCha8Rng) {
+    let Span { lines, st, s_end } = *span;
     let cfg = b.cfg;
     let mut s = st.s0 + rng.random_range(0.0..4.0);
     while s < s_end - 5.0 {
