@@ -87,6 +87,34 @@ pub fn iou_chart(
     Ok(())
 }
 
+/// The loss panel of `lode train`'s `loss.png`: the total loss (red) and the SDF terms (blue)
+/// per step, `(step, loss)`, on a log axis, 800 x 400. Returns [`draw_line_chart`]'s picture
+/// and ranges.
+pub fn draw_loss_chart(total: &[(f64, f64)], sdf: &[(f64, f64)]) -> (image::RgbImage, [f64; 2], [f64; 2]) {
+    draw_line_chart(
+        &ChartLabels {
+            title: "training loss",
+            x: "step",
+            y: "loss (log)",
+        },
+        &[
+            Series {
+                points: total,
+                colour: [200, 40, 40],
+                name: "total",
+            },
+            Series {
+                points: sdf,
+                colour: [40, 80, 200],
+                name: "sdf terms",
+            },
+        ],
+        true,
+        800,
+        400,
+    )
+}
+
 const TEXT: image::Rgb<u8> = image::Rgb([40, 40, 40]);
 const FRAME: image::Rgb<u8> = image::Rgb([120, 120, 120]);
 const GRID: image::Rgb<u8> = image::Rgb([225, 225, 225]);
@@ -697,29 +725,8 @@ mod tests {
         let sdf: Vec<(f64, f64)> = total.iter().map(|&(x, y)| (x, 0.6 * y)).collect();
         let dir = std::env::temp_dir();
         let loss = dir.join("lode-cli-plot-loss.png");
-        let (xr, yr) = line_chart(
-            &loss,
-            &ChartLabels {
-                title: "training loss",
-                x: "step",
-                y: "loss (log)",
-            },
-            &[
-                Series {
-                    points: &total,
-                    colour: [200, 40, 40],
-                    name: "total",
-                },
-                Series {
-                    points: &sdf,
-                    colour: [40, 80, 200],
-                    name: "sdf terms",
-                },
-            ],
-            true,
-            800,
-            400,
-        )?;
+        let (img, xr, yr) = draw_loss_chart(&total, &sdf);
+        crate::output::save_png(&loss, &img)?;
         assert_eq!(xr, [1.0, 2000.0]);
         assert!(yr[0] < yr[1]);
         let img = image::open(&loss)?.to_rgb8();

@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_nn::{StepMetrics, TrainConfig, TrainEvent, train};
 
-use crate::plot::{ChartLabels, Series, draw_line_chart, stacked_png};
+use crate::plot::{ChartLabels, Series, draw_line_chart, draw_loss_chart, stacked_png};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -46,28 +46,7 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     let total: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.loss)).collect();
     let sdf: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.sdf.total)).collect();
     let png = run.join("loss.png");
-    let (loss, xr, yr) = draw_line_chart(
-        &ChartLabels {
-            title: "training loss",
-            x: "step",
-            y: "loss (log)",
-        },
-        &[
-            Series {
-                points: &total,
-                colour: [200, 40, 40],
-                name: "total",
-            },
-            Series {
-                points: &sdf,
-                colour: [40, 80, 200],
-                name: "sdf terms",
-            },
-        ],
-        true,
-        800,
-        400,
-    );
+    let (loss, xr, yr) = draw_loss_chart(&total, &sdf);
     let synthetic: Vec<(f64, f64)> = m
         .iter()
         .filter_map(|m| Some((m.step as f64, 100.0 * m.val_iou?)))
