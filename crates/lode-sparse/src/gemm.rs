@@ -80,7 +80,7 @@ pub(crate) unsafe fn pairs_fma(isa: Isa, rows: PairRows<'_>, d: *mut f32) {
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller upholds the contract; `Avx512` is only chosen when detected.
-        Isa::Avx512 => unsafe { avx512::pairs_fma(rows.pairs, rows.x, rows.cin, rows.g, rows.cout, d) },
+        Isa::Avx512 => unsafe { avx512::pairs_fma(rows, d) },
         // SAFETY: as above.
         _ => unsafe { portable_pairs_fma(rows, d) },
     }
@@ -126,6 +126,7 @@ unsafe fn portable_pairs_fma(rows: PairRows<'_>, d: *mut f32) {
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
+    use super::PairRows;
     use std::arch::x86_64::*;
 
     const FULL: __mmask16 = 0xFFFF;
@@ -231,16 +232,19 @@ mod avx512 {
 
     #[target_feature(enable = "avx512f")]
     unsafe fn pairs_block<const R: usize, const NV: usize>(
-        pairs: &[[u32; 2]],
-        x: *const f32,
-        cin: usize,
+        rows: PairRows<'_>,
         c0: usize,
-        g: *const f32,
-        cout: usize,
         n0: usize,
         d: *mut f32,
         last: __mmask16,
     ) {
+        let PairRows {
+            pairs,
+            x,
+            cin,
+            g,
+            cout,
+        } = rows;
         // SAFETY: extents are guaranteed by `super::pairs_fma`'s contract.
         unsafe {
             let mut acc = [[_mm512_setzero_ps(); NV]; R];
@@ -277,23 +281,15 @@ mod avx512 {
     }
 
     #[target_feature(enable = "avx512f")]
-    unsafe fn pairs_r<const R: usize>(
-        pairs: &[[u32; 2]],
-        x: *const f32,
-        cin: usize,
-        c0: usize,
-        g: *const f32,
-        cout: usize,
-        d: *mut f32,
-    ) {
-        column_blocks(cout, |n0, nv, last| {
+    unsafe fn pairs_r<const R: usize>(rows: PairRows<'_>, c0: usize, d: *mut f32) {
+        column_blocks(rows.cout, |n0, nv, last| {
             // SAFETY: forwarded contract of `super::pairs_fma`.
             unsafe {
                 match nv {
-                    1 => pairs_block::<R, 1>(pairs, x, cin, c0, g, cout, n0, d, last),
-                    2 => pairs_block::<R, 2>(pairs, x, cin, c0, g, cout, n0, d, last),
-                    3 => pairs_block::<R, 3>(pairs, x, cin, c0, g, cout, n0, d, last),
-                    _ => pairs_block::<R, 4>(pairs, x, cin, c0, g, cout, n0, d, last),
+                    1 => pairs_block::<R, 1>(rows, c0, n0, d, last),
+                    2 => pairs_block::<R, 2>(rows, c0, n0, d, last),
+                    3 => pairs_block::<R, 3>(rows, c0, n0, d, last),
+                    _ => pairs_block::<R, 4>(rows, c0, n0, d, last),
                 }
             }
         });
@@ -301,23 +297,16 @@ mod avx512 {
 
     /// See [`super::pairs_fma`].
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn pairs_fma(
-        pairs: &[[u32; 2]],
-        x: *const f32,
-        cin: usize,
-        g: *const f32,
-        cout: usize,
-        d: *mut f32,
-    ) {
+    pub(super) unsafe fn pairs_fma(rows: PairRows<'_>, d: *mut f32) {
         let mut c0 = 0;
-        while c0 < cin {
+        while c0 < rows.cin {
             // SAFETY: forwarded contract; `c0 + R <= cin`.
             unsafe {
-                match cin - c0 {
-                    1 => pairs_r::<1>(pairs, x, cin, c0, g, cout, d),
-                    2 => pairs_r::<2>(pairs, x, cin, c0, g, cout, d),
-                    3 => pairs_r::<3>(pairs, x, cin, c0, g, cout, d),
-                    _ => pairs_r::<4>(pairs, x, cin, c0, g, cout, d),
+                match rows.cin - c0 {
+                    1 => pairs_r::<1>(rows, c0, d),
+                    2 => pairs_r::<2>(rows, c0, d),
+                    3 => pairs_r::<3>(rows, c0, d),
+                    _ => pairs_r::<4>(rows, c0, d),
                 }
             }
             c0 += 4;
