@@ -6,8 +6,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::builder::Builder;
+use super::layout::Span;
 use super::shapes::{lbox, mirror_y, sorted2};
-use super::sides::Span;
 use super::uniform;
 use crate::synth::classes::class;
 

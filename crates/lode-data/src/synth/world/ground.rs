@@ -4,17 +4,8 @@
 use lode_geom::{Primitive, Shape};
 
 use super::builder::Builder;
-use super::sides::Side;
+use super::layout::{Side, terrain_dz};
 use crate::synth::classes::{base_remission, class};
-
-/// Heights of a side's profile: the terrain undulation at (s, l), zero at the sidewalk edge.
-pub(super) fn terrain_dz(side: &Side, roughness: f64, s: f64, l_out: f64) -> f64 {
-    let ph = side.phases;
-    let n = (s / 9.0 + ph[0]).sin() * (l_out / 6.0 + ph[1]).sin()
-        + 0.6 * (s / 4.3 + l_out / 3.1 + ph[2]).sin()
-        + 0.4 * (s / 23.0 + ph[3]).sin();
-    roughness * n * (l_out / 4.0).min(1.0)
-}
 
 /// The ground: road with lane markings, parking strips, curbs, sidewalks and terrain, as one
 /// triangulated surface per side. Profiles are sampled every metre along the route, with

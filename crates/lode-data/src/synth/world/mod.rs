@@ -15,6 +15,7 @@
 mod builder;
 mod furniture;
 mod ground;
+mod layout;
 mod route;
 mod shapes;
 mod sides;
@@ -27,8 +28,9 @@ use rand_chacha::ChaCha8Rng;
 use super::config::{Range, WorldConfig};
 use builder::{Builder, transform_shape};
 use ground::build_ground;
+use layout::Side;
 pub use route::{Route, RoutePoint};
-use sides::{Side, populate_side};
+use sides::populate_side;
 use traffic::add_traffic;
 
 /// What a primitive is made of: the label the sensor reports for it and how bright it is.

@@ -5,8 +5,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::Mover;
 use super::builder::Builder;
+use super::layout::Side;
 use super::shapes::{lbox, person, vehicle};
-use super::sides::Side;
 use crate::synth::classes::{class, moving_class};
 
 /// Moving vehicles, cyclists and pedestrians, and standing pedestrians.
