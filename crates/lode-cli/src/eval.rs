@@ -158,11 +158,13 @@ pub fn run(a: Args) -> Result<()> {
         (None, _) => None,
     };
     let carving = a.carve.carving(checkpoint.as_deref())?;
+    let mut semantic_model = false;
     let report = match a.method.baseline() {
         None => {
             let checkpoint = checkpoint.as_ref().expect("a LODE checkpoint");
             let device = crate::device(a.device)?;
             let model = load_model(checkpoint, &device)?;
+            semantic_model = model.is_semantic();
             let region = a.region.region();
             crate::prepare_background(&model, checkpoint, 1, region)?;
             evaluate_frames(
@@ -282,6 +284,11 @@ pub fn run(a: Args) -> Result<()> {
     }
     if report.semantic {
         crate::output::print_semantic_table(&report, map);
+        println!();
+    } else if semantic_model {
+        println!(
+            "per class: not scored, the ground truth holds one class at most (geometry only, as the real-frame proxy's)"
+        );
         println!();
     }
     println!(

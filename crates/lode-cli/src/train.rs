@@ -91,18 +91,27 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
         panels.push(val);
     }
     stacked_png(&png, &panels)?;
+    // The caption names the validation series the chart has, no more.
+    let drawn: Vec<&str> = [
+        (!synthetic.is_empty(), "green synthetic IoU"),
+        (!real.is_empty(), "orange real-frame IoU"),
+        (!miou.is_empty(), "purple synthetic mIoU"),
+    ]
+    .into_iter()
+    .filter_map(|(drawn, name)| drawn.then_some(name))
+    .collect();
+    let below = if drawn.is_empty() {
+        String::new()
+    } else {
+        format!("; below: validation ({})", drawn.join(", "))
+    };
     eprintln!(
-        "loss curve {}: red total, blue SDF terms; steps {:.0}..{:.0}, loss 10^{:.2}..10^{:.2}{}",
+        "loss curve {}: red total, blue SDF terms; steps {:.0}..{:.0}, loss 10^{:.2}..10^{:.2}{below}",
         png.display(),
         xr[0],
         xr[1],
         yr[0],
         yr[1],
-        match (panels.len() > 1, miou.is_empty()) {
-            (false, _) => "",
-            (true, true) => "; below: validation IoU (green synthetic, orange real)",
-            (true, false) => "; below: validation IoU (green synthetic, orange real) and mIoU (purple)",
-        }
     );
     Ok(png)
 }

@@ -46,11 +46,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         path: path.to_path_buf(),
         source,
     };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&prefix)
-        .suffix(".tmp")
-        .tempfile_in(parent)
-        .map_err(io)?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".tmp");
+    // tempfile creates 0600 files; an output gets the mode `fs::write` gives (0666 less the
+    // umask), as it had before the atomic writer.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    let mut tmp = builder.tempfile_in(parent).map_err(io)?;
     tmp.write_all(bytes).map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
     // Dropping an unpersisted temporary file removes it.
@@ -162,6 +164,19 @@ mod tests {
             vec![std::ffi::OsString::from("out.bin")],
             "temporary files left behind"
         );
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn an_atomic_write_gets_the_mode_of_a_plain_write() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let (atomic, plain) = (dir.path().join("atomic.bin"), dir.path().join("plain.bin"));
+        write_atomic(&atomic, b"x").unwrap();
+        fs::write(&plain, b"x").unwrap();
+        let mode = |p: &Path| fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        // tempfile alone gives 0600: under the usual umask 022 a plain write gives 0644.
+        assert_eq!(mode(&atomic), mode(&plain));
     }
 
     #[test]

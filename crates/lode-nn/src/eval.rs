@@ -273,8 +273,18 @@ impl ThresholdEvaluator {
             best,
             per_layer: self.layers.get(best).cloned().unwrap_or_default(),
             input_per_layer: self.input_layers.clone(),
-            semantic: self.semantic,
+            semantic: self.semantic && self.ground_truth_classes() > 1,
         }
+    }
+
+    /// How many classes `1..N` the ground truth scored so far holds (in voxels that count). A
+    /// ground truth of one class is geometry only (the real-frame proxy marks every seen
+    /// surface as one class): it cannot score a model's classes.
+    pub fn ground_truth_classes(&self) -> usize {
+        let n = self.input.num_classes();
+        (1..n)
+            .filter(|&gt| (0..n).any(|pred| self.input.confusion(pred, gt) > 0))
+            .count()
     }
 }
 
@@ -293,8 +303,8 @@ pub struct EvalReport {
     pub per_layer: Vec<LayerCounts>,
     /// Counts of every z-layer of the input scored as a prediction.
     pub input_per_layer: Vec<LayerCounts>,
-    /// Whether the predictions carried classes (a semantic model): only then do `miou` and
-    /// `class_iou` mean anything.
+    /// Whether the predictions carried classes (a semantic model) and the ground truth holds
+    /// more than one class: only then do `miou` and `class_iou` mean anything.
     pub semantic: bool,
 }
 
@@ -467,6 +477,37 @@ pub fn evaluate_frames(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A semantic model's classes on a ground truth of `gt_raw` ids: the report's `semantic`.
+    fn semantic_report(gt_raw: &[u16]) -> (bool, usize) {
+        use lode_data::{LabelMap, VOLUME_VOXELS, VoxelFrame};
+        let mut ev = ThresholdEvaluator::new(&[0.01], LabelMap::semantic_kitti());
+        let mut labels = vec![0u16; VOLUME_VOXELS];
+        for (k, l) in labels.iter_mut().take(300).enumerate() {
+            *l = gt_raw[k % gt_raw.len()];
+        }
+        let frame = VoxelFrame {
+            input: (0..VOLUME_VOXELS).map(|k| k < 50).collect(),
+            labels: Some(labels),
+            invalid: vec![false; VOLUME_VOXELS],
+        };
+        let sdf: Vec<f32> = (0..VOLUME_VOXELS)
+            .map(|k| if k < 200 { 0.0 } else { 1.0 })
+            .collect();
+        let classes: Vec<u8> = (0..VOLUME_VOXELS)
+            .map(|k| if k % 2 == 0 { 1 } else { 9 })
+            .collect();
+        ev.add_with_classes(&sdf, Some(&classes), &frame).unwrap();
+        (ev.report().semantic, ev.ground_truth_classes())
+    }
+
+    #[test]
+    fn a_ground_truth_of_one_class_scores_no_classes() {
+        // The real-frame proxy: every seen surface is raw 40 (road).
+        assert_eq!(semantic_report(&[40]), (false, 1));
+        // Cars and roads: the classes are scored.
+        assert_eq!(semantic_report(&[10, 40]), (true, 2));
+    }
 
     #[test]
     fn ground_level_is_the_lowest_occupied_layer_nearby() {

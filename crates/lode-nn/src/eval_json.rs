@@ -29,7 +29,7 @@ pub struct EvalJson {
     /// Counts per z-layer at the best threshold (`--per-layer`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub per_layer: Option<PerLayerJson>,
-    /// Semantic scores (a semantic model only).
+    /// Semantic scores (a semantic model on a ground truth of more than one class only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub semantic: Option<SemanticJson>,
     /// The sequences scored (`null` where the caller named none).
