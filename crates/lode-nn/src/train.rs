@@ -671,6 +671,11 @@ pub fn train(
             m.val_iou = Some(b.scores.iou);
             if report.semantic {
                 m.val_miou = Some(b.scores.miou);
+            } else if by_miou {
+                return Err(NnError::dataset(
+                    data_root,
+                    "select_by = \"miou\": the validation split's ground truth holds one class at most, so it has no mIoU to select by",
+                ));
             }
             if real.is_none() || by_miou {
                 selected = Some(("synthetic", b.clone()));

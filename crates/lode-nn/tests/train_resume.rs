@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::Device;
 use lode_data::{
-    DatasetConfig, DatasetKind, SampleConfig, Split, Splits, VOLUME_VOXELS, write_voxel_bits,
-    write_voxel_labels,
+    DatasetConfig, DatasetKind, SampleConfig, Split, Splits, VOLUME_VOXELS, read_voxel_labels,
+    write_voxel_bits, write_voxel_labels,
 };
 use lode_geom::VoxelGrid;
 use lode_nn::{
@@ -21,7 +21,8 @@ fn write_frame(seq: &Path, frame: u32, shift: usize) {
     let mut input = vec![false; VOLUME_VOXELS];
     for x in 20..60 {
         for y in (100 + shift)..(140 + shift) {
-            labels[g.linear([x, y, 5])] = 40;
+            // Road, and sidewalk along one side: two classes, so a semantic model has an mIoU.
+            labels[g.linear([x, y, 5])] = if x < 50 { 40 } else { 48 };
             if (x + y) % 3 == 0 {
                 input[g.linear([x, y, 5])] = true;
             }
@@ -410,5 +411,44 @@ fn miou_selects_the_best_checkpoint_of_a_semantic_model() {
     assert_eq!(
         params_of(&best_checkpoint(&run_a)),
         params_of(&best_checkpoint(&run_b))
+    );
+}
+
+/// `select_by = "miou"` on a validation split whose ground truth holds one class (as the
+/// real-frame proxy's): an error naming the dataset, not a selection by an mIoU of nothing.
+#[test]
+fn miou_selection_on_a_ground_truth_of_one_class_is_an_error() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    dataset(&data);
+    let path = data.join("sequences/01/voxels/000000.label");
+    let road: Vec<u16> = read_voxel_labels(&path)
+        .unwrap()
+        .into_iter()
+        .map(|l| if l == 0 { 0 } else { 40 })
+        .collect();
+    write_voxel_labels(&path, &road).unwrap();
+    let mut cfg = config();
+    cfg.model.semantic = SemanticConfig {
+        mode: SemanticMode::B,
+        ..SemanticConfig::default()
+    };
+    cfg.validate_every = 2;
+    cfg.select_by = Selection::Miou;
+    let never = AtomicBool::new(false);
+    let e = train(
+        &cfg,
+        &data,
+        &d.path().join("run"),
+        false,
+        &Device::Cpu,
+        &never,
+        |_| {},
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("one class") && msg.contains(data.to_str().unwrap()),
+        "{msg}"
     );
 }
