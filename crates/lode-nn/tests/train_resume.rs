@@ -12,7 +12,7 @@ use lode_data::{
 use lode_geom::VoxelGrid;
 use lode_nn::{
     Checkpoint, LodeConfig, MlpConfig, RealValidation, Selection, SemanticConfig, SemanticMode, StepMetrics,
-    TrainConfig, TrainEvent, UNetConfig, best_checkpoint, last_checkpoint, load_model, train,
+    TrainConfig, TrainEvent, TrainSummary, UNetConfig, best_checkpoint, last_checkpoint, load_model, train,
 };
 
 fn write_frame(seq: &Path, frame: u32, shift: usize) {
@@ -36,6 +36,34 @@ fn write_frame(seq: &Path, frame: u32, shift: usize) {
     )
     .unwrap();
     write_voxel_labels(dir.join(format!("{frame:06}.label")), &labels).unwrap();
+}
+
+/// Trains `cfg` into `run` and stops it after step `at`, as Ctrl-C would.
+fn train_stopped_after(cfg: &TrainConfig, data: &Path, run: &Path, at: usize) -> TrainSummary {
+    let stop = AtomicBool::new(false);
+    train(cfg, data, run, false, &Device::Cpu, &stop, |e| {
+        if let TrainEvent::Step(m) = e
+            && m.step == at
+        {
+            stop.store(true, Ordering::Relaxed);
+        }
+    })
+    .unwrap()
+}
+
+/// Trains `cfg` into `run`, stopped after step 3, then resumed to the end.
+fn interrupted_then_resumed(cfg: &TrainConfig, data: &Path, run: &Path) -> TrainSummary {
+    train_stopped_after(cfg, data, run, 3);
+    train(
+        cfg,
+        data,
+        run,
+        true,
+        &Device::Cpu,
+        &AtomicBool::new(false),
+        |_| {},
+    )
+    .unwrap()
 }
 
 fn dataset(root: &Path) {
@@ -139,15 +167,7 @@ fn train_validate_checkpoint_and_resume_exactly() {
 
     // Interrupted after 3 steps (Ctrl-C), then resumed.
     let run_b = d.path().join("b");
-    let stop = AtomicBool::new(false);
-    let s = train(&cfg, &data, &run_b, false, &Device::Cpu, &stop, |e| {
-        if let TrainEvent::Step(m) = e
-            && m.step == 3
-        {
-            stop.store(true, Ordering::Relaxed);
-        }
-    })
-    .unwrap();
+    let s = train_stopped_after(&cfg, &data, &run_b, 3);
     assert!(s.interrupted);
     assert_eq!(s.steps, 3);
     let s = train(&cfg, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
@@ -252,16 +272,7 @@ fn real_validation_selects_the_best_checkpoint_and_resumes() {
 
     // Interrupted after step 3 (one real validation done), then resumed: the same selection.
     let run_b = d.path().join("b");
-    let stop = AtomicBool::new(false);
-    train(&cfg, &data, &run_b, false, &Device::Cpu, &stop, |e| {
-        if let TrainEvent::Step(m) = e
-            && m.step == 3
-        {
-            stop.store(true, Ordering::Relaxed);
-        }
-    })
-    .unwrap();
-    let b = train(&cfg, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
+    let b = interrupted_then_resumed(&cfg, &data, &run_b);
     let best_b = b.best.expect("a best checkpoint after resuming");
     assert_eq!(
         (best_b.step, best_b.iou, best_b.threshold),
@@ -393,16 +404,7 @@ fn miou_selects_the_best_checkpoint_of_a_semantic_model() {
 
     // Interrupted after step 3, then resumed: the same selection, the same weights.
     let run_b = d.path().join("b");
-    let stop = AtomicBool::new(false);
-    train(&cfg, &data, &run_b, false, &Device::Cpu, &stop, |e| {
-        if let TrainEvent::Step(m) = e
-            && m.step == 3
-        {
-            stop.store(true, Ordering::Relaxed);
-        }
-    })
-    .unwrap();
-    let b = train(&cfg, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
+    let b = interrupted_then_resumed(&cfg, &data, &run_b);
     let best_b = b.best.expect("a best checkpoint after resuming");
     assert_eq!(
         (best_b.step, best_b.miou, best_b.iou),
