@@ -118,6 +118,15 @@ fn config() -> TrainConfig {
     }
 }
 
+/// The steps a run logged in its `metrics.jsonl`.
+fn metrics_of(run: &Path) -> Vec<StepMetrics> {
+    std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
 fn params_of(ck: &Path) -> Vec<Vec<f32>> {
     let m = load_model(ck, &Device::Cpu).unwrap();
     m.params()
@@ -149,11 +158,7 @@ fn train_validate_checkpoint_and_resume_exactly() {
     assert_eq!(s.steps, 6);
     assert!(!s.interrupted);
     assert_eq!(validations, 2, "steps 3 and 6");
-    let lines: Vec<StepMetrics> = std::fs::read_to_string(run_a.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = metrics_of(&run_a);
     assert_eq!(
         lines.iter().map(|m| m.step).collect::<Vec<_>>(),
         vec![1, 2, 3, 4, 5, 6]
@@ -236,11 +241,7 @@ fn real_validation_selects_the_best_checkpoint_and_resumes() {
             (6, "real")
         ]
     );
-    let lines: Vec<StepMetrics> = std::fs::read_to_string(run_a.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = metrics_of(&run_a);
     let real: Vec<(usize, f64)> = lines
         .iter()
         .filter_map(|m| Some((m.step, m.real_val_iou?)))
@@ -381,11 +382,7 @@ fn miou_selects_the_best_checkpoint_of_a_semantic_model() {
     let never = AtomicBool::new(false);
     let run_a = d.path().join("a");
     let a = train(&cfg, &data, &run_a, false, &Device::Cpu, &never, |_| {}).unwrap();
-    let lines: Vec<StepMetrics> = std::fs::read_to_string(run_a.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = metrics_of(&run_a);
     let miou: Vec<(usize, f64)> = lines.iter().filter_map(|m| Some((m.step, m.val_miou?))).collect();
     assert_eq!(miou.iter().map(|r| r.0).collect::<Vec<_>>(), vec![2, 4, 6]);
     assert!(lines.iter().all(|m| m.val_miou.is_some() == m.val_iou.is_some()));
