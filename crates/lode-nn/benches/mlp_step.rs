@@ -8,7 +8,7 @@
 use candle_core::{DType, Device, Result, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
 use lode_nn::{
-    Adam, AdamConfig, InputGradMode, Mlp, MlpConfig, MlpKernel, SdfLossWeights, clip_grad_norm,
+    Adam, AdamConfig, InputGradMode, Mlp, MlpConfig, MlpKernel, SdfLossWeights, clip_grad_norm, sdf_backward,
     sdf_backward_chunked, sdf_losses,
 };
 use rand::{Rng, SeedableRng};
@@ -32,6 +32,9 @@ fn inputs() -> Result<Inputs> {
     // Embeddings are L2-normalised rows like V_se; points in the grid's normalised box.
     let e = Tensor::from_vec(u(N * 256, -1.0, 1.0), (N, 256), &dev)?;
     let e = e.broadcast_div(&e.sqr()?.sum_keepdim(1)?.sqrt()?)?;
+    // A variable, as the encoder's output is in training (and in the PyTorch peer): every
+    // path computes dL/de.
+    let e = candle_core::Var::from_tensor(&e)?.as_tensor().clone();
     let mut x = u(N * 3, -1.0, 1.0);
     for p in x.chunks_exact_mut(3) {
         p[2] = -1.0 + 0.125 * (p[2] + 1.0); // z in [-1, -0.75)
@@ -44,39 +47,50 @@ fn inputs() -> Result<Inputs> {
     Ok(Inputs { e, x, normals, on })
 }
 
+/// How a step computes the losses' gradients.
+#[derive(Clone, Copy, Debug)]
+enum Path {
+    /// [`sdf_backward`]: the fused engine on the CPU (what training runs).
+    Engine,
+    /// One candle graph over the batch and `backward()`.
+    Graph,
+    /// [`sdf_backward_chunked`] with chunks of this many points.
+    Chunked(usize),
+}
+
 struct Step {
     mlp: Mlp,
     adam: Adam,
     weights: SdfLossWeights,
-    /// Points per chunk of the gradient accumulation (None: the whole batch in one graph).
-    chunk: Option<usize>,
+    path: Path,
 }
 
 impl Step {
-    fn new(kernel: MlpKernel, chunk: Option<usize>) -> Result<Self> {
+    fn new(kernel: MlpKernel, path: Path) -> Result<Self> {
         let mlp = Mlp::new(MlpConfig::default(), 0, DType::F32, &Device::Cpu)?.with_kernel(kernel);
         let adam = Adam::new(mlp.vars(), &AdamConfig::default())?;
         Ok(Self {
             mlp,
             adam,
             weights: SdfLossWeights::default(),
-            chunk,
+            path,
         })
     }
 
     /// One step; returns the phase times (forward + grad_x, losses, backward, clip + Adam).
     fn run(&mut self, b: &Inputs) -> Result<[f64; 4]> {
-        if let Some(chunk) = self.chunk {
+        let chunked = match self.path {
+            Path::Graph => None,
+            Path::Engine => Some(None),
+            Path::Chunked(chunk) => Some(Some(chunk)),
+        };
+        if let Some(chunk) = chunked {
             let t0 = Instant::now();
-            let mut r = sdf_backward_chunked(
-                &self.mlp,
-                Some(&b.e),
-                &b.x,
-                &b.normals,
-                &b.on,
-                &self.weights,
-                chunk,
-            )?;
+            let (m, w) = (&self.mlp, &self.weights);
+            let mut r = match chunk {
+                None => sdf_backward(m, Some(&b.e), &b.x, &b.normals, &b.on, w)?,
+                Some(c) => sdf_backward_chunked(m, Some(&b.e), &b.x, &b.normals, &b.on, w, c)?,
+            };
             let t1 = Instant::now();
             clip_grad_norm(&mut r.grads, &self.mlp.vars(), 1.0)?;
             self.adam.step(&r.grads)?;
@@ -151,12 +165,13 @@ fn profile(b: &Inputs) -> Result<()> {
     println!("  mul {:.1} ms", time(|| h.mul(&h))? * 1e3);
     println!("  affine {:.1} ms", time(|| h.affine(2.0, 1.0))? * 1e3);
     println!("  zeros_like {:.1} ms", time(|| h.zeros_like())? * 1e3);
-    for (kernel, chunk) in [
-        (MlpKernel::Plain, None),
-        (MlpKernel::Fused, None),
-        (MlpKernel::Fused, Some(8000)),
+    for (kernel, path) in [
+        (MlpKernel::Plain, Path::Graph),
+        (MlpKernel::Fused, Path::Graph),
+        (MlpKernel::Fused, Path::Chunked(8000)),
+        (MlpKernel::Fused, Path::Engine),
     ] {
-        let mut step = Step::new(kernel, chunk)?;
+        let mut step = Step::new(kernel, path)?;
         step.run(b)?;
         let (c0, f0) = cpu_and_faults();
         let mut runs: Vec<[f64; 4]> = (0..5).map(|_| step.run(b)).collect::<Result<_>>()?;
@@ -169,7 +184,7 @@ fn profile(b: &Inputs) -> Result<()> {
         runs.sort_by(|a, b| a.iter().sum::<f64>().total_cmp(&b.iter().sum::<f64>()));
         let m = runs[2];
         println!(
-            "{kernel:?} chunk {chunk:?}: forward+grad_x {:.3} s, losses {:.3} s, backward {:.3} s, clip+adam {:.3} s, total {:.3} s",
+            "{kernel:?} {path:?}: forward+grad_x {:.3} s, losses {:.3} s, backward {:.3} s, clip+adam {:.3} s, total {:.3} s",
             m[0],
             m[1],
             m[2],
@@ -186,7 +201,7 @@ fn bench(c: &mut Criterion) {
         Ok("1") => profile(&b).unwrap(),
         // Only steps of the benchmarked configuration, for `perf record`.
         Ok("steps") => {
-            let mut step = Step::new(MlpKernel::Auto, None).unwrap();
+            let mut step = Step::new(MlpKernel::Auto, Path::Engine).unwrap();
             for _ in 0..8 {
                 step.run(&b).unwrap();
             }
@@ -194,10 +209,16 @@ fn bench(c: &mut Criterion) {
         }
         _ => {}
     }
-    let mut step = Step::new(MlpKernel::Auto, None).unwrap();
     let mut group = c.benchmark_group("mlp_step");
     group.sample_size(10);
-    group.bench_function("reference_32k", |bench| bench.iter(|| step.run(&b).unwrap()));
+    // The step training runs (the fused engine), then the candle graph it replaced.
+    for (name, path) in [
+        ("reference_32k", Path::Engine),
+        ("reference_32k_graph", Path::Graph),
+    ] {
+        let mut step = Step::new(MlpKernel::Auto, path).unwrap();
+        group.bench_function(name, |bench| bench.iter(|| step.run(&b).unwrap()));
+    }
     group.finish();
 }
 

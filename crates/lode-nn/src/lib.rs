@@ -70,7 +70,8 @@ pub use train::{
 pub use unet::{PruneOutput, UNet, UNetConfig, UNetOutput, bce_with_logits, prune_loss, prune_targets};
 
 pub use loss::{
-    ChunkedSdfBackward, SdfLossValues, SdfLossWeights, SdfLosses, sdf_backward_chunked, sdf_losses,
+    ChunkedSdfBackward, SdfLossValues, SdfLossWeights, SdfLosses, sdf_backward, sdf_backward_chunked,
+    sdf_losses,
 };
 pub use mlp::{InputGradMode, Mlp, MlpActivation, MlpConfig, MlpKernel, SdfOutput};
 pub use optim::{AdamConfig, StepLr, clip_grad_norm, global_grad_norm};

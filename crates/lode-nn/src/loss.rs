@@ -101,9 +101,9 @@ impl SdfLosses {
 
 /// Added under the square root of norm(g) so that its derivative stays finite at g = 0 (an
 /// offset of 1e-10 in the norm).
-const NORM_EPS_SQ: f64 = 1e-20;
+pub(crate) const NORM_EPS_SQ: f64 = 1e-20;
 /// Lower bound of the norms in cos(g, n), as PyTorch's `cosine_similarity` (eps 1e-8).
-const COS_EPS: f64 = 1e-8;
+pub(crate) const COS_EPS: f64 = 1e-8;
 
 /// The four SDF terms and their weighted total.
 ///
@@ -145,6 +145,30 @@ pub fn sdf_losses(
     })
 }
 
+/// The SDF losses of a batch and the gradients of their weighted total with respect to the
+/// MLP's parameters and to the embedding `e` (grad_x f in the reference mode, e held fixed), by
+/// the fastest path this MLP and device allow: on the CPU, for a one-output SIREN in f32, the
+/// fused engine (tiles of points through every pass while they are in the caches, no graph;
+/// `mlp/engine.rs`); otherwise one candle graph over the whole batch. Both give the same
+/// numbers to rounding (tested); the engine's do not depend on the thread count.
+///
+/// `e`: (N, d_e) or None, `x`, `normals`: (N, 3), `on_surface`: (N,) 0/1. The caller
+/// back-propagates `d_loss_d_e` into the encoder (see [`ChunkedSdfBackward`]).
+pub fn sdf_backward(
+    mlp: &crate::Mlp,
+    e: Option<&Tensor>,
+    x: &Tensor,
+    normals: &Tensor,
+    on_surface: &Tensor,
+    weights: &SdfLossWeights,
+) -> Result<ChunkedSdfBackward> {
+    if mlp.fused_step_applies(x) {
+        mlp.sdf_step_fused(e, x, normals, on_surface, weights)
+    } else {
+        sdf_backward_chunked(mlp, e, x, normals, on_surface, weights, x.dim(0)?.max(1))
+    }
+}
+
 /// What [`sdf_backward_chunked`] returns.
 #[derive(Debug)]
 pub struct ChunkedSdfBackward {
@@ -152,8 +176,10 @@ pub struct ChunkedSdfBackward {
     pub values: SdfLossValues,
     /// Gradients of the weighted total with respect to the MLP's parameters.
     pub grads: GradStore,
-    /// (N, d_e) gradient of the total with respect to the embedding, when one was given: the
-    /// caller back-propagates it into the encoder with `(e * d_loss_d_e).sum_all()?.backward()`.
+    /// (N, d_e) gradient of the total with respect to the embedding, when one was given (the
+    /// fused engine of [`sdf_backward`] leaves it out for an embedding that is a constant, in
+    /// no graph): the caller back-propagates it into the encoder with
+    /// `(e * d_loss_d_e).sum_all()?.backward()`.
     pub d_loss_d_e: Option<Tensor>,
 }
 

@@ -44,6 +44,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+mod engine;
 mod kernels;
 
 use kernels::{ConstInputLinear, SineAct, SineVjp};
