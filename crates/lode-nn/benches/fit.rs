@@ -1,12 +1,15 @@
 //! `fit/siren_iteration`: one iteration of the SIREN baseline at 32,768 points (16,384 scan
-//! points, 16,384 uniform points): batch drawing, forward with grad_x f, the SDF losses, one
-//! backward and Adam, f32 on the CPU. The scan is a real voxelised frame from
+//! points, 16,384 uniform points): batch drawing, forward with grad_x f, the SDF losses, their
+//! gradients (the fused SDF step, as `lode fit` runs it) and Adam, f32 on the CPU;
+//! `fit/siren_iteration_graph` is the same with the candle graph and one backward. The scan is a real voxelised frame from
 //! `../shared/data/semantickitti-mini` when present (a synthetic plane otherwise).
 
 use candle_core::{DType, Device};
 use criterion::{Criterion, criterion_group, criterion_main};
 use lode_geom::VoxelGrid;
-use lode_nn::{Adam, AdamConfig, BaselineConfig, BaselineNet, FitBatch, Method, ScanPoints, baseline_loss};
+use lode_nn::{
+    Adam, AdamConfig, BaselineConfig, BaselineNet, FitBatch, Method, ScanPoints, baseline_loss, fit_gradients,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -30,19 +33,28 @@ fn bench(c: &mut Criterion) {
     config.fit.off_surface = 16_384;
     let scan = scan(&config);
     let dev = Device::Cpu;
-    let net = BaselineNet::new(&config, 0, DType::F32, &dev).unwrap();
-    let mut adam = Adam::new(net.vars(), &AdamConfig::default()).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut group = c.benchmark_group("fit");
     group.sample_size(10);
-    group.bench_function("siren_iteration", |b| {
-        b.iter(|| {
-            let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &dev).unwrap();
-            let loss = baseline_loss(&net, &batch, &config, 0.0).unwrap();
-            let grads = loss.total.backward().unwrap();
-            adam.step(&grads).unwrap();
-        })
-    });
+    for (name, fused) in [("siren_iteration", true), ("siren_iteration_graph", false)] {
+        let net = BaselineNet::new(&config, 0, DType::F32, &dev).unwrap();
+        let mut adam = Adam::new(net.vars(), &AdamConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &dev).unwrap();
+                let grads = if fused {
+                    fit_gradients(&net, &batch, &config, 0.0).unwrap().grads
+                } else {
+                    baseline_loss(&net, &batch, &config, 0.0)
+                        .unwrap()
+                        .total
+                        .backward()
+                        .unwrap()
+                };
+                adam.step(&grads).unwrap();
+            })
+        });
+    }
     group.finish();
 }
 

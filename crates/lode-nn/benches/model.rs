@@ -19,7 +19,7 @@ use candle_core::Device;
 use criterion::{Criterion, criterion_group, criterion_main};
 use lode_data::{FrameGeometry, SampleConfig, VOLUME_VOXELS, VoxelFrame, draw_sample, read_voxel_bits};
 use lode_geom::VoxelGrid;
-use lode_nn::{Adam, AdamConfig, Lode, LodeBatch, LodeConfig, TrainConfig, clip_grad_norm};
+use lode_nn::{Adam, AdamConfig, Lode, LodeBatch, LodeConfig, TrainConfig, TrainStage, clip_grad_norm};
 use lode_sparse::CoordSet;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -55,22 +55,27 @@ fn frame() -> Option<VoxelFrame> {
     })
 }
 
-/// One `lode train` step, timed per phase: (U-Net forward and
-/// losses, backward, clipping and Adam).
-fn train_step_phases(model: &Lode, opt: &mut Adam, vars: &[candle_core::Var], batch: &LodeBatch) -> [f64; 3] {
+/// One `lode train` step, timed per phase: (U-Net forward, losses and all gradients
+/// ([`Lode::step_gradients`], or with `graph` one `backward()` of the whole graph), clipping
+/// and Adam).
+fn step_phases(
+    model: &Lode,
+    opt: &mut Adam,
+    vars: &[candle_core::Var],
+    batch: &LodeBatch,
+    graph: bool,
+) -> [f64; 2] {
     let t0 = std::time::Instant::now();
-    let losses = model.losses(batch, true).unwrap();
+    let mut grads = if graph {
+        model.losses(batch, true).unwrap().total.backward().unwrap()
+    } else {
+        model.step_gradients(batch, TrainStage::Full).unwrap().1
+    };
     let t1 = std::time::Instant::now();
-    let mut grads = losses.total.backward().unwrap();
-    let t2 = std::time::Instant::now();
     clip_grad_norm(&mut grads, vars, 1.0).unwrap();
     opt.step(&grads).unwrap();
-    let t3 = std::time::Instant::now();
-    [
-        (t1 - t0).as_secs_f64(),
-        (t2 - t1).as_secs_f64(),
-        (t3 - t2).as_secs_f64(),
-    ]
+    let t2 = std::time::Instant::now();
+    [(t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64()]
 }
 
 fn train_step(c: &mut Criterion, frame: &VoxelFrame) {
@@ -84,17 +89,16 @@ fn train_step(c: &mut Criterion, frame: &VoxelFrame) {
     let vars: Vec<_> = model.params().vars().iter().map(|(_, v)| v.clone()).collect();
     let mut opt = Adam::new(vars.clone(), &config.optim.adam).unwrap();
     if std::env::var("LODE_TRAIN_PROFILE").as_deref() == Ok("1") {
-        train_step_phases(&model, &mut opt, &vars, &batch);
-        let mut runs: Vec<[f64; 3]> = (0..9)
-            .map(|_| train_step_phases(&model, &mut opt, &vars, &batch))
+        step_phases(&model, &mut opt, &vars, &batch, false);
+        let mut runs: Vec<[f64; 2]> = (0..9)
+            .map(|_| step_phases(&model, &mut opt, &vars, &batch, false))
             .collect();
         runs.sort_by(|a, b| a.iter().sum::<f64>().total_cmp(&b.iter().sum::<f64>()));
         let m = runs[4];
         println!(
-            "cpu_small step: forward+losses {:.3} s, backward {:.3} s, clip+adam {:.3} s, total {:.3} s",
+            "cpu_small step: forward+losses+gradients {:.3} s, clip+adam {:.3} s, total {:.3} s",
             m[0],
             m[1],
-            m[2],
             m.iter().sum::<f64>()
         );
     }
@@ -102,8 +106,12 @@ fn train_step(c: &mut Criterion, frame: &VoxelFrame) {
     g.sample_size(10)
         .measurement_time(Duration::from_secs(15))
         .warm_up_time(Duration::from_secs(2));
+    // What `lode train` runs, then the same step through one backward of the whole graph.
     g.bench_function("cpu_small", |b| {
-        b.iter(|| train_step_phases(&model, &mut opt, &vars, &batch))
+        b.iter(|| step_phases(&model, &mut opt, &vars, &batch, false))
+    });
+    g.bench_function("cpu_small_graph", |b| {
+        b.iter(|| step_phases(&model, &mut opt, &vars, &batch, true))
     });
     g.finish();
 }
@@ -131,7 +139,7 @@ fn benches(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(30))
         .warm_up_time(Duration::from_secs(1));
     g.bench_function("reference/kitti_frame", |b| {
-        b.iter(|| train_step_phases(&model, &mut opt, &vars, &batch))
+        b.iter(|| step_phases(&model, &mut opt, &vars, &batch, false))
     });
     g.finish();
 

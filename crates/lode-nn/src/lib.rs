@@ -34,9 +34,9 @@ pub use adam::Adam;
 pub use background::{BackgroundSource, cache_dir, prepare_background};
 pub use baselines::{
     Bacon, BaconConfig, BaselineConfig, BaselineEval, BaselineLoss, BaselineNet, DigsConfig,
-    FieldDerivatives, FitBatch, FitConfig, FitProgress, FourierConfig, FourierNet, Jet, KeptSdf, Method,
-    PREDICT_CHUNK, ScanPoints, SineNet, SirenConfig, baseline_loss, evaluate_baseline, fit_scan, grid_box,
-    predict_grid, sensor_position,
+    FieldDerivatives, FitBatch, FitConfig, FitGradients, FitProgress, FourierConfig, FourierNet, Jet,
+    KeptSdf, Method, PREDICT_CHUNK, ScanPoints, SineNet, SirenConfig, baseline_loss, evaluate_baseline,
+    fit_gradients, fit_scan, grid_box, predict_grid, sensor_position,
 };
 pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, save_checkpoint, update_checkpoint_extras};
 pub use error::{CheckpointError, NnError, NnResult};

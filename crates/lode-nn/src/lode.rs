@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::NnError;
 use crate::layers::Params;
-use crate::loss::{SdfLossWeights, SdfLosses, sdf_losses};
+use crate::loss::{SdfLossWeights, SdfLosses, sdf_backward, sdf_losses};
 use crate::mlp::{InputGradMode, Mlp, MlpConfig};
 use crate::sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 use crate::semantic_a::{ExtA, ExtAConfig, nearest_class};
@@ -681,26 +681,70 @@ impl Lode {
 
     /// The training losses of a batch in a training stage ([`Lode::stage_at`]).
     pub fn losses_stage(&self, batch: &LodeBatch, train: bool, stage: TrainStage) -> Result<LodeLosses> {
+        Ok(self.losses_with(batch, train, stage, false)?.0)
+    }
+
+    /// The losses of a training step in `stage` and the gradients of their total with respect
+    /// to every parameter: what `lode train` runs. Where the MLP allows it (reference-mode
+    /// grad_x f, a SIREN in f32 on the CPU) its SDF losses and gradients come from the fused
+    /// step ([`crate::sdf_backward`]) and enter the graph through the embedding's gradient
+    /// alone; the gradients equal those of `losses_stage(..).total.backward()` to rounding
+    /// (tested), but the returned `sdf` terms are then constants, outside the graph, and
+    /// `total` has the right value but carries only the encoder's share of the gradient.
+    pub fn step_gradients(
+        &self,
+        batch: &LodeBatch,
+        stage: TrainStage,
+    ) -> Result<(LodeLosses, candle_core::backprop::GradStore)> {
+        let (losses, mlp_grads) = self.losses_with(batch, true, stage, true)?;
+        let mut grads = losses.total.backward()?;
+        if let Some(extra) = mlp_grads {
+            for v in self.mlp.vars() {
+                let Some(g) = extra.get(v.as_tensor()) else {
+                    continue;
+                };
+                let sum = match grads.get(v.as_tensor()) {
+                    Some(old) => old.add(g)?,
+                    None => g.clone(),
+                };
+                grads.insert(v.as_tensor(), sum);
+            }
+        }
+        Ok((losses, grads))
+    }
+
+    /// [`Lode::losses_stage`], with the fused SDF step where `fused` and the MLP allow it; then
+    /// also the MLP's gradients, which the returned graph does not carry.
+    fn losses_with(
+        &self,
+        batch: &LodeBatch,
+        train: bool,
+        stage: TrainStage,
+        fused: bool,
+    ) -> Result<(LodeLosses, Option<candle_core::backprop::GradStore>)> {
         let mut a_terms = None;
         if let Some(a) = &self.ext_a {
             let (seg, seg_ce, ssc_ce) = self.ext_a_losses(a, batch, train)?;
             let weighted = ((&seg_ce * a.config.seg_weight)? + (&ssc_ce * a.config.ssc_weight)?)?;
             if stage == TrainStage::SscPretrain {
                 let zero = Tensor::zeros((), DType::F32, &self.device)?;
-                return Ok(LodeLosses {
-                    prune: zero.clone(),
-                    sdf: SdfLosses {
-                        sdf: zero.clone(),
-                        inter: zero.clone(),
-                        normal: zero.clone(),
-                        eikonal: zero.clone(),
-                        total: zero,
+                return Ok((
+                    LodeLosses {
+                        prune: zero.clone(),
+                        sdf: SdfLosses {
+                            sdf: zero.clone(),
+                            inter: zero.clone(),
+                            normal: zero.clone(),
+                            eikonal: zero.clone(),
+                            total: zero,
+                        },
+                        label: None,
+                        seg: Some(seg_ce),
+                        ssc: Some(ssc_ce),
+                        total: weighted,
                     },
-                    label: None,
-                    seg: Some(seg_ce),
-                    ssc: Some(ssc_ce),
-                    total: weighted,
-                });
+                    None,
+                ));
             }
             a_terms = Some((seg, seg_ce, ssc_ce, weighted));
         }
@@ -721,15 +765,6 @@ impl Lode {
         let e = sample_embeddings(emb, &plan)?;
         // The reference detaches the sampling coordinates: x only enters through PE.
         let xs = flat3(&batch.points, &self.device)?;
-        let sdf_out = self
-            .mlp
-            .forward_with_input_grad(Some(&e), &xs, self.config.grad_mode)?;
-        let grad = match (&sdf_out.df_de, self.config.grad_mode) {
-            (Some(df_de), InputGradMode::Exact) => {
-                sdf_out.add_to_grad_x(&embedding_jacobian_term(emb, df_de, &plan)?)?
-            }
-            _ => sdf_out.grad_x.clone(),
-        };
         let n = batch.points.len();
         let normals = flat3(&batch.normals, &self.device)?;
         let on = Tensor::from_vec(
@@ -741,8 +776,43 @@ impl Lode {
             (n, 1),
             &self.device,
         )?;
-        let sdf = sdf_losses(&sdf_out.f, &grad, &normals, &on, &self.config.losses)?;
-        let mut total = ((&prune * self.config.prune_weight)? + &sdf.total)?;
+        let fused =
+            fused && self.config.grad_mode == InputGradMode::Reference && self.mlp.fused_step_applies(&xs);
+        let (sdf, sdf_in_graph, mlp_grads) = if fused {
+            let r = sdf_backward(&self.mlp, Some(&e), &xs, &normals, &on, &self.config.losses)?;
+            let constant = |v: f64| Tensor::new(v as f32, &self.device);
+            let sdf = SdfLosses {
+                sdf: constant(r.values.sdf)?,
+                inter: constant(r.values.inter)?,
+                normal: constant(r.values.normal)?,
+                eikonal: constant(r.values.eikonal)?,
+                total: constant(r.values.total)?,
+            };
+            // `s - s.detach()` is zero with the gradient dL/de with respect to e: the graph
+            // carries the SDF total's value and its gradient into the encoder.
+            let in_graph = match &r.d_loss_d_e {
+                Some(de) => {
+                    let s = (&e * de)?.sum_all()?;
+                    ((&s - s.detach())? + &sdf.total)?
+                }
+                None => sdf.total.clone(),
+            };
+            (sdf, in_graph, Some(r.grads))
+        } else {
+            let sdf_out = self
+                .mlp
+                .forward_with_input_grad(Some(&e), &xs, self.config.grad_mode)?;
+            let grad = match (&sdf_out.df_de, self.config.grad_mode) {
+                (Some(df_de), InputGradMode::Exact) => {
+                    sdf_out.add_to_grad_x(&embedding_jacobian_term(emb, df_de, &plan)?)?
+                }
+                _ => sdf_out.grad_x.clone(),
+            };
+            let sdf = sdf_losses(&sdf_out.f, &grad, &normals, &on, &self.config.losses)?;
+            let in_graph = sdf.total.clone();
+            (sdf, in_graph, None)
+        };
+        let mut total = ((&prune * self.config.prune_weight)? + &sdf_in_graph)?;
         let (mut seg_ce, mut ssc_ce) = (None, None);
         if let Some((_, seg, ssc, weighted)) = a_terms {
             total = (total + weighted)?;
@@ -764,14 +834,17 @@ impl Lode {
                 Some(ce)
             }
         };
-        Ok(LodeLosses {
-            prune,
-            sdf,
-            label,
-            seg: seg_ce,
-            ssc: ssc_ce,
-            total,
-        })
+        Ok((
+            LodeLosses {
+                prune,
+                sdf,
+                label,
+                seg: seg_ce,
+                ssc: ssc_ce,
+                total,
+            },
+            mlp_grads,
+        ))
     }
 
     /// The label head's class (argmax of its logits) at normalised `points` of batches

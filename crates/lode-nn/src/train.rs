@@ -613,8 +613,7 @@ pub fn train(
         // The stage is a function of the step, so a resumed run is in the stage the
         // uninterrupted one would be in.
         let stage = model.stage_at(step);
-        let losses = model.losses_stage(&batch, true, stage)?;
-        let mut grads = losses.total.backward()?;
+        let (losses, mut grads) = model.step_gradients(&batch, stage)?;
         let grad_norm = clip_grad_norm(&mut grads, &vars, config.optim.clip_grad_norm)?;
         opt.step(&grads)?;
         step += 1;

@@ -170,3 +170,53 @@ fn exact_mode_differs_from_reference_mode() {
         .unwrap();
     assert!((a - b).abs() > 1e-4, "{a} vs {b}");
 }
+
+/// `Lode::step_gradients` (what `lode train` runs: the fused SDF step for the MLP, the graph
+/// for the encoder through dL/de) against one `backward()` of the full graph: the same loss
+/// value and the same gradient for every parameter, encoder and MLP, to rounding.
+#[test]
+fn the_training_step_gradients_equal_the_graph() {
+    let mut cfg = model(InputGradMode::Reference).config().clone();
+    // The reference's weights, the inter term included, and a pruning loss.
+    cfg.losses = SdfLossWeights::default();
+    cfg.unet.prune = vec![true];
+    cfg.prune_weight = 100.0;
+    let m = Lode::new(cfg, &Device::Cpu).unwrap();
+    let batch = LodeBatch::from_samples(&[sample()]).unwrap();
+    let graph = m.losses(&batch, true).unwrap();
+    let graph_grads = graph.total.backward().unwrap();
+    let (fused, fused_grads) = m.step_gradients(&batch, lode_nn::TrainStage::Full).unwrap();
+    let value = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+    let (a, b) = (value(&fused.total), value(&graph.total));
+    assert!((a - b).abs() <= 1e-4 * b.abs(), "total: fused {a}, graph {b}");
+    let (a, b) = (value(&fused.sdf.total), value(&graph.sdf.total));
+    assert!((a - b).abs() <= 1e-4 * b.abs(), "sdf total: fused {a}, graph {b}");
+    let mut mlp = 0;
+    for (name, var) in m.params().vars() {
+        let (Some(f), Some(g)) = (fused_grads.get(var.as_tensor()), graph_grads.get(var.as_tensor())) else {
+            assert!(
+                fused_grads.get(var.as_tensor()).is_none() && graph_grads.get(var.as_tensor()).is_none(),
+                "{name}: a gradient from one path only"
+            );
+            continue;
+        };
+        let max = |t: &Tensor| {
+            t.abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        let diff = max(&(f - g).unwrap());
+        let scale = max(g).max(1e-6);
+        assert!(
+            diff <= 1e-3 * scale,
+            "{name}: max difference {diff} against max {scale}"
+        );
+        mlp += name.contains("mlp") as usize;
+    }
+    assert!(mlp > 0, "the MLP's gradients were compared");
+}

@@ -532,14 +532,68 @@ pub fn baseline_loss(
     config: &BaselineConfig,
     divergence_weight: f64,
 ) -> Result<BaselineLoss> {
-    let digs = config.method == Method::Digs;
-    let mut weights = config.fit.loss.clone();
-    if digs {
-        weights.normal = 0.0;
-    }
-    let laplacian = digs && divergence_weight > 0.0;
+    let weights = loss_weights(config);
+    let laplacian = config.method == Method::Digs && divergence_weight > 0.0;
     let fields = net.fields(&batch.x, laplacian)?;
     fields_loss(&fields, batch, config, &weights, divergence_weight)
+}
+
+/// The SDF loss weights of `config.method` (DiGS has no normal term).
+fn loss_weights(config: &BaselineConfig) -> SdfLossWeights {
+    let mut weights = config.fit.loss.clone();
+    if config.method == Method::Digs {
+        weights.normal = 0.0;
+    }
+    weights
+}
+
+/// One fit iteration's parameter gradients and loss parts ([`fit_gradients`]).
+#[derive(Debug)]
+pub struct FitGradients {
+    /// Gradients of the loss with respect to the network's parameters.
+    pub grads: candle_core::backprop::GradStore,
+    /// The SDF terms.
+    pub terms: SdfLossValues,
+    /// DiGS's divergence term, while it is on.
+    pub divergence: Option<f64>,
+}
+
+/// One fit iteration's parameter gradients and loss parts: by the fused SDF step
+/// ([`crate::sdf_backward`]) where the network is a SIREN and no Laplacian is needed (SIREN,
+/// and DiGS once its divergence term is off), by [`baseline_loss`] and one `backward()`
+/// otherwise.
+pub fn fit_gradients(
+    net: &BaselineNet,
+    batch: &FitBatch,
+    config: &BaselineConfig,
+    divergence_weight: f64,
+) -> Result<FitGradients> {
+    let sine = match net {
+        BaselineNet::Siren(s) => Some(s),
+        BaselineNet::Digs(s) if divergence_weight <= 0.0 => Some(s),
+        _ => None,
+    };
+    if let Some(s) = sine.filter(|s| s.mlp().fused_step_applies(&batch.x)) {
+        let r = crate::sdf_backward(
+            s.mlp(),
+            None,
+            &batch.x,
+            &batch.normals,
+            &batch.on_surface,
+            &loss_weights(config),
+        )?;
+        return Ok(FitGradients {
+            grads: r.grads,
+            terms: r.values,
+            divergence: None,
+        });
+    }
+    let loss = baseline_loss(net, batch, config, divergence_weight)?;
+    Ok(FitGradients {
+        grads: loss.total.backward()?,
+        terms: loss.terms,
+        divergence: loss.divergence,
+    })
 }
 
 /// The loss of [`baseline_loss`] on fields already computed (by the fast path or the jets).
@@ -624,14 +678,17 @@ pub fn fit_scan(
     let iterations = config.fit.iterations;
     for it in 0..iterations {
         let batch = FitBatch::draw(scan, &config.fit, &mut rng, dtype, device)?;
-        let loss = baseline_loss(&net, &batch, config, config.digs.weight_at(it, iterations))?;
-        let grads = loss.total.backward()?;
+        let FitGradients {
+            grads,
+            terms,
+            divergence,
+        } = fit_gradients(&net, &batch, config, config.digs.weight_at(it, iterations))?;
         adam.step(&grads)?;
         progress(&FitProgress {
             iteration: it + 1,
             iterations,
-            terms: loss.terms,
-            divergence: loss.divergence,
+            terms,
+            divergence,
         });
     }
     Ok(net)

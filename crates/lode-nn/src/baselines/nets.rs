@@ -149,6 +149,11 @@ impl SineNet {
         self.mlp.vars()
     }
 
+    /// The MLP (for the fused training step).
+    pub(crate) fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
     /// f (N, 1) at `x` (N, 3).
     pub fn value(&self, x: &Tensor) -> Result<Tensor> {
         self.mlp.forward(&self.mlp.input(None, x)?)
