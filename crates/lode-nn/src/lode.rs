@@ -861,7 +861,7 @@ impl Lode {
         };
         let mut out = Vec::with_capacity(points.len());
         self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
-            let arg = head.forward(input)?.detach().argmax(1)?;
+            let arg = head.predict(input)?.argmax(1)?;
             out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
             Ok(())
         })?;
@@ -934,7 +934,7 @@ impl Lode {
     ) -> Result<Vec<f32>> {
         let mut out = Vec::with_capacity(points.len());
         self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
-            let f = self.mlp.forward(input)?.detach();
+            let f = self.mlp.predict(input)?;
             out.extend(f.flatten_all()?.to_vec1::<f32>()?);
             Ok(())
         })?;
@@ -1073,7 +1073,7 @@ impl Lode {
             for p in pts.chunks(65_536) {
                 let e = Tensor::zeros((p.len(), d_e), DType::F32, &self.device)?;
                 let input = self.mlp.input(Some(&e), &flat3(p, &self.device)?)?;
-                out.extend(self.mlp.forward(&input)?.flatten_all()?.to_vec1::<f32>()?);
+                out.extend(self.mlp.predict(&input)?.flatten_all()?.to_vec1::<f32>()?);
             }
         }
         let out = Arc::new(out);

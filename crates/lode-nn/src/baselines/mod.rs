@@ -438,6 +438,15 @@ impl BaselineNet {
         }
     }
 
+    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction: the SIRENs by the fused
+    /// forward pass ([`crate::Mlp::predict`]), the others as [`BaselineNet::value`].
+    pub fn predict(&self, x: &Tensor) -> Result<Tensor> {
+        match self {
+            BaselineNet::Siren(n) | BaselineNet::Digs(n) => n.predict(x),
+            other => Ok(other.value(x)?.detach()),
+        }
+    }
+
     /// The fields the loss looks at (one, or one per BACON output scale), with grad_x f and,
     /// with `laplacian`, Laplace f. Without a Laplacian every network uses its fast reverse
     /// pass; otherwise everything goes through jets.
@@ -716,7 +725,7 @@ pub fn predict_grid(net: &BaselineNet, grid: &VoxelGrid, chunk: usize, device: &
         }
         let xt = Tensor::from_vec(x, (len, 3), device)?;
         let f = net
-            .value(&xt)?
+            .predict(&xt)?
             .to_dtype(DType::F32)?
             .flatten_all()?
             .to_vec1::<f32>()?;

@@ -159,6 +159,11 @@ impl SineNet {
         self.mlp.forward(&self.mlp.input(None, x)?)
     }
 
+    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction ([`Mlp::predict`]).
+    pub fn predict(&self, x: &Tensor) -> Result<Tensor> {
+        self.mlp.predict(&self.mlp.input(None, x)?)
+    }
+
     /// f and grad_x f by the MLP's reverse pass (fast; no Laplacian).
     pub fn field(&self, x: &Tensor) -> Result<FieldDerivatives> {
         let out = self

@@ -507,6 +507,30 @@ fn tile(
     }
 }
 
+/// The outputs (t, outputs) of one tile of `t` inputs (t, in) through every layer.
+fn forward_tile(params: &Params, omega: f32, s: &mut [Vec<f32>], c: &mut [f32], t: usize, input: &[f32], out: &mut [f32]) {
+    let h = params.dims.len() - 1;
+    for l in 0..h {
+        let (w, k) = params.dims[l];
+        let (done, rest) = s.split_at_mut(l);
+        let a_prev: &[f32] = if l == 0 { input } else { &done[l - 1] };
+        let cur = &mut rest[0][..t * w];
+        matmul(cur, w, false, View::rows(a_prev, t, k), View::rows(&params.weights[l], w, k).t());
+        sine_rows(cur, &mut c[..t * w], &params.biases[l], omega);
+    }
+    let (o, k) = params.dims[h];
+    matmul(
+        &mut out[..t * o],
+        o,
+        false,
+        View::rows(&s[h - 1], t, k),
+        View::rows(&params.weights[h], o, k).t(),
+    );
+    for r in out[..t * o].chunks_exact_mut(o) {
+        r.iter_mut().zip(&params.biases[h]).for_each(|(v, &b)| *v += b);
+    }
+}
+
 impl Mlp {
     /// Whether [`Mlp::sdf_step_fused`] runs for this MLP on `x`: a SIREN with one output and
     /// the fused kernels allowed, f32 on the CPU.
@@ -518,6 +542,53 @@ impl Mlp {
             && self.layers[0].weight.dtype() == DType::F32
             && self.layers.last().is_some_and(|l| l.weight.dims()[0] == 1)
             && self.pe.out_dim() > 0
+    }
+
+    /// The MLP's outputs (N, outputs) for an input (N, in), for inference: no graph, tiles
+    /// of [`TILE`] points through every layer while they are in the caches (a SIREN in f32
+    /// on the CPU; otherwise [`Mlp::forward`], detached). The same values as `forward` to
+    /// rounding (tested), whatever the thread count.
+    pub fn predict(&self, input: &Tensor) -> Result<Tensor> {
+        let fusable = self.config.activation == MlpActivation::Sine
+            && self.kernel != MlpKernel::Plain
+            && input.device().is_cpu()
+            && input.dtype() == DType::F32
+            && self.layers[0].weight.dtype() == DType::F32;
+        if !fusable {
+            return Ok(self.forward(input)?.detach());
+        }
+        let (n, k0) = input.dims2()?;
+        if k0 != self.layers[0].weight.dims()[1] {
+            candle_core::bail!("MLP input of {k0} columns for a first layer of {}", self.layers[0].weight.dims()[1]);
+        }
+        let host = |t: &Tensor| -> Result<Vec<f32>> { t.flatten_all()?.to_vec1() };
+        let params = Params {
+            weights: self.layers.iter().map(|l| host(l.weight.as_tensor())).collect::<Result<_>>()?,
+            biases: self.layers.iter().map(|l| host(l.bias.as_tensor())).collect::<Result<_>>()?,
+            dims: self.layers.iter().map(|l| (l.weight.dims()[0], l.weight.dims()[1])).collect(),
+        };
+        let outputs = params.dims[params.dims.len() - 1].0;
+        let widest = params.dims.iter().map(|&(o, _)| o).max().unwrap_or(0);
+        let omega = self.config.omega as f32;
+        let input = input.contiguous()?;
+        let (storage, layout) = input.storage_and_layout();
+        let candle_core::Storage::Cpu(cpu) = &*storage else {
+            candle_core::bail!("MLP predict: the input is not on the CPU")
+        };
+        let x = super::kernels::contiguous::<f32>(cpu, layout)?;
+        let mut out = vec![0f32; n * outputs];
+        out.par_chunks_mut(TILE * outputs)
+            .zip(x.par_chunks(TILE * k0))
+            .for_each_init(
+                || {
+                    let hidden = &params.dims[..params.dims.len() - 1];
+                    let s: Vec<Vec<f32>> = hidden.iter().map(|&(w, _)| vec![0.0; TILE * w]).collect();
+                    (s, vec![0f32; TILE * widest])
+                },
+                |(s, c), (o, x)| forward_tile(&params, omega, s, c, x.len() / k0, x, o),
+            );
+        drop(storage);
+        Tensor::from_vec(out, (n, outputs), input.device())
     }
 
     /// The SDF losses of a batch and their gradients (reference mode), by the fused engine
@@ -840,6 +911,22 @@ mod tests {
         let a: Vec<f32> = one.d_loss_d_e.expect("de").flatten_all()?.to_vec1()?;
         let c: Vec<f32> = three.d_loss_d_e.expect("de").flatten_all()?.to_vec1()?;
         assert!(a.iter().zip(&c).all(|(a, c)| a.to_bits() == c.to_bits()));
+        Ok(())
+    }
+
+    #[test]
+    fn predict_equals_forward() -> Result<()> {
+        for (d_e, outputs) in [(12, 1), (0, 5)] {
+            let config = small_mlp(d_e, 1)?.config().clone();
+            let mlp = Mlp::with_outputs(config, 2, "mlp", outputs, DType::F32, &Device::Cpu)?;
+            let b = batch(700, d_e, 9)?;
+            let input = mlp.input((d_e > 0).then_some(&b.e), &b.x)?;
+            let fast = mlp.predict(&input)?;
+            let graph = mlp.forward(&input)?;
+            assert_eq!(fast.dims(), graph.dims());
+            let r = rel_diff(&fast, &graph)?;
+            assert!(r < 1e-5, "outputs {outputs}: relative difference {r}");
+        }
         Ok(())
     }
 
