@@ -165,6 +165,30 @@ fn profile(b: &Inputs) -> Result<()> {
     println!("  mul {:.1} ms", time(|| h.mul(&h))? * 1e3);
     println!("  affine {:.1} ms", time(|| h.affine(2.0, 1.0))? * 1e3);
     println!("  zeros_like {:.1} ms", time(|| h.zeros_like())? * 1e3);
+    // Inference: the graph's forward against the tiled predict, at the reference size and
+    // at the shipped CPU model's (3 x 64, embedding 16), 65,536 points.
+    for (name, config) in [
+        ("reference", MlpConfig::default()),
+        (
+            "cpu_small",
+            MlpConfig {
+                embed_dim: 16,
+                width: 64,
+                hidden_layers: 3,
+                ..MlpConfig::default()
+            },
+        ),
+    ] {
+        let mlp = Mlp::new(config.clone(), 0, DType::F32, &dev)?;
+        let input = Tensor::randn(0f32, 1.0, (65_536, config.in_dim()), &dev)?;
+        let forward = time(|| mlp.forward(&input))?;
+        let predict = time(|| mlp.predict(&input))?;
+        println!(
+            "inference {name}, 65,536 points: forward {:.1} ms, predict {:.1} ms",
+            forward * 1e3,
+            predict * 1e3
+        );
+    }
     for (kernel, path) in [
         (MlpKernel::Plain, Path::Graph),
         (MlpKernel::Fused, Path::Graph),

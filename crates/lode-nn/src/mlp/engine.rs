@@ -508,14 +508,28 @@ fn tile(
 }
 
 /// The outputs (t, outputs) of one tile of `t` inputs (t, in) through every layer.
-fn forward_tile(params: &Params, omega: f32, s: &mut [Vec<f32>], c: &mut [f32], t: usize, input: &[f32], out: &mut [f32]) {
+fn forward_tile(
+    params: &Params,
+    omega: f32,
+    s: &mut [Vec<f32>],
+    c: &mut [f32],
+    t: usize,
+    input: &[f32],
+    out: &mut [f32],
+) {
     let h = params.dims.len() - 1;
     for l in 0..h {
         let (w, k) = params.dims[l];
         let (done, rest) = s.split_at_mut(l);
         let a_prev: &[f32] = if l == 0 { input } else { &done[l - 1] };
         let cur = &mut rest[0][..t * w];
-        matmul(cur, w, false, View::rows(a_prev, t, k), View::rows(&params.weights[l], w, k).t());
+        matmul(
+            cur,
+            w,
+            false,
+            View::rows(a_prev, t, k),
+            View::rows(&params.weights[l], w, k).t(),
+        );
         sine_rows(cur, &mut c[..t * w], &params.biases[l], omega);
     }
     let (o, k) = params.dims[h];
@@ -559,13 +573,28 @@ impl Mlp {
         }
         let (n, k0) = input.dims2()?;
         if k0 != self.layers[0].weight.dims()[1] {
-            candle_core::bail!("MLP input of {k0} columns for a first layer of {}", self.layers[0].weight.dims()[1]);
+            candle_core::bail!(
+                "MLP input of {k0} columns for a first layer of {}",
+                self.layers[0].weight.dims()[1]
+            );
         }
         let host = |t: &Tensor| -> Result<Vec<f32>> { t.flatten_all()?.to_vec1() };
         let params = Params {
-            weights: self.layers.iter().map(|l| host(l.weight.as_tensor())).collect::<Result<_>>()?,
-            biases: self.layers.iter().map(|l| host(l.bias.as_tensor())).collect::<Result<_>>()?,
-            dims: self.layers.iter().map(|l| (l.weight.dims()[0], l.weight.dims()[1])).collect(),
+            weights: self
+                .layers
+                .iter()
+                .map(|l| host(l.weight.as_tensor()))
+                .collect::<Result<_>>()?,
+            biases: self
+                .layers
+                .iter()
+                .map(|l| host(l.bias.as_tensor()))
+                .collect::<Result<_>>()?,
+            dims: self
+                .layers
+                .iter()
+                .map(|l| (l.weight.dims()[0], l.weight.dims()[1]))
+                .collect(),
         };
         let outputs = params.dims[params.dims.len() - 1].0;
         let widest = params.dims.iter().map(|&(o, _)| o).max().unwrap_or(0);
