@@ -1,7 +1,10 @@
 //! `mlp_step/reference_32k`: one training step of the generative MLP alone at the reference
 //! size (the reference code's `opt.yaml`): 32,000 points (16,000 on-surface), input 319 = embedding 256 + PE 63,
 //! four sine layers of 256, f32 on the CPU. The step is forward, grad_x f (explicit reverse
-//! pass), the four SDF losses, one backward, gradient clipping at 1.0 and Adam.
+//! pass), the four SDF losses, their gradients (with respect to the parameters and to the
+//! embedding, a variable as in the PyTorch peer), gradient clipping at 1.0 and Adam:
+//! `reference_32k` by the fused step training runs ([`sdf_backward`]), `reference_32k_graph`
+//! by one candle graph and `backward()`.
 //!
 //! With `LODE_MLP_PROFILE=1` it first prints the time of each phase (median of 5 steps).
 

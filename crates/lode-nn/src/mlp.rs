@@ -32,6 +32,11 @@
 //! backward) per layer. Both kernels are tested against each other and against finite
 //! differences. The kernels live in `mlp/kernels.rs`; this file holds the model.
 //!
+//! Beyond single ops, `mlp/engine.rs` runs a whole SDF training step of a SIREN (forward,
+//! grad_x f, the losses and every gradient, reference mode) and the inference forward pass
+//! ([`Mlp::predict`]) by tiles of points that stay in the caches, with no graph:
+//! [`crate::sdf_backward`] and [`crate::Lode::step_gradients`] use it on the CPU.
+//!
 //! # Parameters
 //!
 //! Weights are (out, in) like PyTorch, biases (out,). [`Mlp::named_vars`] lists them in the

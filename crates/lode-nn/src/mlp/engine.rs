@@ -37,6 +37,7 @@
 //! Tested against the candle graph of [`Mlp::forward_with_input_grad`] + [`crate::sdf_losses`]
 //! (values, every parameter gradient and dL/de) and against finite differences.
 
+use super::kernels::sin_cos_f32;
 use super::{Mlp, MlpActivation, MlpKernel};
 use crate::loss::{COS_EPS, ChunkedSdfBackward, NORM_EPS_SQ, SdfLossValues, SdfLossWeights};
 use candle_core::{DType, Result, Tensor};
@@ -155,8 +156,6 @@ fn matmul(dst: &mut [f32], ld: usize, accumulate: bool, a: View<'_>, b: View<'_>
         )
     }
 }
-
-use super::kernels::sin_cos_f32;
 
 simd_kernel! {
     /// `s = sin(om (s + b))`, `c = cos(om (s + b))` over rows of `b.len()`.
