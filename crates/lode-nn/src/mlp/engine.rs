@@ -224,6 +224,24 @@ struct Params {
     dims: Vec<(usize, usize)>,
 }
 
+impl Params {
+    /// Host copies of `mlp`'s parameters (f32).
+    fn of(mlp: &Mlp) -> Result<Self> {
+        let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
+        let mut p = Params {
+            weights: Vec::with_capacity(mlp.layers.len()),
+            biases: Vec::with_capacity(mlp.layers.len()),
+            dims: Vec::with_capacity(mlp.layers.len()),
+        };
+        for l in &mlp.layers {
+            p.weights.push(host(l.weight.as_tensor())?);
+            p.biases.push(host(l.bias.as_tensor())?);
+            p.dims.push((l.weight.dims()[0], l.weight.dims()[1]));
+        }
+        Ok(p)
+    }
+}
+
 /// Everything a tile needs besides its points.
 struct Ctx<'a> {
     params: &'a Params,
@@ -577,24 +595,7 @@ impl Mlp {
                 self.layers[0].weight.dims()[1]
             );
         }
-        let host = |t: &Tensor| -> Result<Vec<f32>> { t.flatten_all()?.to_vec1() };
-        let params = Params {
-            weights: self
-                .layers
-                .iter()
-                .map(|l| host(l.weight.as_tensor()))
-                .collect::<Result<_>>()?,
-            biases: self
-                .layers
-                .iter()
-                .map(|l| host(l.bias.as_tensor()))
-                .collect::<Result<_>>()?,
-            dims: self
-                .layers
-                .iter()
-                .map(|l| (l.weight.dims()[0], l.weight.dims()[1]))
-                .collect(),
-        };
+        let params = Params::of(self)?;
         let outputs = params.dims[params.dims.len() - 1].0;
         let widest = params.dims.iter().map(|&(o, _)| o).max().unwrap_or(0);
         let omega = self.config.omega as f32;
@@ -641,23 +642,7 @@ impl Mlp {
         let jac = host(&self.pe.jacobian_factors(x)?)?;
         let normals = host(&normals.reshape((n, 3))?)?;
         let on = host(&on_surface.reshape(n)?)?;
-        let params = Params {
-            weights: self
-                .layers
-                .iter()
-                .map(|l| host(l.weight.as_tensor()))
-                .collect::<Result<_>>()?,
-            biases: self
-                .layers
-                .iter()
-                .map(|l| host(l.bias.as_tensor()))
-                .collect::<Result<_>>()?,
-            dims: self
-                .layers
-                .iter()
-                .map(|l| (l.weight.dims()[0], l.weight.dims()[1]))
-                .collect(),
-        };
+        let params = Params::of(self)?;
         let d_e = self.config.embed_dim;
         let d_pe = self.pe.out_dim();
         let k0 = d_e + d_pe;
