@@ -662,41 +662,47 @@ impl Mlp {
         let de_block = if want_de { block * d_e } else { 1 };
         let mut de_chunks: Vec<&mut [f32]> = de.chunks_mut(de_block).collect();
         de_chunks.resize_with(n.div_ceil(block), || &mut []);
-        let parts: Vec<Acc> = de_chunks
-            .into_par_iter()
-            .enumerate()
-            .map(|(b, de)| {
-                let mut acc = Acc::zeros(&params);
-                let mut sc = Scratch::new(&ctx);
-                let end = ((b + 1) * block).min(n);
-                let mut start = b * block;
-                let mut de = de;
-                while start < end {
-                    let t = TILE.min(end - start);
-                    let (de_tile, rest) =
-                        std::mem::take(&mut de).split_at_mut(if want_de { t * d_e } else { 0 });
-                    de = rest;
-                    tile(
-                        &ctx,
-                        &mut sc,
-                        &mut acc,
-                        t,
-                        &input[start * k0..(start + t) * k0],
-                        &jac[start * d_pe..(start + t) * d_pe],
-                        &normals[3 * start..3 * (start + t)],
-                        &on[start..start + t],
-                        de_tile,
-                    );
-                    start += t;
+        let run_block = |(b, de): (usize, &mut [f32])| {
+            let mut acc = Acc::zeros(&params);
+            let mut sc = Scratch::new(&ctx);
+            let end = ((b + 1) * block).min(n);
+            let mut start = b * block;
+            let mut de = de;
+            while start < end {
+                let t = TILE.min(end - start);
+                let (de_tile, rest) = std::mem::take(&mut de).split_at_mut(if want_de { t * d_e } else { 0 });
+                de = rest;
+                tile(
+                    &ctx,
+                    &mut sc,
+                    &mut acc,
+                    t,
+                    &input[start * k0..(start + t) * k0],
+                    &jac[start * d_pe..(start + t) * d_pe],
+                    &normals[3 * start..3 * (start + t)],
+                    &on[start..start + t],
+                    de_tile,
+                );
+                start += t;
+            }
+            acc
+        };
+        // Groups of MIN_BLOCKS blocks at a time, so that the gradient buffers held at once do
+        // not grow with N; the blocks are added in their order either way.
+        let mut pending: Vec<(usize, &mut [f32])> = de_chunks.into_iter().enumerate().collect();
+        let mut total: Option<Acc> = None;
+        while !pending.is_empty() {
+            let rest = pending.split_off(pending.len().min(MIN_BLOCKS));
+            let group = std::mem::replace(&mut pending, rest);
+            let parts: Vec<Acc> = group.into_par_iter().map(run_block).collect();
+            for p in parts {
+                match &mut total {
+                    None => total = Some(p),
+                    Some(t) => t.add(&p),
                 }
-                acc
-            })
-            .collect();
-        let mut parts = parts.into_iter();
-        let mut total = parts.next().expect("at least one block");
-        for p in parts {
-            total.add(&p);
+            }
         }
+        let total = total.expect("at least one block");
 
         let [sdf, inter, normal, eikonal] = total.terms.map(|s| s * ctx.inv_n);
         let values = SdfLossValues {
@@ -894,8 +900,11 @@ mod tests {
 
     #[test]
     fn the_fused_step_does_not_depend_on_the_thread_count() -> Result<()> {
+        // More blocks than one group of MIN_BLOCKS (70,000 points: 18 blocks of 4,096).
+        let n: usize = 70_000;
+        assert!(n.div_ceil(super::block_len(n)) > super::MIN_BLOCKS);
         let mlp = small_mlp(12, 5)?;
-        let b = batch(2000, 12, 5)?;
+        let b = batch(n, 12, 5)?;
         let w = SdfLossWeights::default();
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new()
@@ -906,6 +915,16 @@ mod tests {
         };
         let (one, three) = (run(1)?, run(3)?);
         assert_eq!(one.values.total.to_bits(), three.values.total.to_bits());
+        // Every group of blocks counted: the graph's loss and one weight's gradient.
+        let graph = sdf_backward_chunked(&mlp, Some(&b.e), &b.x, &b.normals, &b.on, &w, 8192)?;
+        let (a, g) = (one.values.total, graph.values.total);
+        assert!((a - g).abs() <= 1e-4 * g.abs(), "total: fused {a}, graph {g}");
+        let v = &mlp.vars()[2];
+        let r = rel_diff(
+            one.grads.get(v.as_tensor()).expect("g"),
+            graph.grads.get(v.as_tensor()).expect("g"),
+        )?;
+        assert!(r < 1e-3, "l1 weight gradient: relative difference {r}");
         for v in mlp.vars() {
             let a: Vec<f32> = one
                 .grads
