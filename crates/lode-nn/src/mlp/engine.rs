@@ -566,13 +566,19 @@ impl Mlp {
     /// Whether [`Mlp::sdf_step_fused`] runs for this MLP on `x`: a SIREN with one output and
     /// the fused kernels allowed, f32 on the CPU.
     pub(crate) fn fused_step_applies(&self, x: &Tensor) -> bool {
-        self.config.activation == MlpActivation::Sine
-            && self.kernel != MlpKernel::Plain
-            && x.device().is_cpu()
-            && x.dtype() == DType::F32
-            && self.layers[0].weight.dtype() == DType::F32
+        self.engine_runs_on(x)
             && self.layers.last().is_some_and(|l| l.weight.dims()[0] == 1)
             && self.pe.out_dim() > 0
+    }
+
+    /// Whether this module's tiled passes can run for this MLP on `t`: a SIREN with the fused
+    /// kernels allowed, f32 on the CPU.
+    fn engine_runs_on(&self, t: &Tensor) -> bool {
+        self.config.activation == MlpActivation::Sine
+            && self.kernel != MlpKernel::Plain
+            && t.device().is_cpu()
+            && t.dtype() == DType::F32
+            && self.layers[0].weight.dtype() == DType::F32
     }
 
     /// The MLP's outputs (N, outputs) for an input (N, in), for inference: no graph, tiles
@@ -580,12 +586,7 @@ impl Mlp {
     /// on the CPU; otherwise [`Mlp::forward`], detached). The same values as `forward` to
     /// rounding (tested), whatever the thread count.
     pub fn predict(&self, input: &Tensor) -> Result<Tensor> {
-        let fusable = self.config.activation == MlpActivation::Sine
-            && self.kernel != MlpKernel::Plain
-            && input.device().is_cpu()
-            && input.dtype() == DType::F32
-            && self.layers[0].weight.dtype() == DType::F32;
-        if !fusable {
+        if !self.engine_runs_on(input) {
             return Ok(self.forward(input)?.detach());
         }
         let (n, k0) = input.dims2()?;
