@@ -51,6 +51,7 @@ use serde::{Deserialize, Serialize};
 
 mod engine;
 mod kernels;
+mod laplacian;
 
 use kernels::{ConstInputLinear, SineAct, SineVjp};
 pub(crate) use kernels::{ROWS_PER_TASK, Real, contiguous, filled_vec, rows_cols, sum_in_order};

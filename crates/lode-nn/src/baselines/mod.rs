@@ -11,8 +11,9 @@
 //!   [`crate::sdf_losses`] with the reference weights 3000 / 100 / 100 / 50, Adam.
 //! - DiGS: no normal term, plus `w(t) * mean(clamp(abs(Laplace f), 0.1, 50))` over the
 //!   off-surface points, `w` = 100 annealed linearly to 0 between 20 % and 40 % of the
-//!   iterations; the Laplacian comes from forward-mode jets ([`jet`]) so that ONE `backward()`
-//!   gives exact parameter gradients (candle's `backward()` detaches the gradients it makes).
+//!   iterations; the Laplacian comes from forward mode, by the fused engine on the CPU in f32
+//!   and by the jets ([`jet`]) elsewhere, so that the parameter gradients are exact (candle's
+//!   `backward()` detaches the gradients it makes).
 //! - BACON: the same loss on every output scale, averaged; f and grad_x f of every scale from
 //!   one forward and a hand-written reverse pass ([`Bacon::fields`]), not jets.
 //!
@@ -438,11 +439,12 @@ impl BaselineNet {
         }
     }
 
-    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction: the SIRENs by the fused
-    /// forward pass ([`crate::Mlp::predict`]), the others as [`BaselineNet::value`].
+    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction: the MLPs by the fused
+    /// forward pass ([`crate::Mlp::predict`]), BACON as [`BaselineNet::value`].
     pub fn predict(&self, x: &Tensor) -> Result<Tensor> {
         match self {
             BaselineNet::Siren(n) | BaselineNet::Digs(n) => n.predict(x),
+            BaselineNet::Ff(n) => n.predict(x),
             other => Ok(other.value(x)?.detach()),
         }
     }
@@ -569,14 +571,44 @@ pub struct FitGradients {
 
 /// One fit iteration's parameter gradients and loss parts: by the fused SDF step
 /// ([`crate::sdf_backward`]) where the network is a SIREN and no Laplacian is needed (SIREN,
-/// and DiGS once its divergence term is off), by [`baseline_loss`] and one `backward()`
-/// otherwise.
+/// and DiGS once its divergence term is off), for Fourier Features
+/// ([`FourierNet::sdf_step_fused`]) and for DiGS while its divergence term is on (the
+/// forward-mode engine, `mlp/laplacian.rs`), by [`baseline_loss`] and one `backward()`
+/// otherwise (BACON; other devices and dtypes).
 pub fn fit_gradients(
     net: &BaselineNet,
     batch: &FitBatch,
     config: &BaselineConfig,
     divergence_weight: f64,
 ) -> Result<FitGradients> {
+    if let BaselineNet::Ff(ff) = net
+        && ff.mlp().dense_step_applies(&batch.x)
+    {
+        let r = ff.sdf_step_fused(&batch.x, &batch.normals, &batch.on_surface, &loss_weights(config))?;
+        return Ok(FitGradients {
+            grads: r.grads,
+            terms: r.values,
+            divergence: None,
+        });
+    }
+    if let BaselineNet::Digs(s) = net
+        && divergence_weight > 0.0
+        && s.mlp().divergence_step_applies(&batch.x)
+    {
+        let r = s.mlp().sdf_divergence_step_fused(
+            &batch.x,
+            &batch.normals,
+            &batch.on_surface,
+            &loss_weights(config),
+            divergence_weight,
+            config.digs.clamp,
+        )?;
+        return Ok(FitGradients {
+            grads: r.grads,
+            terms: r.values,
+            divergence: Some(r.divergence),
+        });
+    }
     let sine = match net {
         BaselineNet::Siren(s) => Some(s),
         BaselineNet::Digs(s) if divergence_weight <= 0.0 => Some(s),

@@ -234,6 +234,56 @@ impl FourierNet {
         self.mlp.forward(&self.features(x)?.0)
     }
 
+    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction ([`Mlp::predict`]).
+    pub fn predict(&self, x: &Tensor) -> Result<Tensor> {
+        self.mlp.predict(&self.features(x)?.0)
+    }
+
+    /// The MLP (for the fused training step's applicability test).
+    pub(crate) fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
+    /// The SDF losses of a batch and their parameter gradients by the fused engine
+    /// ([`Mlp::sdf_step_fused_dense`]): the features `[sin z, cos z]`, `z = 2 pi B x`, are the
+    /// MLP's whole input, with `d sin z_c / dx = cos z_c 2 pi b_c` and `d cos z_c / dx =
+    /// -sin z_c 2 pi b_c`, so grad_x f is exact.
+    pub(crate) fn sdf_step_fused(
+        &self,
+        x: &Tensor,
+        normals: &Tensor,
+        on_surface: &Tensor,
+        weights: &crate::SdfLossWeights,
+    ) -> Result<crate::loss::ChunkedSdfBackward> {
+        let n = x.dim(0)?;
+        let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
+        let xs = host(x)?;
+        let b = host(&self.two_pi_b)?;
+        let nf = self.two_pi_b.dim(0)?;
+        let (mut input, mut jac) = (vec![0f32; n * 2 * nf], vec![0f32; n * 2 * nf]);
+        for ((p, row), jrow) in xs
+            .chunks_exact(3)
+            .zip(input.chunks_exact_mut(2 * nf))
+            .zip(jac.chunks_exact_mut(2 * nf))
+        {
+            for (c, bc) in b.chunks_exact(3).enumerate() {
+                let z = p[0] * bc[0] + p[1] * bc[1] + p[2] * bc[2];
+                let (s, co) = (z.sin(), z.cos());
+                row[c] = s;
+                row[nf + c] = co;
+                jrow[c] = co;
+                jrow[nf + c] = -s;
+            }
+        }
+        let dirs: Vec<[f64; 3]> = b
+            .chunks_exact(3)
+            .map(|bc| [bc[0] as f64, bc[1] as f64, bc[2] as f64])
+            .collect();
+        let dirs = [dirs.clone(), dirs].concat();
+        self.mlp
+            .sdf_step_fused_dense(input, jac, dirs, x, normals, on_surface, weights)
+    }
+
     /// f and grad_x f: the MLP's reverse pass gives df/dgamma, and
     /// `grad_x f = (df/dsin * cos - df/dcos * sin) 2 pi B`.
     pub fn field(&self, x: &Tensor) -> Result<FieldDerivatives> {

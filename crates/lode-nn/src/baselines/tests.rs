@@ -276,6 +276,216 @@ fn fast_path_parameter_gradients_match_jets() {
     }
 }
 
+/// Fourier Features through the fused engine (ReLU layers, the features' dense Jacobian)
+/// against one `backward()` of the candle graph: the loss parts and every parameter gradient,
+/// on a batch of several blocks with a short last tile.
+#[test]
+fn the_fused_fourier_step_equals_the_graph() {
+    let mut config = small_config(Method::Ff);
+    config.ff = FourierConfig {
+        features: 24,
+        sigma: 1.5,
+        width: 40,
+        hidden_layers: 3,
+    };
+    config.fit.on_surface = 300;
+    config.fit.off_surface = 437;
+    let net = BaselineNet::new(&config, 5, DType::F32, &Device::Cpu).unwrap();
+    let BaselineNet::Ff(ff) = &net else { unreachable!() };
+    assert!(
+        ff.mlp()
+            .dense_step_applies(&Tensor::zeros((1, 3), DType::F32, &Device::Cpu).unwrap())
+    );
+    let scan = ScanPoints {
+        points: (0..50)
+            .map(|i| [0.03 * i as f32 - 0.7, 0.2 + 0.01 * i as f32, -0.8])
+            .collect(),
+        normals: (0..50).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+        lower: [-1.0, -1.0, -1.0],
+        upper: [1.0, 1.0, -0.5],
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &Device::Cpu).unwrap();
+    let fused = fit_gradients(&net, &batch, &config, 0.0).unwrap();
+    let graph = baseline_loss(&net, &batch, &config, 0.0).unwrap();
+    let (a, b) = (fused.terms, graph.terms);
+    for (x, y, name) in [
+        (a.sdf, b.sdf, "sdf"),
+        (a.inter, b.inter, "inter"),
+        (a.normal, b.normal, "normal"),
+        (a.eikonal, b.eikonal, "eikonal"),
+        (a.total, b.total, "total"),
+    ] {
+        assert!(
+            (x - y).abs() <= 1e-4 * y.abs().max(1e-3),
+            "{name}: fused {x}, graph {y}"
+        );
+    }
+    let g = graph.total.backward().unwrap();
+    for var in net.vars() {
+        let f = rows_flat(fused.grads.get(var.as_tensor()).expect("fused gradient"));
+        let r = rows_flat(g.get(var.as_tensor()).expect("graph gradient"));
+        let scale = r.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-30);
+        let diff = f.iter().zip(&r).fold(0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            diff / scale < 5e-4,
+            "{:?}: relative difference {}",
+            var.shape(),
+            diff / scale
+        );
+    }
+}
+
+/// DiGS while its divergence term is on, through the fused forward-mode engine, against one
+/// `backward()` of the jets' graph (the loss parts, the divergence and every gradient), and
+/// the same for 1 and 3 threads, bit for bit.
+#[test]
+fn the_fused_divergence_step_equals_the_jets() {
+    let mut config = small_config(Method::Digs);
+    config.digs.net = SirenConfig {
+        width: 32,
+        hidden_layers: 3,
+        omega: 30.0,
+    };
+    config.fit.on_surface = 900;
+    config.fit.off_surface = 1337;
+    let net = BaselineNet::new(&config, 9, DType::F32, &Device::Cpu).unwrap();
+    let BaselineNet::Digs(sine) = &net else {
+        unreachable!()
+    };
+    let scan = ScanPoints {
+        points: (0..50)
+            .map(|i| [0.03 * i as f32 - 0.7, 0.2 + 0.01 * i as f32, -0.8])
+            .collect(),
+        normals: (0..50).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+        lower: [-1.0, -1.0, -1.0],
+        upper: [1.0, 1.0, -0.5],
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &Device::Cpu).unwrap();
+    assert!(sine.mlp().divergence_step_applies(&batch.x));
+    let w = 60.0;
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| fit_gradients(&net, &batch, &config, w).unwrap())
+    };
+    let (fused, three) = (run(1), run(3));
+    let graph = baseline_loss(&net, &batch, &config, w).unwrap();
+    let (a, b) = (&fused.terms, &graph.terms);
+    let (da, db) = (fused.divergence.unwrap(), graph.divergence.unwrap());
+    for (x, y, name) in [
+        (a.sdf, b.sdf, "sdf"),
+        (a.inter, b.inter, "inter"),
+        (a.eikonal, b.eikonal, "eikonal"),
+        (da, db, "divergence"),
+        (a.total, b.total, "total"),
+    ] {
+        assert!(
+            (x - y).abs() <= 2e-4 * y.abs().max(1e-3),
+            "{name}: fused {x}, jets {y}"
+        );
+    }
+    assert_eq!(fused.terms.total.to_bits(), three.terms.total.to_bits());
+    let g = graph.total.backward().unwrap();
+    for var in net.vars() {
+        let f = rows_flat(fused.grads.get(var.as_tensor()).expect("fused gradient"));
+        let f3 = rows_flat(three.grads.get(var.as_tensor()).expect("fused gradient"));
+        assert!(
+            f.iter().zip(&f3).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "1 and 3 threads differ"
+        );
+        let r = rows_flat(g.get(var.as_tensor()).expect("graph gradient"));
+        let scale = r.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-30);
+        let diff = f.iter().zip(&r).fold(0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            diff / scale < 1e-3,
+            "{:?}: relative difference {}",
+            var.shape(),
+            diff / scale
+        );
+    }
+}
+
+/// The fused divergence step's gradient along a random direction of all parameters against
+/// central differences of DiGS's loss evaluated in f64 through the jets.
+#[test]
+fn the_fused_divergence_step_matches_finite_differences() {
+    let mut config = small_config(Method::Digs);
+    config.fit.on_surface = 40;
+    config.fit.off_surface = 60;
+    // Keep abs(Laplace f) inside the clamp, where the term is differentiable.
+    config.digs.clamp = [0.0, 1e9];
+    config.fit.loss.inter_alpha = 5.0;
+    let net = BaselineNet::new(&config, 7, DType::F32, &Device::Cpu).unwrap();
+    let net64 = BaselineNet::new(&config, 7, DType::F64, &Device::Cpu).unwrap();
+    // The f64 copy holds exactly the f32 parameters.
+    for (a, b) in net.vars().iter().zip(net64.vars()) {
+        b.set(&a.as_tensor().to_dtype(DType::F64).unwrap()).unwrap();
+    }
+    let scan = ScanPoints {
+        points: (0..20).map(|i| [0.05 * i as f32 - 0.5, 0.3, -0.8]).collect(),
+        normals: (0..20).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+        lower: [-1.0, -1.0, -1.0],
+        upper: [1.0, 1.0, -0.5],
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &Device::Cpu).unwrap();
+    let batch64 = FitBatch {
+        x: batch.x.to_dtype(DType::F64).unwrap(),
+        normals: batch.normals.to_dtype(DType::F64).unwrap(),
+        on_surface: batch.on_surface.to_dtype(DType::F64).unwrap(),
+        on: batch.on,
+    };
+    let w = 100.0;
+    let fused = fit_gradients(&net, &batch, &config, w).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let dirs: Vec<Vec<f64>> = net
+        .vars()
+        .iter()
+        .map(|v| (0..v.elem_count()).map(|_| rng.random_range(-1.0..1.0)).collect())
+        .collect();
+    let analytic: f64 = net
+        .vars()
+        .iter()
+        .zip(&dirs)
+        .map(|(v, d)| {
+            let g = rows_flat(fused.grads.get(v.as_tensor()).unwrap());
+            g.iter().zip(d).map(|(a, b)| a * b).sum::<f64>()
+        })
+        .sum();
+    let eps = 1e-6;
+    let originals: Vec<Tensor> = net64
+        .vars()
+        .iter()
+        .map(|v| v.as_tensor().copy().unwrap())
+        .collect();
+    let loss_at = |sign: f64| {
+        for ((v, o), d) in net64.vars().iter().zip(&originals).zip(&dirs) {
+            let dt = Tensor::from_vec(d.clone(), o.shape(), &Device::Cpu).unwrap();
+            v.set(&(o + (dt * (sign * eps)).unwrap()).unwrap()).unwrap();
+        }
+        loss_value(&net64, &batch64, &config, w)
+    };
+    let numeric = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * eps);
+    let rel = (numeric - analytic).abs() / analytic.abs();
+    assert!(
+        rel < 1e-3,
+        "directional derivative: fused {analytic}, finite differences {numeric}"
+    );
+}
+
+fn rows_flat(t: &Tensor) -> Vec<f64> {
+    t.to_dtype(DType::F64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap()
+}
+
 #[test]
 fn divergence_weight_anneals_linearly() {
     let d = DigsConfig::default();

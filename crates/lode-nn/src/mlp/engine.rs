@@ -45,7 +45,7 @@ use rayon::prelude::*;
 
 /// Points per tile: the activations of one tile (four (TILE, width) arrays per layer) stay
 /// in the caches while it runs through all passes.
-const TILE: usize = 256;
+pub(super) const TILE: usize = 256;
 /// At most this many points per block (one block's gradients are one task's accumulators).
 const MAX_BLOCK: usize = 4096;
 /// At least this many blocks when N allows, so that two or more threads share the work.
@@ -53,13 +53,13 @@ const MIN_BLOCKS: usize = 16;
 
 /// Points per block for a batch of `n`: a multiple of [`TILE`] between TILE and
 /// [`MAX_BLOCK`], a function of `n` alone.
-fn block_len(n: usize) -> usize {
+pub(super) fn block_len(n: usize) -> usize {
     n.div_ceil(MIN_BLOCKS).div_ceil(TILE).clamp(1, MAX_BLOCK / TILE) * TILE
 }
 
 /// A matrix view into a slice: element (i, j) at `i * rs + j * cs`.
 #[derive(Clone, Copy)]
-struct View<'a> {
+pub(super) struct View<'a> {
     data: &'a [f32],
     rows: usize,
     cols: usize,
@@ -69,7 +69,7 @@ struct View<'a> {
 
 impl<'a> View<'a> {
     /// The first `rows * cols` elements of `data` as a row-major matrix.
-    fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+    pub(super) fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
         Self {
             data,
             rows,
@@ -79,7 +79,7 @@ impl<'a> View<'a> {
         }
     }
 
-    fn t(self) -> Self {
+    pub(super) fn t(self) -> Self {
         Self {
             rows: self.cols,
             cols: self.rows,
@@ -111,7 +111,7 @@ impl<'a> View<'a> {
 }
 
 /// `dst = a b` (or `dst += a b` with `accumulate`), `dst` row-major with row stride `ld`.
-fn matmul(dst: &mut [f32], ld: usize, accumulate: bool, a: View<'_>, b: View<'_>) {
+pub(super) fn matmul(dst: &mut [f32], ld: usize, accumulate: bool, a: View<'_>, b: View<'_>) {
     assert_eq!(a.cols, b.rows, "inner dimensions");
     let (m, n, k) = (a.rows, b.cols, a.cols);
     if m == 0 || n == 0 {
@@ -171,6 +171,58 @@ simd_kernel! {
 }
 
 simd_kernel! {
+    /// `s = max(s + b, 0)`, `c = 1` where `s + b > 0` and 0 elsewhere, over rows of `b.len()`.
+    fn relu_rows(s: &mut [f32], c: &mut [f32], b: &[f32]) {
+        for (s, c) in s.chunks_exact_mut(b.len()).zip(c.chunks_exact_mut(b.len())) {
+            for ((s, c), &b) in s.iter_mut().zip(c.iter_mut()).zip(b) {
+                let z = *s + b;
+                *s = z.max(0.0);
+                *c = if z > 0.0 { 1.0 } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// The activation of the hidden layers as the engine runs it. Both keep `s = act(z)` and
+/// `c = act'(z) / om` per unit: `sin(om z)` and `cos(om z)`, or `max(z, 0)` and the step
+/// (om = 1), whose second derivative is zero.
+#[derive(Clone, Copy, Debug)]
+pub(super) enum Act {
+    Sine(f32),
+    Relu,
+}
+
+impl Act {
+    /// The factor of `c` in the derivative (omega, or 1 for ReLU).
+    pub(super) fn om(self) -> f32 {
+        match self {
+            Act::Sine(om) => om,
+            Act::Relu => 1.0,
+        }
+    }
+
+    /// `s = act(s + b)`, `c = act'(s + b) / om` over rows of `b.len()`.
+    fn rows(self, s: &mut [f32], c: &mut [f32], b: &[f32]) {
+        match self {
+            Act::Sine(om) => sine_rows(s, c, b, om),
+            Act::Relu => relu_rows(s, c, b),
+        }
+    }
+
+    /// The adjoint of the gate `g = u om c` at one layer: `ū = ḡ om c`, and `u` replaced by
+    /// the reverse pass's share of `z̄` (`-om^2 ḡ u s` for the sine, 0 for ReLU).
+    fn reverse_adjoint(self, ubar: &mut [f32], u_to_zbar: &mut [f32], gbar: &[f32], s: &[f32], c: &[f32]) {
+        match self {
+            Act::Sine(om) => reverse_adjoint_rows(ubar, u_to_zbar, gbar, s, c, om),
+            Act::Relu => {
+                gate_rows(ubar, gbar, c, 1.0);
+                u_to_zbar.fill(0.0);
+            }
+        }
+    }
+}
+
+simd_kernel! {
     /// `g = u om c`.
     fn gate_rows(g: &mut [f32], u: &[f32], c: &[f32], om: f32) {
         for ((g, &u), &c) in g.iter_mut().zip(u).zip(c) {
@@ -217,16 +269,16 @@ simd_kernel! {
 
 /// The MLP's parameters as host slices: layer `l` has `weights[l]` (out, in) row-major and
 /// `biases[l]` (out,); the last layer is the linear output layer of one output.
-struct Params {
-    weights: Vec<Vec<f32>>,
-    biases: Vec<Vec<f32>>,
+pub(super) struct Params {
+    pub(super) weights: Vec<Vec<f32>>,
+    pub(super) biases: Vec<Vec<f32>>,
     /// (out, in) of each layer.
-    dims: Vec<(usize, usize)>,
+    pub(super) dims: Vec<(usize, usize)>,
 }
 
 impl Params {
     /// Host copies of `mlp`'s parameters (f32).
-    fn of(mlp: &Mlp) -> Result<Self> {
+    pub(super) fn of(mlp: &Mlp) -> Result<Self> {
         let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
         let mut p = Params {
             weights: Vec::with_capacity(mlp.layers.len()),
@@ -245,29 +297,31 @@ impl Params {
 /// Everything a tile needs besides its points.
 struct Ctx<'a> {
     params: &'a Params,
-    omega: f32,
+    act: Act,
     d_e: usize,
     d_pe: usize,
-    /// `axis[c]`: the coordinate that PE column `c` depends on.
-    axis: Vec<usize>,
+    /// `dirs[c]`: d(input column d_e + c)/dx = `jac[c] dirs[c]` (for the positional encoding a
+    /// unit vector along the one coordinate the column depends on).
+    dirs: Vec<[f64; 3]>,
     weights: &'a SdfLossWeights,
     inv_n: f64,
 }
 
 /// Per-block accumulators: gradients of every layer's weight and bias, and the loss sums.
-struct Acc {
-    dw: Vec<Vec<f32>>,
-    db: Vec<Vec<f32>>,
-    /// Sums over points of the four unweighted terms (sdf, inter, normal, eikonal).
-    terms: [f64; 4],
+pub(super) struct Acc {
+    pub(super) dw: Vec<Vec<f32>>,
+    pub(super) db: Vec<Vec<f32>>,
+    /// Sums over points of the unweighted terms (sdf, inter, normal, eikonal, and DiGS's
+    /// clamped abs(Laplace f) over the off-surface points).
+    pub(super) terms: [f64; 5],
 }
 
 impl Acc {
-    fn zeros(p: &Params) -> Self {
+    pub(super) fn zeros(p: &Params) -> Self {
         Self {
             dw: p.weights.iter().map(|w| vec![0.0; w.len()]).collect(),
             db: p.biases.iter().map(|b| vec![0.0; b.len()]).collect(),
-            terms: [0.0; 4],
+            terms: [0.0; 5],
         }
     }
 
@@ -321,6 +375,67 @@ impl Scratch {
     }
 }
 
+/// The SDF loss terms of one point (added to `terms`: sdf, inter, normal, eikonal, each
+/// unweighted) and the derivatives of the weighted mean over `1 / inv_n` points with respect
+/// to its f and grad_x f, in f64.
+pub(super) fn point_loss(
+    f: f64,
+    g: [f64; 3],
+    normal: [f32; 3],
+    on: f32,
+    wt: &SdfLossWeights,
+    inv_n: f64,
+    terms: &mut [f64; 5],
+) -> (f32, [f64; 3]) {
+    let on_i = on as f64;
+    let off_i = 1.0 - on_i;
+    let sign_f = if f >= 0.0 { 1.0 } else { -1.0 };
+    let abs_f = f.abs();
+    let ex = (-wt.inter_alpha * abs_f).exp();
+    let nrm = normal.map(f64::from);
+    let g2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
+    let gn = (g2 + NORM_EPS_SQ).sqrt();
+    let nn = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
+    let (gc, nc) = (gn.max(COS_EPS), nn.max(COS_EPS));
+    let dot = g[0] * nrm[0] + g[1] * nrm[1] + g[2] * nrm[2];
+    let cos = dot / (gc * nc);
+    terms[0] += on_i * abs_f;
+    terms[1] += off_i * ex;
+    terms[2] += on_i * (1.0 - cos);
+    terms[3] += (gn - 1.0).abs();
+
+    let fbar = (inv_n * sign_f * (wt.sdf * on_i - wt.inter * wt.inter_alpha * off_i * ex)) as f32;
+    // d(-cos)/dg, with dG/dg = g / gn where the clamp does not bind.
+    let dgc = if gn > COS_EPS { 1.0 / gn } else { 0.0 };
+    let eik = if gn - 1.0 >= 0.0 { 1.0 } else { -1.0 };
+    let mut gbar = [0f64; 3];
+    for j in 0..3 {
+        let dcos = nrm[j] / (gc * nc) - dot / (gc * gc * nc) * g[j] * dgc;
+        gbar[j] = inv_n * (-wt.normal * on_i * dcos + wt.eikonal * eik * g[j] / gn);
+    }
+    (fbar, gbar)
+}
+
+/// Runs `run(b, outs[b])` for every block `b` (one per entry of `outs`), [`MIN_BLOCKS`] blocks
+/// at a time in parallel, so that the gradient buffers held at once do not grow with N, and
+/// adds their accumulators in block order: the same sum for every thread count.
+pub(super) fn sum_blocks(outs: Vec<&mut [f32]>, run: impl Fn(usize, &mut [f32]) -> Acc + Sync) -> Acc {
+    let mut pending: Vec<(usize, &mut [f32])> = outs.into_iter().enumerate().collect();
+    let mut total: Option<Acc> = None;
+    while !pending.is_empty() {
+        let rest = pending.split_off(pending.len().min(MIN_BLOCKS));
+        let group = std::mem::replace(&mut pending, rest);
+        let parts: Vec<Acc> = group.into_par_iter().map(|(b, o)| run(b, o)).collect();
+        for p in parts {
+            match &mut total {
+                None => total = Some(p),
+                Some(t) => t.add(&p),
+            }
+        }
+    }
+    total.expect("at least one block")
+}
+
 /// One tile of `t` points: `input` (t, in), `jac` (t, d_pe), `normals` (t, 3), `on` (t,);
 /// adds to `acc` and writes dL/de into `de` (t, d_e) when it is not empty.
 #[allow(clippy::too_many_arguments)]
@@ -337,7 +452,8 @@ fn tile(
 ) {
     let p = ctx.params;
     let h = p.dims.len() - 1;
-    let om = ctx.omega;
+    let act = ctx.act;
+    let om = act.om();
     let (d_e, d_pe) = (ctx.d_e, ctx.d_pe);
     let (w_out, b_out) = (&p.weights[h], p.biases[h][0]);
     let (k0, w0) = (p.dims[0].1, p.dims[0].0);
@@ -355,7 +471,7 @@ fn tile(
             View::rows(a_prev, t, k),
             View::rows(&p.weights[l], w, k).t(),
         );
-        sine_rows(s, &mut sc.c[l][..t * w], &p.biases[l], om);
+        act.rows(s, &mut sc.c[l][..t * w], &p.biases[l]);
     }
     let last = p.dims[h - 1].0;
     matmul(
@@ -399,42 +515,25 @@ fn tile(
         let q = &mut sc.q[i * d_pe..(i + 1) * d_pe];
         let jr = &jac[i * d_pe..(i + 1) * d_pe];
         let mut g = [0f64; 3];
-        for ((&qv, &jv), &a) in q.iter().zip(jr).zip(&ctx.axis) {
-            g[a] += qv as f64 * jv as f64;
+        for ((&qv, &jv), d) in q.iter().zip(jr).zip(&ctx.dirs) {
+            let v = qv as f64 * jv as f64;
+            for a in 0..3 {
+                g[a] += v * d[a];
+            }
         }
-        let f = sc.f[i] as f64 + b_out as f64;
-        let on_i = on[i] as f64;
-        let off_i = 1.0 - on_i;
-        let sign_f = if f >= 0.0 { 1.0 } else { -1.0 };
-        let abs_f = f.abs();
-        let ex = (-wt.inter_alpha * abs_f).exp();
-        let nrm = [
-            normals[3 * i] as f64,
-            normals[3 * i + 1] as f64,
-            normals[3 * i + 2] as f64,
-        ];
-        let g2 = g[0] * g[0] + g[1] * g[1] + g[2] * g[2];
-        let gn = (g2 + NORM_EPS_SQ).sqrt();
-        let nn = (nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2]).sqrt();
-        let (gc, nc) = (gn.max(COS_EPS), nn.max(COS_EPS));
-        let dot = g[0] * nrm[0] + g[1] * nrm[1] + g[2] * nrm[2];
-        let cos = dot / (gc * nc);
-        acc.terms[0] += on_i * abs_f;
-        acc.terms[1] += off_i * ex;
-        acc.terms[2] += on_i * (1.0 - cos);
-        acc.terms[3] += (gn - 1.0).abs();
-
-        sc.fbar[i] = (inv_n * sign_f * (wt.sdf * on_i - wt.inter * wt.inter_alpha * off_i * ex)) as f32;
-        // d(-cos)/dg, with dG/dg = g / gn where the clamp does not bind.
-        let dgc = if gn > COS_EPS { 1.0 / gn } else { 0.0 };
-        let eik = if gn - 1.0 >= 0.0 { 1.0 } else { -1.0 };
-        let mut gbar = [0f64; 3];
-        for j in 0..3 {
-            let dcos = nrm[j] / (gc * nc) - dot / (gc * gc * nc) * g[j] * dgc;
-            gbar[j] = inv_n * (-wt.normal * on_i * dcos + wt.eikonal * eik * g[j] / gn);
-        }
-        for ((qv, &jv), &a) in q.iter_mut().zip(jr).zip(&ctx.axis) {
-            *qv = (gbar[a] * jv as f64) as f32;
+        let nrm = [normals[3 * i], normals[3 * i + 1], normals[3 * i + 2]];
+        let (fbar, gbar) = point_loss(
+            sc.f[i] as f64 + b_out as f64,
+            g,
+            nrm,
+            on[i],
+            wt,
+            inv_n,
+            &mut acc.terms,
+        );
+        sc.fbar[i] = fbar;
+        for ((qv, &jv), d) in q.iter_mut().zip(jr).zip(&ctx.dirs) {
+            *qv = ((gbar[0] * d[0] + gbar[1] * d[1] + gbar[2] * d[2]) * jv as f64) as f32;
         }
     }
 
@@ -456,13 +555,12 @@ fn tile(
     );
     for l in 0..h {
         let w = p.dims[l].0;
-        reverse_adjoint_rows(
+        act.reverse_adjoint(
             &mut sc.ubar[..t * w],
             &mut sc.u[l][..t * w],
             &sc.gbar[..t * w],
             &sc.s[l][..t * w],
             &sc.c[l][..t * w],
-            om,
         );
         let ubar = View::rows(&sc.ubar, t, w);
         if l + 1 < h {
@@ -527,7 +625,7 @@ fn tile(
 /// The outputs (t, outputs) of one tile of `t` inputs (t, in) through every layer.
 fn forward_tile(
     params: &Params,
-    omega: f32,
+    act: Act,
     s: &mut [Vec<f32>],
     c: &mut [f32],
     t: usize,
@@ -547,7 +645,7 @@ fn forward_tile(
             View::rows(a_prev, t, k),
             View::rows(&params.weights[l], w, k).t(),
         );
-        sine_rows(cur, &mut c[..t * w], &params.biases[l], omega);
+        act.rows(cur, &mut c[..t * w], &params.biases[l]);
     }
     let (o, k) = params.dims[h];
     matmul(
@@ -563,28 +661,58 @@ fn forward_tile(
 }
 
 impl Mlp {
-    /// Whether [`Mlp::sdf_step_fused`] runs for this MLP on `x`: a SIREN with one output and
-    /// the fused kernels allowed, f32 on the CPU.
+    /// Whether [`Mlp::sdf_step_fused`] runs for this MLP on `x`: one output, a positional
+    /// encoding to take grad_x f through, and [`Mlp::engine_runs_on`].
     pub(crate) fn fused_step_applies(&self, x: &Tensor) -> bool {
-        self.engine_runs_on(x)
-            && self.layers.last().is_some_and(|l| l.weight.dims()[0] == 1)
-            && self.pe.out_dim() > 0
+        self.dense_step_applies(x) && self.pe.out_dim() > 0
     }
 
-    /// Whether this module's tiled passes can run for this MLP on `t`: a SIREN with the fused
-    /// kernels allowed, f32 on the CPU.
-    fn engine_runs_on(&self, t: &Tensor) -> bool {
-        self.config.activation == MlpActivation::Sine
-            && self.kernel != MlpKernel::Plain
+    /// Whether [`Mlp::sdf_step_fused_dense`] runs for this MLP on `x`: one output and
+    /// [`Mlp::engine_runs_on`].
+    pub(crate) fn dense_step_applies(&self, x: &Tensor) -> bool {
+        self.engine_runs_on(x) && self.layers.last().is_some_and(|l| l.weight.dims()[0] == 1)
+    }
+
+    /// Whether this module's tiled passes can run for this MLP on `t`: sine or ReLU hidden
+    /// layers with the fused kernels allowed, f32 on the CPU.
+    pub(super) fn engine_runs_on(&self, t: &Tensor) -> bool {
+        self.kernel != MlpKernel::Plain
             && t.device().is_cpu()
             && t.dtype() == DType::F32
             && self.layers[0].weight.dtype() == DType::F32
     }
 
+    /// A gradient store holding `dw[l]`, `db[l]` for every layer's weight and bias.
+    pub(super) fn grad_store(
+        &self,
+        dw: Vec<Vec<f32>>,
+        db: Vec<Vec<f32>>,
+        dev: &candle_core::Device,
+    ) -> Result<candle_core::backprop::GradStore> {
+        // candle has no public constructor of an empty GradStore: take the one of a constant.
+        let scalar = Tensor::zeros((), DType::F32, dev)?;
+        let mut grads = scalar.backward()?;
+        grads.remove(&scalar);
+        for ((l, dw), db) in self.layers.iter().zip(dw).zip(db) {
+            let (o, i) = (l.weight.dims()[0], l.weight.dims()[1]);
+            grads.insert(l.weight.as_tensor(), Tensor::from_vec(dw, (o, i), dev)?);
+            grads.insert(l.bias.as_tensor(), Tensor::from_vec(db, o, dev)?);
+        }
+        Ok(grads)
+    }
+
+    /// The activation as the engine runs it.
+    pub(super) fn act(&self) -> Act {
+        match self.config.activation {
+            MlpActivation::Sine => Act::Sine(self.config.omega as f32),
+            MlpActivation::Relu => Act::Relu,
+        }
+    }
+
     /// The MLP's outputs (N, outputs) for an input (N, in), for inference: no graph, tiles
-    /// of [`TILE`] points through every layer while they are in the caches (a SIREN in f32
-    /// on the CPU; otherwise [`Mlp::forward`], detached). The same values as `forward` to
-    /// rounding (tested), whatever the thread count.
+    /// of [`TILE`] points through every layer while they are in the caches (f32 on the CPU;
+    /// otherwise [`Mlp::forward`], detached). The same values as `forward` to rounding
+    /// (tested), whatever the thread count.
     pub fn predict(&self, input: &Tensor) -> Result<Tensor> {
         if !self.engine_runs_on(input) {
             return Ok(self.forward(input)?.detach());
@@ -599,7 +727,7 @@ impl Mlp {
         let params = Params::of(self)?;
         let outputs = params.dims[params.dims.len() - 1].0;
         let widest = params.dims.iter().map(|&(o, _)| o).max().unwrap_or(0);
-        let omega = self.config.omega as f32;
+        let act = self.act();
         let input = input.contiguous()?;
         let (storage, layout) = input.storage_and_layout();
         let candle_core::Storage::Cpu(cpu) = &*storage else {
@@ -615,7 +743,7 @@ impl Mlp {
                     let s: Vec<Vec<f32>> = hidden.iter().map(|&(w, _)| vec![0.0; TILE * w]).collect();
                     (s, vec![0f32; TILE * widest])
                 },
-                |(s, c), (o, x)| forward_tile(&params, omega, s, c, x.len() / k0, x, o),
+                |(s, c), (o, x)| forward_tile(&params, act, s, c, x.len() / k0, x, o),
             );
         drop(storage);
         Tensor::from_vec(out, (n, outputs), input.device())
@@ -632,38 +760,106 @@ impl Mlp {
         weights: &SdfLossWeights,
     ) -> Result<ChunkedSdfBackward> {
         if !self.fused_step_applies(x) {
-            candle_core::bail!("the fused SDF step needs a one-output SIREN with f32 points on the CPU");
+            candle_core::bail!("the fused SDF step needs a one-output MLP with f32 points on the CPU");
         }
+        let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
+        let d_e = self.config.embed_dim;
+        let d_pe = self.pe.out_dim();
+        let dirs = (0..d_pe)
+            .map(|c| {
+                let mut d = [0.0; 3];
+                d[self.pe.axis_of_column(c)] = 1.0;
+                d
+            })
+            .collect();
+        // dL/de only where e is in a graph (a constant embedding needs none).
+        let want_de = d_e > 0 && e.is_some_and(|e| e.track_op());
+        self.run_sdf_step(
+            host(&self.input(e, x)?)?,
+            (d_e, d_pe),
+            host(&self.pe.jacobian_factors(x)?)?,
+            dirs,
+            x,
+            normals,
+            on_surface,
+            weights,
+            want_de,
+        )
+    }
+
+    /// The SDF losses of a batch and their gradients when the whole MLP input depends on x
+    /// densely: `input` (N, in) with d input[:, c] / dx = `jac[:, c] dirs[c]` (`jac` (N, in)),
+    /// e.g. Fourier features, whose column `sin(2 pi b_c . x)` has `jac = cos(2 pi b_c . x)`
+    /// and `dirs[c] = 2 pi b_c`. grad_x f is exact (the whole input's Jacobian). The same
+    /// engine as [`Mlp::sdf_step_fused`]; no gradient of the input is returned.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn sdf_step_fused_dense(
+        &self,
+        input: Vec<f32>,
+        jac: Vec<f32>,
+        dirs: Vec<[f64; 3]>,
+        x: &Tensor,
+        normals: &Tensor,
+        on_surface: &Tensor,
+        weights: &SdfLossWeights,
+    ) -> Result<ChunkedSdfBackward> {
+        if !self.dense_step_applies(x) {
+            candle_core::bail!("the fused SDF step needs a one-output MLP with f32 points on the CPU");
+        }
+        let k0 = self.layers[0].weight.dims()[1];
+        self.run_sdf_step(input, (0, k0), jac, dirs, x, normals, on_surface, weights, false)
+    }
+
+    /// The engine on host arrays: `input` (N, d_e + d_pe) with `e` in its first `d_e` columns,
+    /// `jac` (N, d_pe) and `dirs` (d_pe) the x-Jacobian of the other columns.
+    #[allow(clippy::too_many_arguments)]
+    fn run_sdf_step(
+        &self,
+        input: Vec<f32>,
+        (d_e, d_pe): (usize, usize),
+        jac: Vec<f32>,
+        dirs: Vec<[f64; 3]>,
+        x: &Tensor,
+        normals: &Tensor,
+        on_surface: &Tensor,
+        weights: &SdfLossWeights,
+        want_de: bool,
+    ) -> Result<ChunkedSdfBackward> {
         let n = x.dim(0)?;
         if n == 0 {
             candle_core::bail!("the fused SDF step got an empty batch");
         }
+        let k0 = d_e + d_pe;
+        if k0 != self.layers[0].weight.dims()[1]
+            || input.len() != n * k0
+            || jac.len() != n * d_pe
+            || dirs.len() != d_pe
+        {
+            candle_core::bail!(
+                "fused SDF step: an input of {} values and a Jacobian of {} for {n} points of {k0} columns",
+                input.len(),
+                jac.len()
+            );
+        }
         let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
-        let input = host(&self.input(e, x)?)?;
-        let jac = host(&self.pe.jacobian_factors(x)?)?;
         let normals = host(&normals.reshape((n, 3))?)?;
         let on = host(&on_surface.reshape(n)?)?;
         let params = Params::of(self)?;
-        let d_e = self.config.embed_dim;
-        let d_pe = self.pe.out_dim();
-        let k0 = d_e + d_pe;
         let ctx = Ctx {
             params: &params,
-            omega: self.config.omega as f32,
+            act: self.act(),
             d_e,
             d_pe,
-            axis: (0..d_pe).map(|c| self.pe.axis_of_column(c)).collect(),
+            dirs,
             weights,
             inv_n: 1.0 / n as f64,
         };
-        // dL/de only where e is in a graph (a constant embedding needs none).
-        let want_de = d_e > 0 && e.is_some_and(|e| e.track_op());
         let mut de = vec![0f32; if want_de { n * d_e } else { 0 }];
         let block = block_len(n);
         let de_block = if want_de { block * d_e } else { 1 };
         let mut de_chunks: Vec<&mut [f32]> = de.chunks_mut(de_block).collect();
         de_chunks.resize_with(n.div_ceil(block), || &mut []);
-        let run_block = |(b, de): (usize, &mut [f32])| {
+        let run_block = |b: usize, de: &mut [f32]| {
             let mut acc = Acc::zeros(&params);
             let mut sc = Scratch::new(&ctx);
             let end = ((b + 1) * block).min(n);
@@ -688,24 +884,9 @@ impl Mlp {
             }
             acc
         };
-        // Groups of MIN_BLOCKS blocks at a time, so that the gradient buffers held at once do
-        // not grow with N; the blocks are added in their order either way.
-        let mut pending: Vec<(usize, &mut [f32])> = de_chunks.into_iter().enumerate().collect();
-        let mut total: Option<Acc> = None;
-        while !pending.is_empty() {
-            let rest = pending.split_off(pending.len().min(MIN_BLOCKS));
-            let group = std::mem::replace(&mut pending, rest);
-            let parts: Vec<Acc> = group.into_par_iter().map(run_block).collect();
-            for p in parts {
-                match &mut total {
-                    None => total = Some(p),
-                    Some(t) => t.add(&p),
-                }
-            }
-        }
-        let total = total.expect("at least one block");
+        let total = sum_blocks(de_chunks, run_block);
 
-        let [sdf, inter, normal, eikonal] = total.terms.map(|s| s * ctx.inv_n);
+        let [sdf, inter, normal, eikonal, _] = total.terms.map(|s| s * ctx.inv_n);
         let values = SdfLossValues {
             sdf,
             inter,
@@ -717,15 +898,7 @@ impl Mlp {
                 + weights.eikonal * eikonal,
         };
         let dev = x.device();
-        // candle has no public constructor of an empty GradStore: take the one of a constant.
-        let scalar = Tensor::zeros((), DType::F32, dev)?;
-        let mut grads = scalar.backward()?;
-        grads.remove(&scalar);
-        for ((l, dw), db) in self.layers.iter().zip(total.dw).zip(total.db) {
-            let (o, i) = (l.weight.dims()[0], l.weight.dims()[1]);
-            grads.insert(l.weight.as_tensor(), Tensor::from_vec(dw, (o, i), dev)?);
-            grads.insert(l.bias.as_tensor(), Tensor::from_vec(db, o, dev)?);
-        }
+        let grads = self.grad_store(total.dw, total.db, dev)?;
         let d_loss_d_e = if want_de {
             Some(Tensor::from_vec(de, (n, d_e), dev)?)
         } else {
@@ -777,6 +950,10 @@ mod tests {
     }
 
     fn small_mlp(d_e: usize, seed: u64) -> Result<Mlp> {
+        small_mlp_with(d_e, seed, crate::MlpActivation::Sine)
+    }
+
+    fn small_mlp_with(d_e: usize, seed: u64, activation: crate::MlpActivation) -> Result<Mlp> {
         let config = MlpConfig {
             embed_dim: d_e,
             width: 48,
@@ -785,6 +962,7 @@ mod tests {
                 levels: 6,
                 ..Default::default()
             },
+            activation,
             ..Default::default()
         };
         Mlp::new(config, seed, DType::F32, &Device::Cpu)
@@ -802,8 +980,9 @@ mod tests {
     #[test]
     fn the_fused_step_equals_the_candle_graph() -> Result<()> {
         // 700 points: several blocks, and a last tile shorter than the others.
-        for (d_e, seed) in [(12, 3), (0, 4)] {
-            let mlp = small_mlp(d_e, seed)?;
+        use crate::MlpActivation::{Relu, Sine};
+        for (d_e, seed, act) in [(12, 3, Sine), (0, 4, Sine), (12, 6, Relu)] {
+            let mlp = small_mlp_with(d_e, seed, act)?;
             let b = batch(700, d_e, seed)?;
             let e = (d_e > 0).then_some(&b.e);
             let w = SdfLossWeights::default();
@@ -949,8 +1128,9 @@ mod tests {
 
     #[test]
     fn predict_equals_forward() -> Result<()> {
-        for (d_e, outputs) in [(12, 1), (0, 5)] {
-            let config = small_mlp(d_e, 1)?.config().clone();
+        use crate::MlpActivation::{Relu, Sine};
+        for (d_e, outputs, act) in [(12, 1, Sine), (0, 5, Sine), (12, 3, Relu)] {
+            let config = small_mlp_with(d_e, 1, act)?.config().clone();
             let mlp = Mlp::with_outputs(config, 2, "mlp", outputs, DType::F32, &Device::Cpu)?;
             let b = batch(700, d_e, 9)?;
             let input = mlp.input((d_e > 0).then_some(&b.e), &b.x)?;
@@ -958,7 +1138,7 @@ mod tests {
             let graph = mlp.forward(&input)?;
             assert_eq!(fast.dims(), graph.dims());
             let r = rel_diff(&fast, &graph)?;
-            assert!(r < 1e-5, "outputs {outputs}: relative difference {r}");
+            assert!(r < 1e-5, "{act:?}, outputs {outputs}: relative difference {r}");
         }
         Ok(())
     }
