@@ -54,7 +54,7 @@ mod kernels;
 mod laplacian;
 
 use kernels::{ConstInputLinear, SineAct, SineVjp};
-pub(crate) use kernels::{ROWS_PER_TASK, Real, contiguous, filled_vec, rows_cols, sum_in_order};
+pub(crate) use kernels::{ROWS_PER_TASK, Real, contiguous, filled_vec, rows_cols, sin_cos_f32, sum_in_order};
 
 /// The nonlinearity of the hidden layers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]

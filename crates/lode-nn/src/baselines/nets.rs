@@ -8,6 +8,7 @@
 use candle_core::{DType, Device, Result, Tensor, Var};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 use super::jet::{FieldDerivatives, Jet};
 use super::kernels;
@@ -234,9 +235,56 @@ impl FourierNet {
         self.mlp.forward(&self.features(x)?.0)
     }
 
-    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction ([`Mlp::predict`]).
+    /// f (N, 1) at `x` (N, 3) outside the graph, for prediction ([`Mlp::predict`]; the
+    /// features by [`FourierNet::host_features`] where the MLP runs on the engine).
     pub fn predict(&self, x: &Tensor) -> Result<Tensor> {
-        self.mlp.predict(&self.features(x)?.0)
+        if !self.mlp.dense_step_applies(x) {
+            return self.mlp.predict(&self.features(x)?.0);
+        }
+        let n = x.dim(0)?;
+        let (gamma, _) = self.host_features(x, false)?;
+        self.mlp.predict(&Tensor::from_vec(
+            gamma,
+            (n, 2 * self.two_pi_b.dim(0)?),
+            x.device(),
+        )?)
+    }
+
+    /// The features `[sin z, cos z]` (N, 2F) of `x` (N, 3) as host arrays, in parallel with the
+    /// engine's vectorised sine, and with `jacobian` their x-Jacobian factors `[cos z, -sin z]`
+    /// (the direction of column c is `2 pi b_(c mod F)`).
+    fn host_features(&self, x: &Tensor, jacobian: bool) -> Result<(Vec<f32>, Vec<f32>)> {
+        let n = x.dim(0)?;
+        let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
+        let xs = host(x)?;
+        let b = host(&self.two_pi_b)?;
+        let nf = self.two_pi_b.dim(0)?;
+        let mut input = vec![0f32; n * 2 * nf];
+        let mut jac = vec![0f32; if jacobian { n * 2 * nf } else { 0 }];
+        let fill = |p: &[f32], row: &mut [f32], jrow: Option<&mut [f32]>| {
+            let mut jrow = jrow;
+            for (c, bc) in b.chunks_exact(3).enumerate() {
+                let z = p[0] * bc[0] + p[1] * bc[1] + p[2] * bc[2];
+                let (s, co) = crate::mlp::sin_cos_f32(z);
+                row[c] = s;
+                row[nf + c] = co;
+                if let Some(j) = jrow.as_deref_mut() {
+                    j[c] = co;
+                    j[nf + c] = -s;
+                }
+            }
+        };
+        if jacobian {
+            xs.par_chunks(3)
+                .zip(input.par_chunks_mut(2 * nf))
+                .zip(jac.par_chunks_mut(2 * nf))
+                .for_each(|((p, row), j)| fill(p, row, Some(j)));
+        } else {
+            xs.par_chunks(3)
+                .zip(input.par_chunks_mut(2 * nf))
+                .for_each(|(p, row)| fill(p, row, None));
+        }
+        Ok((input, jac))
     }
 
     /// The MLP (for the fused training step's applicability test).
@@ -255,26 +303,8 @@ impl FourierNet {
         on_surface: &Tensor,
         weights: &crate::SdfLossWeights,
     ) -> Result<crate::loss::ChunkedSdfBackward> {
-        let n = x.dim(0)?;
-        let host = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
-        let xs = host(x)?;
-        let b = host(&self.two_pi_b)?;
-        let nf = self.two_pi_b.dim(0)?;
-        let (mut input, mut jac) = (vec![0f32; n * 2 * nf], vec![0f32; n * 2 * nf]);
-        for ((p, row), jrow) in xs
-            .chunks_exact(3)
-            .zip(input.chunks_exact_mut(2 * nf))
-            .zip(jac.chunks_exact_mut(2 * nf))
-        {
-            for (c, bc) in b.chunks_exact(3).enumerate() {
-                let z = p[0] * bc[0] + p[1] * bc[1] + p[2] * bc[2];
-                let (s, co) = (z.sin(), z.cos());
-                row[c] = s;
-                row[nf + c] = co;
-                jrow[c] = co;
-                jrow[nf + c] = -s;
-            }
-        }
+        let (input, jac) = self.host_features(x, true)?;
+        let b: Vec<f32> = self.two_pi_b.to_dtype(DType::F32)?.flatten_all()?.to_vec1()?;
         let dirs: Vec<[f64; 3]> = b
             .chunks_exact(3)
             .map(|bc| [bc[0] as f64, bc[1] as f64, bc[2] as f64])

@@ -477,6 +477,29 @@ fn the_fused_divergence_step_matches_finite_differences() {
     );
 }
 
+/// Every method's prediction path (the engine's tiled forward for the MLPs, with the Fourier
+/// features on the host; BACON's fused filters) against its graph value, in f32.
+#[test]
+fn predictions_equal_the_graph_values() {
+    for method in Method::ALL {
+        let net = BaselineNet::new(&small_config(method), 2, DType::F32, &Device::Cpu).unwrap();
+        let n = 1000;
+        let p: Vec<f32> = points(n, 12).into_iter().map(|v| v as f32).collect();
+        let x = Tensor::from_vec(p, (n, 3), &Device::Cpu).unwrap();
+        let fast = rows_flat(&net.predict(&x).unwrap());
+        let graph = rows_flat(&net.value(&x).unwrap());
+        let scale = graph.iter().fold(0f64, |m, v| m.max(v.abs()));
+        let diff = fast
+            .iter()
+            .zip(&graph)
+            .fold(0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            diff <= 1e-5 * scale,
+            "{method}: prediction differs from the value by {diff} (scale {scale})"
+        );
+    }
+}
+
 fn rows_flat(t: &Tensor) -> Vec<f64> {
     t.to_dtype(DType::F64)
         .unwrap()
