@@ -1,6 +1,8 @@
-//! The fused SDF training step of a SIREN: f, grad_x f (reference mode), the four SDF losses
-//! and the exact gradients of their weighted total with respect to every parameter and to the
-//! embedding, in one pass over tiles of points with no tensor graph.
+//! The fused SDF training step of an MLP (SIREN, or ReLU layers as Fourier Features' network):
+//! f, grad_x f (reference mode: through the positional encoding, e held fixed; or through any
+//! input whose columns have a known x-Jacobian, [`Mlp::sdf_step_fused_dense`]), the four SDF
+//! losses and the exact gradients of their weighted total with respect to every parameter and
+//! to the embedding, in one pass over tiles of points with no tensor graph.
 //!
 //! # Why
 //!
@@ -45,7 +47,7 @@ use rayon::prelude::*;
 
 /// Points per tile: the activations of one tile (four (TILE, width) arrays per layer) stay
 /// in the caches while it runs through all passes.
-pub(super) const TILE: usize = 256;
+const TILE: usize = 256;
 /// At most this many points per block (one block's gradients are one task's accumulators).
 const MAX_BLOCK: usize = 4096;
 /// At least this many blocks when N allows, so that two or more threads share the work.
