@@ -296,14 +296,7 @@ fn the_fused_fourier_step_equals_the_graph() {
         ff.mlp()
             .dense_step_applies(&Tensor::zeros((1, 3), DType::F32, &Device::Cpu).unwrap())
     );
-    let scan = ScanPoints {
-        points: (0..50)
-            .map(|i| [0.03 * i as f32 - 0.7, 0.2 + 0.01 * i as f32, -0.8])
-            .collect(),
-        normals: (0..50).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
-        lower: [-1.0, -1.0, -1.0],
-        upper: [1.0, 1.0, -0.5],
-    };
+    let scan = line_scan();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &Device::Cpu).unwrap();
     let fused = fit_gradients(&net, &batch, &config, 0.0).unwrap();
@@ -325,14 +318,8 @@ fn the_fused_fourier_step_equals_the_graph() {
     for var in net.vars() {
         let f = rows_flat(fused.grads.get(var.as_tensor()).expect("fused gradient"));
         let r = rows_flat(g.get(var.as_tensor()).expect("graph gradient"));
-        let scale = r.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-30);
-        let diff = f.iter().zip(&r).fold(0f64, |m, (a, b)| m.max((a - b).abs()));
-        assert!(
-            diff / scale < 5e-4,
-            "{:?}: relative difference {}",
-            var.shape(),
-            diff / scale
-        );
+        let rel = max_rel_diff(&f, &r);
+        assert!(rel < 5e-4, "{:?}: relative difference {rel}", var.shape());
     }
 }
 
@@ -353,14 +340,7 @@ fn the_fused_divergence_step_equals_the_jets() {
     let BaselineNet::Digs(sine) = &net else {
         unreachable!()
     };
-    let scan = ScanPoints {
-        points: (0..50)
-            .map(|i| [0.03 * i as f32 - 0.7, 0.2 + 0.01 * i as f32, -0.8])
-            .collect(),
-        normals: (0..50).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
-        lower: [-1.0, -1.0, -1.0],
-        upper: [1.0, 1.0, -0.5],
-    };
+    let scan = line_scan();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let batch = FitBatch::draw(&scan, &config.fit, &mut rng, DType::F32, &Device::Cpu).unwrap();
     assert!(sine.mlp().divergence_step_applies(&batch.x));
@@ -398,14 +378,8 @@ fn the_fused_divergence_step_equals_the_jets() {
             "1 and 3 threads differ"
         );
         let r = rows_flat(g.get(var.as_tensor()).expect("graph gradient"));
-        let scale = r.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-30);
-        let diff = f.iter().zip(&r).fold(0f64, |m, (a, b)| m.max((a - b).abs()));
-        assert!(
-            diff / scale < 1e-3,
-            "{:?}: relative difference {}",
-            var.shape(),
-            diff / scale
-        );
+        let rel = max_rel_diff(&f, &r);
+        assert!(rel < 1e-3, "{:?}: relative difference {rel}", var.shape());
     }
 }
 
@@ -498,6 +472,24 @@ fn predictions_equal_the_graph_values() {
             "{method}: prediction differs from the value by {diff} (scale {scale})"
         );
     }
+}
+
+/// 50 points along a line in the lower part of the box, with tilted normals.
+fn line_scan() -> ScanPoints {
+    ScanPoints {
+        points: (0..50)
+            .map(|i| [0.03 * i as f32 - 0.7, 0.2 + 0.01 * i as f32, -0.8])
+            .collect(),
+        normals: (0..50).map(|i| [0.1, 0.02 * i as f32, 1.0]).collect(),
+        lower: [-1.0, -1.0, -1.0],
+        upper: [1.0, 1.0, -0.5],
+    }
+}
+
+/// max |a - b| / max |b|.
+fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0f64, |m, v| m.max(v.abs())).max(1e-30);
+    a.iter().zip(b).fold(0f64, |m, (x, y)| m.max((x - y).abs())) / scale
 }
 
 fn rows_flat(t: &Tensor) -> Vec<f64> {
