@@ -451,11 +451,12 @@ fn the_fused_divergence_step_matches_finite_differences() {
     );
 }
 
-/// Every method's prediction path (the engine's tiled forward for the MLPs, with the Fourier
-/// features on the host; BACON's fused filters) against its graph value, in f32.
+/// The MLP methods' prediction path (the engine's tiled forward, with the Fourier features on
+/// the host) against their graph value, in f32. BACON's prediction is its value (its fused
+/// filters are checked against the jets in `bacon_f32_fast_path_matches_f64_jets`).
 #[test]
 fn predictions_equal_the_graph_values() {
-    for method in Method::ALL {
+    for method in [Method::Siren, Method::Ff, Method::Digs] {
         let net = BaselineNet::new(&small_config(method), 2, DType::F32, &Device::Cpu).unwrap();
         let n = 1000;
         let p: Vec<f32> = points(n, 12).into_iter().map(|v| v as f32).collect();
