@@ -106,7 +106,7 @@ fn fit_scores_with_ground_truth_and_eval_resumes() {
     check_outputs(&out, "000005");
 
     let cache = d.path().join("cache");
-    let eval = |json: bool| {
+    let eval_in = |json: bool, cache: &Path, jobs: &str| {
         let mut args = vec![
             "eval".to_string(),
             "--method".into(),
@@ -114,11 +114,11 @@ fn fit_scores_with_ground_truth_and_eval_resumes() {
             "--data".into(),
             s(&data),
             "--out".into(),
-            s(&cache),
+            s(cache),
             "--config".into(),
             s(&cfg),
             "--jobs".into(),
-            "2".into(),
+            jobs.into(),
             "--plot".into(),
             s(&d.path().join("iou.png")),
         ];
@@ -133,6 +133,7 @@ fn fit_scores_with_ground_truth_and_eval_resumes() {
             String::from_utf8(o.stderr).unwrap(),
         )
     };
+    let eval = |json: bool| eval_in(json, &cache, "2");
     let (first, _) = eval(true);
     let v: Value = serde_json::from_str(&first).unwrap();
     assert_eq!(v["frames"], 2);
@@ -146,6 +147,9 @@ fn fit_scores_with_ground_truth_and_eval_resumes() {
     let (again, _) = eval(true);
     assert_eq!(first, again);
     assert!(table.contains("<- best"), "{table}");
+    // Fitted one frame at a time (each job has its own thread pool), the scores are the same.
+    let (one_job, _) = eval_in(true, &d.path().join("cache-1"), "1");
+    assert_eq!(first, one_job);
 
     // Another configuration must not reuse those fits.
     let o = lode(&[

@@ -19,8 +19,18 @@ fn baseline_configs_parse_and_name_their_method() {
         // The loss and the points an iteration are the same for every method.
         let defaults = BaselineConfig::for_method(method);
         assert_eq!(config.fit.loss, defaults.fit.loss, "{}", path.display());
-        assert_eq!(config.fit.on_surface, defaults.fit.on_surface, "{}", path.display());
-        assert_eq!(config.fit.off_surface, defaults.fit.off_surface, "{}", path.display());
+        assert_eq!(
+            config.fit.on_surface,
+            defaults.fit.on_surface,
+            "{}",
+            path.display()
+        );
+        assert_eq!(
+            config.fit.off_surface,
+            defaults.fit.off_surface,
+            "{}",
+            path.display()
+        );
         assert_eq!(config.fit.lr, defaults.fit.lr, "{}", path.display());
         // The iterations are the smallest of the searched budgets (400 / 800 / 1,600) within a
         // point of the best measured on the training frame.

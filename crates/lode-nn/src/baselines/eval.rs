@@ -124,11 +124,24 @@ pub fn evaluate_baseline(
             on_frame();
         }
     };
+    // Each job runs in a rayon pool of its own, with its share of the current pool's threads:
+    // the fits parallelise their blocks with rayon, and jobs that shared one pool would queue
+    // their blocks on the same workers (with one thread, one frame at a time whatever `jobs`
+    // says). A fit's result does not depend on its thread count.
+    let jobs = e.jobs.max(1);
+    let threads = (rayon::current_num_threads() / jobs).max(1);
+    let (work, first_error_ref) = (&work, &first_error);
     std::thread::scope(|s| {
-        for _ in 0..e.jobs.max(1) {
-            s.spawn(|| {
-                if let Err(err) = work() {
-                    first_error.lock().expect("lock").get_or_insert(err);
+        for _ in 0..jobs {
+            s.spawn(move || {
+                let run = || {
+                    if let Err(err) = work() {
+                        first_error_ref.lock().expect("lock").get_or_insert(err);
+                    }
+                };
+                match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+                    Ok(pool) => pool.install(run),
+                    Err(_) => run(),
                 }
             });
         }
