@@ -225,6 +225,19 @@ pub fn semantic_eval_agrees_with_score(checkpoint: &str, data: &Path, dir: &Path
         sc["miou"]
     );
     assert!((sc["iou"].as_f64().unwrap() - best_iou(&v)).abs() < 1e-12);
+    // Per class: IoU, precision, recall and the ground-truth voxels, the same in both.
+    for c in v["semantic"]["class_iou"].as_array().unwrap() {
+        let k = c["class"].as_u64().unwrap() as usize;
+        for (eval_key, score_key) in [
+            ("iou", "class_iou"),
+            ("precision", "class_precision"),
+            ("recall", "class_recall"),
+            ("ground_truth_voxels", "class_voxels"),
+        ] {
+            let (a, b) = (c[eval_key].as_f64().unwrap(), sc[score_key][k].as_f64().unwrap());
+            assert!((a - b).abs() < 1e-12, "class {k} {eval_key}: eval {a}, score {b}");
+        }
+    }
     let p = lode_data::read_voxel_labels(pred.join("sequences/01/predictions/000000.label")).unwrap();
     assert!(
         raw_learning_ids(&p),

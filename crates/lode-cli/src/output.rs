@@ -70,15 +70,31 @@ pub(crate) fn save_picture(pic: synth::Picture, path: &Path) -> Result<()> {
 pub(crate) fn print_semantic_table(report: &EvalReport, map: &lode_data::LabelMap) {
     let best = &report.thresholds[report.best];
     println!("per class at v_th {}:", best.threshold);
-    println!("  class             IoU %");
-    for (c, iou) in best.scores.class_iou.iter().enumerate().skip(1) {
+    print_class_rows(&best.scores, map);
+    println!("  mIoU             {:6.2}", 100.0 * best.scores.miou);
+}
+
+/// One row per class 1..: IoU, precision, recall and the class's share of the scored
+/// ground-truth voxels ("absent": none in the ground truth, an IoU of 0 that the mIoU averages
+/// in, as evaluate_completion.py does).
+pub(crate) fn print_class_rows(s: &lode_data::CompletionScores, map: &lode_data::LabelMap) {
+    let occupied: u64 = s.class_voxels.iter().skip(1).sum();
+    println!("  class             IoU %   precision %   recall %   share of occupied %");
+    for c in 1..s.class_iou.len() {
+        let share = if s.class_voxels[c] == 0 {
+            "absent".to_string()
+        } else {
+            format!("{:.2}", 100.0 * s.class_voxels[c] as f64 / occupied.max(1) as f64)
+        };
         println!(
-            "  {:<16} {:6.2}",
+            "  {:<16} {:6.2}   {:11.2}   {:8.2}   {:>19}",
             map.classes.get(c).map_or("?", String::as_str),
-            100.0 * iou
+            100.0 * s.class_iou[c],
+            100.0 * s.class_precision[c],
+            100.0 * s.class_recall[c],
+            share
         );
     }
-    println!("  mIoU             {:6.2}", 100.0 * best.scores.miou);
 }
 
 /// The per-threshold table of a report.

@@ -58,9 +58,6 @@ pub fn run(a: Args) -> Result<()> {
     println!("  Recall           {:6.2} %", 100.0 * s.recall);
     println!("  mIoU (SSC)       {:6.2} %", 100.0 * s.miou);
     println!();
-    println!("  class               IoU %");
-    for (i, name) in map.classes.iter().enumerate().skip(1) {
-        println!("  {:<18} {:6.2}", name, 100.0 * s.class_iou[i]);
-    }
+    crate::output::print_class_rows(&s, map);
     Ok(())
 }

@@ -207,6 +207,11 @@ impl CompletionEvaluator {
                 tp / (tp + fp + fn_ + 1e-15)
             })
             .collect();
+        let predicted = |i: usize| (0..n).map(|g| c(i, g)).sum::<f64>();
+        let actual = |i: usize| (0..n).map(|p| c(p, i)).sum::<f64>();
+        let class_precision: Vec<f64> = (0..n).map(|i| c(i, i) / (predicted(i) + 1e-15)).collect();
+        let class_recall: Vec<f64> = (0..n).map(|i| c(i, i) / (actual(i) + 1e-15)).collect();
+        let class_voxels: Vec<u64> = (0..n).map(|i| actual(i) as u64).collect();
         let miou = if n > 1 {
             class_iou[1..].iter().sum::<f64>() / (n - 1) as f64
         } else {
@@ -218,6 +223,9 @@ impl CompletionEvaluator {
             recall: occ_occ / (gt_occ + eps),
             miou,
             class_iou,
+            class_precision,
+            class_recall,
+            class_voxels,
             frames: self.frames,
             voxels: total as u64,
             true_positive: occ_occ as u64,
@@ -240,6 +248,12 @@ pub struct CompletionScores {
     pub miou: f64,
     /// IoU of every learning class, class 0 (empty) included.
     pub class_iou: Vec<f64>,
+    /// Precision of every class, `TP / (TP + FP)` (0 for a class never predicted).
+    pub class_precision: Vec<f64>,
+    /// Recall of every class, `TP / (TP + FN)` (0 for a class absent from the ground truth).
+    pub class_recall: Vec<f64>,
+    /// Scored ground-truth voxels of every class.
+    pub class_voxels: Vec<u64>,
     /// Frames scored.
     pub frames: usize,
     /// Voxels scored (valid, not ignored).
@@ -294,8 +308,14 @@ mod tests {
         assert!((s.recall - 4.0 / 5.0).abs() < 1e-6);
         // Class 1: TP k2 = 1, FP (pred 1, gt != 1) k1, k5 = 2, FN (gt 1, pred != 1) k3 = 1.
         assert!((s.class_iou[1] - 1.0 / 4.0).abs() < 1e-12);
+        assert!((s.class_precision[1] - 1.0 / 3.0).abs() < 1e-12);
+        assert!((s.class_recall[1] - 1.0 / 2.0).abs() < 1e-12);
         // Class 2: TP k4 = 1, FP 0, FN k5 = 1.
         assert!((s.class_iou[2] - 0.5).abs() < 1e-12);
+        assert!((s.class_precision[2] - 1.0).abs() < 1e-12);
+        assert!((s.class_recall[2] - 0.5).abs() < 1e-12);
+        // Ground-truth voxels per class: k 0, 1, 6 / 2, 3 / 4, 5 / 7 (k 8 invalid, k 9 ignored).
+        assert_eq!(s.class_voxels, vec![3, 2, 2, 1]);
         // Class 3: TP 1.
         assert!((s.class_iou[3] - 1.0).abs() < 1e-12);
         assert!((s.miou - (0.25 + 0.5 + 1.0) / 3.0).abs() < 1e-12);

@@ -12,8 +12,7 @@ use candle_core::Device;
 use lode_data::{LabelMap, VoxelFrame};
 use lode_geom::Carving;
 use lode_nn::{
-    QueryRegion, REFERENCE_THRESHOLDS, ThresholdEvaluator, carve_seen_free, input_coords,
-    load_model,
+    QueryRegion, REFERENCE_THRESHOLDS, ThresholdEvaluator, carve_seen_free, input_coords, load_model,
 };
 
 const DIMS: [usize; 3] = [256, 256, 32];
@@ -66,11 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let frame = VoxelFrame::read(dir, *f)?;
         let mut mirrored = frame.clone();
         mirrored.input = mirror_y(&frame.input);
-        let a = model.sdf_on_lattice_in(
-            &model.encode(&input_coords(&frame)?)?,
-            1,
-            QueryRegion::Support,
-        )?;
+        let a = model.sdf_on_lattice_in(&model.encode(&input_coords(&frame)?)?, 1, QueryRegion::Support)?;
         let b = mirror_y(&model.sdf_on_lattice_in(
             &model.encode(&input_coords(&mirrored)?)?,
             1,

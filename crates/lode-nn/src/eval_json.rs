@@ -125,16 +125,25 @@ pub struct SemanticJson {
     pub miou_per_threshold: Vec<MiouJson>,
 }
 
-/// One class's IoU.
+/// One class's scores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClassIouJson {
     /// The class index.
     pub class: usize,
+    /// Scored ground-truth voxels of the class (absent from reports written before 2026-12-22).
+    #[serde(default)]
+    pub ground_truth_voxels: u64,
     /// IoU.
     pub iou: f64,
     /// The class name from the dataset's label map.
     pub name: String,
+    /// Precision (absent from reports written before 2026-12-22).
+    #[serde(default)]
+    pub precision: f64,
+    /// Recall (absent from reports written before 2026-12-22).
+    #[serde(default)]
+    pub recall: f64,
 }
 
 /// mIoU at one threshold.
@@ -190,8 +199,11 @@ impl EvalReport {
                     .skip(1)
                     .map(|(c, &iou)| ClassIouJson {
                         class: c,
+                        ground_truth_voxels: best.scores.class_voxels[c],
                         iou,
                         name: map.classes.get(c).cloned().unwrap_or_default(),
+                        precision: best.scores.class_precision[c],
+                        recall: best.scores.class_recall[c],
                     })
                     .collect(),
                 miou: best.scores.miou,
