@@ -199,19 +199,19 @@ impl CompletionEvaluator {
             }
         }
         let eps = f32::EPSILON as f64;
+        // Per class: voxels predicted as it (its row) and in the ground truth (its column).
+        let predicted: Vec<f64> = (0..n).map(|i| (0..n).map(|g| c(i, g)).sum()).collect();
+        let actual: Vec<f64> = (0..n).map(|i| (0..n).map(|p| c(p, i)).sum()).collect();
         let class_iou: Vec<f64> = (0..n)
             .map(|i| {
                 let tp = c(i, i);
-                let fp: f64 = (0..n).map(|g| c(i, g)).sum::<f64>() - tp;
-                let fn_: f64 = (0..n).map(|p| c(p, i)).sum::<f64>() - tp;
+                let (fp, fn_) = (predicted[i] - tp, actual[i] - tp);
                 tp / (tp + fp + fn_ + 1e-15)
             })
             .collect();
-        let predicted = |i: usize| (0..n).map(|g| c(i, g)).sum::<f64>();
-        let actual = |i: usize| (0..n).map(|p| c(p, i)).sum::<f64>();
-        let class_precision: Vec<f64> = (0..n).map(|i| c(i, i) / (predicted(i) + 1e-15)).collect();
-        let class_recall: Vec<f64> = (0..n).map(|i| c(i, i) / (actual(i) + 1e-15)).collect();
-        let class_voxels: Vec<u64> = (0..n).map(|i| actual(i) as u64).collect();
+        let class_precision: Vec<f64> = (0..n).map(|i| c(i, i) / (predicted[i] + 1e-15)).collect();
+        let class_recall: Vec<f64> = (0..n).map(|i| c(i, i) / (actual[i] + 1e-15)).collect();
+        let class_voxels: Vec<u64> = actual.iter().map(|&v| v as u64).collect();
         let miou = if n > 1 {
             class_iou[1..].iter().sum::<f64>() / (n - 1) as f64
         } else {

@@ -2,28 +2,28 @@
 //! grid is symmetric in y (y in [-25.6, 25.6] m), so mirroring a scan left-right maps the grid
 //! onto itself voxel for voxel: the model completes the scan and its mirror image, the second
 //! SDF is mirrored back, and the two are averaged. Scores the original, the mirrored-back and
-//! the average over every frame of a dataset, by the paper's protocol and carved.
+//! the average over the labelled frames of the validation split (what `lode eval --data
+//! DATASET_ROOT` scores), by the paper's protocol and carved.
 //!
 //! `cargo run --release -p lode-nn --example mirror_study -- CKPT DATASET_ROOT`
 
-use std::path::PathBuf;
-
 use candle_core::Device;
-use lode_data::{LabelMap, VoxelFrame};
-use lode_geom::Carving;
+use lode_data::{DatasetIndex, Split, VoxelFrame};
+use lode_geom::{Carving, VoxelGrid};
 use lode_nn::{
     QueryRegion, REFERENCE_THRESHOLDS, ThresholdEvaluator, carve_seen_free, input_coords, load_model,
 };
 
-const DIMS: [usize; 3] = [256, 256, 32];
-
+/// A volume (z fastest) mirrored in y: voxel (x, y, z) goes to (x, 255 - y, z).
 fn mirror_y<T: Copy>(v: &[T]) -> Vec<T> {
+    let g = VoxelGrid::SEMANTIC_KITTI;
+    let [nx, ny, nz] = g.dims;
     let mut out = v.to_vec();
-    for x in 0..DIMS[0] {
-        for y in 0..DIMS[1] {
-            let a = (x * DIMS[1] + y) * DIMS[2];
-            let b = (x * DIMS[1] + (DIMS[1] - 1 - y)) * DIMS[2];
-            out[b..b + DIMS[2]].copy_from_slice(&v[a..a + DIMS[2]]);
+    for x in 0..nx {
+        for y in 0..ny {
+            let a = g.linear([x, y, 0]);
+            let b = g.linear([x, ny - 1 - y, 0]);
+            out[b..b + nz].copy_from_slice(&v[a..a + nz]);
         }
     }
     out
@@ -35,22 +35,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err("usage: mirror_study CKPT DATASET_ROOT".into());
     }
     let model = load_model(&args[0], &Device::Cpu)?;
-    let root = PathBuf::from(&args[1]).join("sequences");
-    let mut frames = Vec::new();
-    let mut seqs: Vec<_> = std::fs::read_dir(&root)?.flatten().map(|e| e.path()).collect();
-    seqs.sort();
-    for s in seqs {
-        let mut fs: Vec<u32> = std::fs::read_dir(s.join("voxels"))?
-            .flatten()
-            .filter_map(|e| {
-                let n = e.file_name().into_string().ok()?;
-                n.strip_suffix(".label")?.parse().ok()
-            })
-            .collect();
-        fs.sort();
-        frames.extend(fs.into_iter().map(|f| (s.clone(), f)));
-    }
-    let map = LabelMap::semantic_kitti();
+    // The frames `lode eval --data DATASET_ROOT` scores: the validation split's labelled ones.
+    let index = DatasetIndex::open(&args[1])?;
+    let frames: Vec<_> = index
+        .split_sequences(Split::Valid)?
+        .into_iter()
+        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+        .collect();
+    let map = index.config.kind.label_map();
     let names = ["original", "mirrored", "average"];
     let mut evs: Vec<[ThresholdEvaluator; 2]> = names
         .iter()
@@ -84,11 +76,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (name, ev) in names.iter().zip(&evs) {
         for (protocol, e) in ["paper", "carved"].iter().zip(ev) {
             let r = e.report();
-            let best = r
-                .thresholds
-                .iter()
-                .max_by(|p, q| p.scores.iou.total_cmp(&q.scores.iou))
-                .expect("thresholds");
+            let best = &r.thresholds[r.best];
             println!(
                 "{name:9} {protocol:7} best IoU {:.2} % (precision {:.2} %, recall {:.2} %, v_th {}), input {:.2} %",
                 100.0 * best.scores.iou,
