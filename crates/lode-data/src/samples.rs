@@ -5,6 +5,7 @@ use lode_geom::{NormalOrientation, VoxelGrid, pca_normals};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 
 use crate::voxels::{VOLUME_VOXELS, VoxelFrame};
 
@@ -47,6 +48,14 @@ pub struct SampleConfig {
     pub normal_orient: NormalOrient,
     /// Maximal rotation of the augmentation, whole degrees (0 disables it).
     pub max_rotation_deg: i32,
+    /// The ground truth is only partly known (not the reference; for data such as
+    /// `semantickitti-proxy`, where a real frame's later scans tell the surfaces they saw and
+    /// the space their rays crossed): `.invalid` voxels are then *unknown*, not merely
+    /// unscored. Off-surface centres are drawn only from valid label-0 voxels, and the
+    /// pruning loss skips the cells that hold no valid voxel ([`TrainingSample::partial`]).
+    /// The default (false) is the reference, which treats every label-0 voxel as empty.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub partial_ground_truth: bool,
 }
 
 impl Default for SampleConfig {
@@ -58,6 +67,7 @@ impl Default for SampleConfig {
             normal_neighbours: 30,
             normal_orient: NormalOrient::PositiveZ,
             max_rotation_deg: 45,
+            partial_ground_truth: false,
         }
     }
 }
@@ -140,6 +150,9 @@ pub struct TrainingSample {
     /// The (rotated) frame's `.invalid` mask beside `volume_labels` (voxels rotated in from
     /// outside the grid are invalid); empty with it.
     pub volume_invalid: Vec<bool>,
+    /// Drawn with [`SampleConfig::partial_ground_truth`]: `volume_invalid` marks the voxels
+    /// whose occupancy is unknown, which the pruning loss then skips.
+    pub partial: bool,
 }
 
 /// The rotation of the augmentation: voxel `(x, y)` of the rotated frame takes the value of
@@ -233,12 +246,9 @@ pub fn draw_sample(
     let (frame, geometry) = if config.max_rotation_deg > 0 {
         let deg = rng.random_range(-config.max_rotation_deg..=config.max_rotation_deg);
         let (f, g) = rotate_frame(frame, geometry, deg);
-        (std::borrow::Cow::Owned(f), std::borrow::Cow::Owned(g))
+        (Cow::Owned(f), Cow::Owned(g))
     } else {
-        (
-            std::borrow::Cow::Borrowed(frame),
-            std::borrow::Cow::Borrowed(geometry),
-        )
+        (Cow::Borrowed(frame), Cow::Borrowed(geometry))
     };
     let h = grid.dims[0] as f32 / 2.0;
     let voxel = |k: u32| grid.unlinear(k as usize);
@@ -273,10 +283,23 @@ pub fn draw_sample(
         labels.push(0);
         label_invalid.push(false);
     }
-    if !geometry.empty.is_empty() {
+    // With a partial ground truth only the label-0 voxels known to be empty are empty.
+    let known_empty: Cow<'_, [u32]> = if config.partial_ground_truth {
+        Cow::Owned(
+            geometry
+                .empty
+                .iter()
+                .copied()
+                .filter(|&k| !frame.invalid[k as usize])
+                .collect(),
+        )
+    } else {
+        Cow::Borrowed(&geometry.empty)
+    };
+    if !known_empty.is_empty() {
         for _ in 0..config.off_empty {
-            let r = rng.random_range(0..geometry.empty.len());
-            let k = geometry.empty[r];
+            let r = rng.random_range(0..known_empty.len());
+            let k = known_empty[r];
             points.push(norm_centre(voxel(k)));
             normals.push([0.0; 3]);
             on_surface.push(false);
@@ -305,6 +328,7 @@ pub fn draw_sample(
         label_invalid,
         volume_labels,
         volume_invalid,
+        partial: config.partial_ground_truth,
     }
 }
 
@@ -382,5 +406,48 @@ mod tests {
         let (z, zg) = rotate_frame(&f, &g, 0);
         assert_eq!(z.labels, f.labels);
         assert_eq!(zg.occupied, g.occupied);
+    }
+
+    #[test]
+    fn a_partial_ground_truth_draws_empty_points_only_where_empty_is_known() {
+        let grid = VoxelGrid::SEMANTIC_KITTI;
+        let mut f = toy_frame();
+        // Unknown: every voxel with x < 128 (the known empty space is x >= 128).
+        for x in 0..128 {
+            for y in 0..256 {
+                for z in 0..32 {
+                    f.invalid[grid.linear([x, y, z])] = true;
+                }
+            }
+        }
+        let draw = |partial: bool| {
+            let cfg = SampleConfig {
+                max_rotation_deg: 0,
+                partial_ground_truth: partial,
+                ..SampleConfig::default()
+            };
+            let g = FrameGeometry::new(f.labels.as_ref().unwrap(), &cfg);
+            draw_sample(&f, &g, &cfg, &mut ChaCha8Rng::seed_from_u64(3))
+        };
+        // The empty-voxel centres are the last `off_empty` points.
+        let off_empty_x = |s: &TrainingSample| -> Vec<f32> {
+            s.points[s.points.len() - 8_000..].iter().map(|p| p[0]).collect()
+        };
+        let reference = draw(false);
+        assert!(!reference.partial);
+        assert!(
+            off_empty_x(&reference).iter().any(|&x| x < 0.0),
+            "the reference draws unknown voxels too"
+        );
+        let partial = draw(true);
+        assert!(partial.partial);
+        assert_eq!(partial.points.len(), reference.points.len());
+        assert!(off_empty_x(&partial).iter().all(|&x| x > 0.0));
+        assert!(
+            partial.label_invalid[partial.points.len() - 8_000..]
+                .iter()
+                .all(|&i| !i)
+        );
+        assert_eq!(partial.volume_invalid, f.invalid);
     }
 }

@@ -54,8 +54,8 @@ pub use layers::{
     uniform,
 };
 pub use lode::{
-    Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion, SemanticConfig, SemanticMode,
-    TrainStage, class_weights_from_counts, weighted_cross_entropy,
+    KnownCells, Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion, SemanticConfig,
+    SemanticMode, TrainStage, class_weights_from_counts, weighted_cross_entropy,
 };
 pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use semantic_a::{ExtAConfig, SegNet, SscDecoder, full_set, nearest_class, pixel_shuffle_3d};

@@ -225,6 +225,62 @@ pub struct LodeBatch {
     /// Extension A's SSC targets: the learning class of every voxel of every frame (frame
     /// after frame, z fastest; 255: ignored or `.invalid`), set with `input_classes`.
     pub ssc_classes: Option<Vec<u8>>,
+    /// For frames drawn with a partial ground truth
+    /// ([`lode_data::SampleConfig::partial_ground_truth`]), which cells hold a valid voxel,
+    /// one entry per frame (`None`: all known); empty when no frame is partial.
+    pub known: Vec<Option<Arc<KnownCells>>>,
+}
+
+/// The cells of one frame whose occupancy is known, at every stride of the pruning heads: a
+/// stride-`s` cell is known when one of its fine voxels is valid (not `.invalid`). Cells
+/// outside the grid are known (empty).
+#[derive(Debug, Clone)]
+pub struct KnownCells {
+    dims: [usize; 3],
+    /// `(stride, known cell)` for strides 1, 2, 4, ..., z fastest.
+    levels: Vec<(i32, Vec<bool>)>,
+}
+
+impl KnownCells {
+    /// From a frame's `.invalid` mask on a grid of `dims` voxels (z fastest), for strides up
+    /// to `max_stride` (a power of two).
+    pub fn from_invalid(invalid: &[bool], dims: [usize; 3], max_stride: i32) -> Self {
+        assert_eq!(invalid.len(), dims[0] * dims[1] * dims[2], "a mask of the grid");
+        let mut levels = vec![(1, invalid.iter().map(|&i| !i).collect::<Vec<_>>())];
+        let mut s = 1;
+        while s < max_stride {
+            let (fine_stride, fine) = levels.last().expect("stride 1");
+            let fd = dims.map(|d| d.div_ceil(*fine_stride as usize));
+            let cd = fd.map(|d| d.div_ceil(2));
+            let mut coarse = vec![false; cd[0] * cd[1] * cd[2]];
+            for x in 0..fd[0] {
+                for y in 0..fd[1] {
+                    for z in 0..fd[2] {
+                        if fine[(x * fd[1] + y) * fd[2] + z] {
+                            coarse[((x / 2) * cd[1] + y / 2) * cd[2] + z / 2] = true;
+                        }
+                    }
+                }
+            }
+            s *= 2;
+            levels.push((s, coarse));
+        }
+        Self { dims, levels }
+    }
+
+    /// Whether the stride-`stride` cell at fine coordinates `[x, y, z]` (multiples of the
+    /// stride) is known.
+    pub fn known(&self, xyz: [i32; 3], stride: i32) -> bool {
+        let Some((_, cells)) = self.levels.iter().find(|(s, _)| *s == stride) else {
+            return true;
+        };
+        if xyz.iter().zip(self.dims).any(|(&c, d)| c < 0 || c as usize >= d) {
+            return true;
+        }
+        let cd = self.dims.map(|d| d.div_ceil(stride as usize));
+        let [x, y, z] = xyz.map(|c| c as usize / stride as usize);
+        cells[(x * cd[1] + y) * cd[2] + z]
+    }
 }
 
 fn sparse_err(e: lode_sparse::SparseError) -> candle_core::Error {
@@ -249,7 +305,29 @@ impl LodeBatch {
             volumes: Vec::new(),
             input_classes: None,
             ssc_classes: None,
+            known: Vec::new(),
         };
+        if samples.iter().any(|s| s.partial) {
+            let dims = lode_geom::VoxelGrid::SEMANTIC_KITTI.dims;
+            out.known = samples
+                .iter()
+                .map(|s| {
+                    if !s.partial {
+                        return Ok(None);
+                    }
+                    if s.volume_invalid.len() != dims.iter().product::<usize>() {
+                        candle_core::bail!(
+                            "a sample drawn with partial_ground_truth has no .invalid mask of the grid"
+                        );
+                    }
+                    Ok(Some(Arc::new(KnownCells::from_invalid(
+                        &s.volume_invalid,
+                        dims,
+                        32,
+                    ))))
+                })
+                .collect::<Result<_>>()?;
+        }
         for (b, s) in samples.iter().enumerate() {
             let bi = b as i32;
             input.extend(s.input.iter().map(|v| [bi, v[0], v[1], v[2]]));
@@ -753,7 +831,16 @@ impl Lode {
             Some((seg, ..)) => seg.clone(),
             None => self.input_tensor(&batch.input)?,
         };
-        let out = self.unet.forward(&x, Some(&batch.ground_truth), train)?;
+        let out = if batch.known.iter().any(Option::is_some) {
+            let known = |c: lode_sparse::Coord, s: i32| match batch.known.get(c[0] as usize) {
+                Some(Some(k)) => k.known([c[1], c[2], c[3]], s),
+                _ => true,
+            };
+            self.unet
+                .forward_known(&x, Some(&batch.ground_truth), Some(&known), train)?
+        } else {
+            self.unet.forward(&x, Some(&batch.ground_truth), train)?
+        };
         // A configuration without pruning heads (an ablation) has no pruning loss.
         let prune = if out.prune.is_empty() {
             Tensor::zeros((), DType::F32, &self.device)?

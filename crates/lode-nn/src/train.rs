@@ -91,6 +91,11 @@ pub struct TrainConfig {
     /// what is trained, so it is not part of the configuration a resumed run must match.
     #[serde(skip_serializing_if = "is_default_cache")]
     pub cache_frames: usize,
+    /// Start from this checkpoint's weights instead of the random initialisation (fine-tuning;
+    /// the optimiser starts fresh). Its model configuration must equal `[model]`. A resumed
+    /// run continues from its own checkpoint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init: Option<PathBuf>,
 }
 
 const DEFAULT_CACHE_FRAMES: usize = 400;
@@ -177,6 +182,7 @@ impl Default for TrainConfig {
             real_validation: None,
             select_by: Selection::Iou,
             cache_frames: DEFAULT_CACHE_FRAMES,
+            init: None,
         }
     }
 }
@@ -443,6 +449,9 @@ pub fn train(
     };
     std::fs::create_dir_all(run_dir.join("checkpoints")).map_err(|e| NnError::io(run_dir, e))?;
     let model = Lode::new(config.model.clone(), device)?;
+    if let (Some(init), false) = (&config.init, resume) {
+        Checkpoint::read(init)?.load_into(model.params(), &model.config_json(), device)?;
+    }
     let train_map = index.config.kind.label_map();
     let semantic = model.is_semantic();
     if semantic {

@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use candle_core::{Device, Result, Tensor};
-use lode_sparse::{CoordSet, DenseGrid, KernelMapCache};
+use lode_sparse::{Coord, CoordSet, DenseGrid, KernelMapCache};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -80,6 +80,9 @@ pub struct PruneOutput {
     /// Ground-truth target of every voxel (1 if an occupied ground-truth voxel lies in its
     /// cell), when a ground truth was given.
     pub target: Option<Vec<bool>>,
+    /// Whether each voxel's target is known, for a partial ground truth (see
+    /// [`UNet::forward_known`]); `None`: every target counts.
+    pub known: Option<Vec<bool>>,
 }
 
 /// What the discriminative model produces.
@@ -268,6 +271,20 @@ impl UNet {
         ground_truth: Option<&CoordSet>,
         train: bool,
     ) -> Result<UNetOutput> {
+        self.forward_known(input, ground_truth, None, train)
+    }
+
+    /// [`UNet::forward`] with a partial ground truth: `known(c, s)` says whether the target of
+    /// the stride-`s` voxel `c` is known; the pruning heads record it
+    /// ([`PruneOutput::known`]) and [`prune_loss`] skips the others. Teacher forcing still
+    /// keeps every occupied target.
+    pub fn forward_known(
+        &self,
+        input: &SparseTensor,
+        ground_truth: Option<&CoordSet>,
+        known: Option<&(dyn Fn(Coord, i32) -> bool + Sync)>,
+        train: bool,
+    ) -> Result<UNetOutput> {
         crate::sparse::check_f32(&input.features, "U-Net input")?;
         if input.stride() != 1 {
             candle_core::bail!("U-Net input must be at stride 1, got {}", input.stride());
@@ -315,10 +332,13 @@ impl UNet {
                 {
                     keep.iter_mut().zip(t).for_each(|(k, &t)| *k |= t);
                 }
+                let s = x.stride();
+                let known = known.map(|f| x.coords.iter().map(|c| f(c, s)).collect());
                 prune_out.push(PruneOutput {
-                    stride: x.stride(),
+                    stride: s,
                     logits,
                     target,
+                    known,
                 });
                 x = prune(&x, &keep)?;
             }
@@ -367,7 +387,8 @@ pub fn prune_targets(coords: &CoordSet, ground_truth: &CoordSet) -> Result<Vec<b
 
 /// The pruning loss of the reference: the mean binary cross-entropy with logits of every
 /// head, averaged over heads (the caller multiplies by the weight, 100). Heads without
-/// targets are an error.
+/// targets are an error. A head with [`PruneOutput::known`] counts its unknown voxels as
+/// zeros of the mean (the convention of every masked term).
 pub fn prune_loss(prune: &[PruneOutput]) -> Result<Tensor> {
     if prune.is_empty() {
         candle_core::bail!("prune_loss: the model has no pruning head");
@@ -389,7 +410,17 @@ pub fn prune_loss(prune: &[PruneOutput]) -> Result<Tensor> {
                 (n, 1),
                 p.logits.device(),
             )?;
-            bce_with_logits(&p.logits, &y)?
+            match &p.known {
+                None => bce_with_logits(&p.logits, &y)?,
+                Some(k) => {
+                    let m = Tensor::from_vec(
+                        k.iter().map(|&b| b as u8 as f32).collect::<Vec<_>>(),
+                        (n, 1),
+                        p.logits.device(),
+                    )?;
+                    (bce_terms(&p.logits, &y)? * m)?.mean_all()?
+                }
+            }
         };
         total = Some(match total {
             None => l,
@@ -402,7 +433,12 @@ pub fn prune_loss(prune: &[PruneOutput]) -> Result<Tensor> {
 /// Mean binary cross-entropy with logits, in the numerically stable form
 /// `max(x, 0) - x y + log(1 + exp(-|x|))`.
 pub fn bce_with_logits(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
+    bce_terms(logits, target)?.mean_all()
+}
+
+/// The binary cross-entropy with logits of every element (stable form).
+fn bce_terms(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
     let relu = logits.relu()?;
     let soft = (logits.abs()?.neg()?.exp()? + 1.0)?.log()?;
-    ((relu - (logits * target)?)? + soft)?.mean_all()
+    (relu - (logits * target)?)? + soft
 }

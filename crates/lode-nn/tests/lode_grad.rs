@@ -47,6 +47,7 @@ fn sample() -> TrainingSample {
         label_invalid: Vec::new(),
         volume_labels: Vec::new(),
         volume_invalid: Vec::new(),
+        partial: false,
     }
 }
 

@@ -180,6 +180,7 @@ fn batch() -> LodeBatch {
         on_surface,
         volume_labels: Vec::new(),
         volume_invalid: Vec::new(),
+        partial: false,
     };
     let mut b = LodeBatch::from_samples(&[sample]).unwrap();
     // A three-class map: raw 40 -> 1, raw 50 -> 2.

@@ -407,6 +407,7 @@ fn batch(labels: &[u16], input: &[bool], map: &lode_data::LabelMap, seed: u64) -
         label_invalid: vec![],
         volume_labels: labels.to_vec(),
         volume_invalid: vec![false; labels.len()],
+        partial: false,
     };
     for j in 0..600 {
         let (i, on) = if j < 300 {

@@ -451,3 +451,64 @@ fn miou_selection_on_a_ground_truth_of_one_class_is_an_error() {
         "{msg}"
     );
 }
+
+/// `init` starts from a checkpoint's weights: with a learning rate of 0 a run ends exactly
+/// where its init checkpoint was (and without `init` it does not); a checkpoint of another
+/// model is an error naming the file. A run with a partial ground truth trains and resumes
+/// exactly.
+#[test]
+fn init_starts_from_a_checkpoint_and_partial_ground_truth_trains() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    dataset(&data);
+    let never = AtomicBool::new(false);
+    let run = |cfg: &TrainConfig, dir: &str| {
+        let r = d.path().join(dir);
+        train(cfg, &data, &r, false, &Device::Cpu, &never, |_| {}).map(|_| r)
+    };
+    let trained = run(&config(), "a").unwrap();
+    let init = last_checkpoint(&trained);
+    let mut frozen = TrainConfig {
+        init: Some(init.clone()),
+        validate_every: 0,
+        ..config()
+    };
+    frozen.optim.adam.lr = 0.0;
+    frozen.optim.schedule.base_lr = 0.0;
+    let from_init = run(&frozen, "b").unwrap();
+    assert_eq!(params_of(&last_checkpoint(&from_init)), params_of(&init));
+    let scratch = run(
+        &TrainConfig {
+            init: None,
+            ..frozen.clone()
+        },
+        "c",
+    )
+    .unwrap();
+    assert_ne!(params_of(&last_checkpoint(&scratch)), params_of(&init));
+
+    let mut other = frozen.clone();
+    other.model.mlp.width = 24;
+    let err = run(&other, "d").unwrap_err().to_string();
+    assert!(err.contains(&init.display().to_string()), "{err}");
+
+    let partial = TrainConfig {
+        samples: SampleConfig {
+            partial_ground_truth: true,
+            ..config().samples
+        },
+        ..config()
+    };
+    let straight = run(&partial, "e").unwrap();
+    let resumed = d.path().join("f");
+    interrupted_then_resumed(&partial, &data, &resumed);
+    assert_eq!(
+        params_of(&last_checkpoint(&straight)),
+        params_of(&last_checkpoint(&resumed))
+    );
+    // The rotated-in corners are unknown, so the pruning loss is not the reference's.
+    assert_ne!(
+        params_of(&last_checkpoint(&straight)),
+        params_of(&last_checkpoint(&trained))
+    );
+}
