@@ -68,6 +68,77 @@ fn voxelize_real_sequence_like_the_original() {
     );
 }
 
+/// `--geometry-only` on an unlabelled copy of the real sequence writes exactly what the
+/// voxelizer writes for the same scans all labelled 40, and refuses a labelled sequence.
+#[test]
+fn voxelize_geometry_only_is_one_class_for_every_point() {
+    let Some(mini) = kitti_mini() else { return };
+    let src = mini.join("sequences/00");
+    let d = tempfile::tempdir().unwrap();
+    let copy = |name: &str, labels: bool| {
+        let seq = d.path().join(name);
+        std::fs::create_dir_all(&seq).unwrap();
+        for f in ["poses.txt", "calib.txt"] {
+            std::fs::copy(src.join(f), seq.join(f)).unwrap();
+        }
+        std::os::unix::fs::symlink(src.join("velodyne"), seq.join("velodyne")).unwrap();
+        if labels {
+            std::fs::create_dir_all(seq.join("labels")).unwrap();
+            for e in std::fs::read_dir(src.join("velodyne")).unwrap() {
+                let p = e.unwrap().path();
+                let points = std::fs::metadata(&p).unwrap().len() as usize / 16;
+                let stem = p.file_stem().unwrap().to_string_lossy().to_string();
+                let bytes: Vec<u8> = std::iter::repeat_n(40u32.to_le_bytes(), points)
+                    .flatten()
+                    .collect();
+                std::fs::write(seq.join("labels").join(format!("{stem}.label")), bytes).unwrap();
+            }
+        }
+        seq
+    };
+    let unlabelled = copy("unlabelled", false);
+    let forty = copy("forty", true);
+    let run = |seq: &std::path::Path, out: &str, extra: &[&str]| {
+        let out = d.path().join(out);
+        let mut args = vec![
+            "voxelize",
+            seq.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--jobs",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        (lode(&args), out.join("voxels"))
+    };
+    let (o, geometry) = run(&unlabelled, "g", &["--geometry-only"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("raw id 40"));
+    let (o, labelled) = run(&forty, "f", &[]);
+    assert!(o.status.success());
+    let mut names: Vec<_> = std::fs::read_dir(&labelled)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 8, "frames 0 and 5, four files each");
+    for n in &names {
+        let (a, b) = (
+            std::fs::read(geometry.join(n)).unwrap(),
+            std::fs::read(labelled.join(n)).unwrap(),
+        );
+        assert!(a == b, "{} differs", n.to_string_lossy());
+    }
+    // Without the flag the unlabelled scans hold no class: no frame has a label ahead.
+    let (o, _) = run(&unlabelled, "u", &["--json"]);
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["summary"]["frames"].as_array().unwrap().is_empty(), "{v}");
+    let (o, _) = run(&forty, "e", &["--geometry-only"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("labels") && err.contains("--geometry-only"), "{err}");
+}
+
 #[test]
 fn voxelize_errors_are_clear() {
     let d = tempfile::tempdir().unwrap();

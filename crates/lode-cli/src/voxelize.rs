@@ -36,7 +36,17 @@ pub struct Args {
     /// Print the summary as one JSON object.
     #[arg(long)]
     json: bool,
+    /// An occupancy ground truth from an unlabelled sequence (no `labels/`): every point
+    /// counts as one class (raw id 40, as semantickitti-proxy marks geometry), so the voxels
+    /// any scan hit are occupied and `.invalid` holds the voxels no viewpoint saw. For
+    /// fine-tuning on your own scans with `[samples] partial_ground_truth = true`. Moving
+    /// objects are not told apart without labels: their trails stay in the ground truth.
+    #[arg(long)]
+    geometry_only: bool,
 }
+
+/// The raw id `--geometry-only` gives every point.
+const GEOMETRY_ID: u16 = 40;
 
 pub fn run(a: Args) -> Result<()> {
     // The dataset: the flag, else the `kind` of the lode-dataset.toml above the sequence.
@@ -44,11 +54,21 @@ pub fn run(a: Args) -> Result<()> {
         Some(k) => DatasetKind::from(k),
         None => lode_data::dataset_kind_of(&a.sequence)?.unwrap_or_default(),
     };
-    let cfg = match (&a.config, dataset) {
+    let mut cfg = match (&a.config, dataset) {
         (Some(p), _) => VoxelizeConfig::load(p)?,
         (None, DatasetKind::SemanticKitti) => VoxelizeConfig::default(),
         (None, DatasetKind::SemanticPoss) => VoxelizeConfig::semantic_poss(),
     };
+    if a.geometry_only {
+        let labels = a.sequence.join("labels");
+        anyhow::ensure!(
+            !labels.exists(),
+            "--geometry-only is for a sequence without labels, but {} exists: drop the flag to \
+             voxelize its classes",
+            labels.display()
+        );
+        cfg.unlabelled_id = GEOMETRY_ID;
+    }
     if dataset == DatasetKind::SemanticPoss {
         // A SemanticPOSS sequence as it ships: every scan with its labels (POSS ids) and
         // tag (as many set pixels as points), and the poses the accumulation needs.
@@ -97,10 +117,12 @@ pub fn run(a: Args) -> Result<()> {
     println!("wrote {n} frames to {}", summary.voxels_dir.display());
     println!("  scans            {}", summary.scans);
     if summary.missing_labels > 0 {
-        println!(
-            "  without labels   {} (counted as unlabelled)",
-            summary.missing_labels
-        );
+        let counted = if cfg.unlabelled_id == 0 {
+            "counted as unlabelled".to_string()
+        } else {
+            format!("every point counted as raw id {}", cfg.unlabelled_id)
+        };
+        println!("  without labels   {} ({counted})", summary.missing_labels);
     }
     if !summary.skipped.is_empty() {
         let list: Vec<String> = summary.skipped.iter().map(|f| format!("{f:06}")).collect();

@@ -23,6 +23,7 @@ fn every_config_parses_and_builds_a_model() {
         "cpu-small.toml",
         "cpu-small-400.toml",
         "cpu-small-realsel.toml",
+        "finetune-partial.toml",
         "cpu-small-b.toml",
         "cpu-small-a.toml",
         "semantickitti-a.toml",
@@ -49,6 +50,21 @@ fn every_config_parses_and_builds_a_model() {
             );
             assert!(rv.data.ends_with("semantickitti-proxy") && rv.carve);
             assert_eq!(rv.sequences, ["01", "04", "06", "09"]);
+        }
+        if name == "finetune-partial.toml" {
+            // The shipped architecture (init needs it), from the shipped model, on a partial
+            // ground truth.
+            let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();
+            assert_eq!(c.model, shipped.model);
+            assert_eq!(
+                c.init.as_deref(),
+                Some(std::path::Path::new("models/lode-cpu-small.safetensors"))
+            );
+            assert!(c.samples.partial_ground_truth && !shipped.samples.partial_ground_truth);
+            let ck = lode_nn::Checkpoint::read(configs().join("..").join(c.init.as_ref().unwrap())).unwrap();
+            let model = Lode::new(c.model.clone(), &candle_core::Device::Cpu).unwrap();
+            ck.load_into(model.params(), &model.config_json(), &candle_core::Device::Cpu)
+                .expect("the shipped model has the configuration's architecture");
         }
         if name.starts_with("semantickitti-") {
             // The reference LODE plus the extension: only [model.semantic] (and, for A, the

@@ -48,6 +48,19 @@ pub struct VoxelizeConfig {
     /// Drops the points of the recording car: -2 < x < 3 and |y| < 2 m in the sensor frame.
     /// The original always does (its `.cfg` parser has no key for it).
     pub hide_car: bool,
+    /// The raw id given to every point of a scan that has no `labels/` file. The original's
+    /// is 0 (unlabelled), which leaves such scans out of the ground truth. Not a key of the
+    /// original: `lode voxelize --geometry-only` sets 40 (as `semantickitti-proxy` marks
+    /// geometry), so that an unlabelled sequence of your own still gets an occupancy ground
+    /// truth with its `.invalid` (voxels no viewpoint saw), for training with
+    /// `[samples] partial_ground_truth`. Without labels nothing tells moving objects apart:
+    /// their trails stay in the ground truth.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub unlabelled_id: u16,
+}
+
+fn is_zero(v: &u16) -> bool {
+    *v == 0
 }
 
 impl Default for VoxelizeConfig {
@@ -66,6 +79,7 @@ impl Default for VoxelizeConfig {
             stride_num: 5,
             stride_distance: 0.0,
             hide_car: true,
+            unlabelled_id: 0,
         }
     }
 }
@@ -129,6 +143,7 @@ impl VoxelizeConfig {
             stride_num: 0,
             stride_distance: 0.0,
             hide_car: true,
+            unlabelled_id: 0,
         }
     }
 

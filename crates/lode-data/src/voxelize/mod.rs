@@ -269,7 +269,7 @@ pub struct FrameVoxels {
     pub occluded: Vec<bool>,
 }
 
-fn load_scan(input: &VoxelizerInput, s: usize) -> Result<LabelledScan> {
+fn load_scan(input: &VoxelizerInput, s: usize, unlabelled_id: u16) -> Result<LabelledScan> {
     let points = read_scan_xyz(&input.scans[s])?;
     let labels = match &input.labels[s] {
         Some(p) => {
@@ -287,7 +287,7 @@ fn load_scan(input: &VoxelizerInput, s: usize) -> Result<LabelledScan> {
             }
             l
         }
-        None => vec![0; points.len()],
+        None => vec![unlabelled_id; points.len()],
     };
     Ok(LabelledScan { points, labels })
 }
@@ -334,14 +334,15 @@ impl Filter {
 /// Where a frame's scans come from: the files of a sequence directory, or memory.
 #[derive(Clone, Copy)]
 enum Scans<'a> {
-    Files(&'a VoxelizerInput),
+    /// A sequence's files, and the raw id of the points of scans without a label file.
+    Files(&'a VoxelizerInput, u16),
     Memory(&'a dyn ScanSource),
 }
 
 impl<'a> Scans<'a> {
     fn len(&self) -> usize {
         match self {
-            Scans::Files(input) => input.scans.len(),
+            Scans::Files(input, _) => input.scans.len(),
             Scans::Memory(source) => source.len(),
         }
     }
@@ -349,7 +350,7 @@ impl<'a> Scans<'a> {
     /// Scan `s`: read from its files, or borrowed (and checked) from memory.
     fn get(&self, s: usize) -> Result<std::borrow::Cow<'a, LabelledScan>> {
         match *self {
-            Scans::Files(input) => load_scan(input, s).map(std::borrow::Cow::Owned),
+            Scans::Files(input, id) => load_scan(input, s, id).map(std::borrow::Cow::Owned),
             Scans::Memory(source) => {
                 let name = || PathBuf::from(format!("<scan {s} in memory>"));
                 let scan = source
@@ -383,7 +384,7 @@ fn geometry(cfg: &VoxelizeConfig) -> Result<Geometry> {
 /// following scans).
 pub fn voxelize_frame(input: &VoxelizerInput, cfg: &VoxelizeConfig, t: usize) -> Result<Option<FrameVoxels>> {
     let g = geometry(cfg)?;
-    frame_volumes(Scans::Files(input), &input.poses, cfg, &g, t).map(|v| v.map(|(v, _)| v))
+    frame_volumes(Scans::Files(input, cfg.unlabelled_id), &input.poses, cfg, &g, t).map(|v| v.map(|(v, _)| v))
 }
 
 /// Computes frame `t`'s volumes from scans held in memory, exactly as [`voxelize_frame`] does
@@ -565,22 +566,28 @@ pub fn voxelize_sequence(
     let results: Vec<Result<Option<FrameStats>>> = frames
         .par_iter()
         .map(|&t| {
-            let r =
-                frame_volumes(Scans::Files(&input), &input.poses, cfg, &geometry, t).and_then(|v| match v {
-                    None => Ok(None),
-                    Some((v, scans)) => {
-                        write_frame(&voxels_dir, t, &v)?;
-                        let count = |b: &[bool]| b.iter().filter(|&&x| x).count();
-                        Ok(Some(FrameStats {
-                            frame: t,
-                            scans,
-                            input_voxels: count(&v.input),
-                            label_voxels: v.labels.iter().filter(|&&l| l != 0).count(),
-                            invalid_voxels: count(&v.invalid),
-                            occluded_voxels: count(&v.occluded),
-                        }))
-                    }
-                });
+            let r = frame_volumes(
+                Scans::Files(&input, cfg.unlabelled_id),
+                &input.poses,
+                cfg,
+                &geometry,
+                t,
+            )
+            .and_then(|v| match v {
+                None => Ok(None),
+                Some((v, scans)) => {
+                    write_frame(&voxels_dir, t, &v)?;
+                    let count = |b: &[bool]| b.iter().filter(|&&x| x).count();
+                    Ok(Some(FrameStats {
+                        frame: t,
+                        scans,
+                        input_voxels: count(&v.input),
+                        label_voxels: v.labels.iter().filter(|&&l| l != 0).count(),
+                        invalid_voxels: count(&v.invalid),
+                        occluded_voxels: count(&v.occluded),
+                    }))
+                }
+            });
             let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             progress(d, frames.len());
             r
