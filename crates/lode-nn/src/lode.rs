@@ -269,7 +269,7 @@ impl KnownCells {
     }
 
     /// Whether the stride-`stride` cell at fine coordinates `[x, y, z]` (multiples of the
-    /// stride) is known.
+    /// stride) is known; a stride above the pyramid's counts as known.
     pub fn known(&self, xyz: [i32; 3], stride: i32) -> bool {
         let Some((_, cells)) = self.levels.iter().find(|(s, _)| *s == stride) else {
             return true;
