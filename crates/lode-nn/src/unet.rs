@@ -405,19 +405,18 @@ pub fn prune_loss(prune: &[PruneOutput]) -> Result<Tensor> {
         let l = if n == 0 {
             Tensor::zeros((), p.logits.dtype(), p.logits.device())?
         } else {
-            let y = Tensor::from_vec(
-                t.iter().map(|&b| b as u8 as f32).collect::<Vec<_>>(),
-                (n, 1),
-                p.logits.device(),
-            )?;
+            let column = |v: &[bool]| {
+                Tensor::from_vec(
+                    v.iter().map(|&b| b as u8 as f32).collect::<Vec<_>>(),
+                    (n, 1),
+                    p.logits.device(),
+                )
+            };
+            let y = column(t)?;
             match &p.known {
                 None => bce_with_logits(&p.logits, &y)?,
                 Some(k) => {
-                    let m = Tensor::from_vec(
-                        k.iter().map(|&b| b as u8 as f32).collect::<Vec<_>>(),
-                        (n, 1),
-                        p.logits.device(),
-                    )?;
+                    let m = column(k)?;
                     (bce_terms(&p.logits, &y)? * m)?.mean_all()?
                 }
             }
