@@ -7,6 +7,9 @@
 //! kitti_0.05m` (throughput = FLOPs, 2 x pairs x C_in x C_out, both gradients counted for the
 //! backward, so criterion's "elem/s" is FLOP/s).
 //!
+//! `conv_isa/{cpu-avx512,cpu-avx2,cpu-portable}/{fwd,bwd}_c{16,64}/kitti_0.05m`: the same
+//! submanifold convolution on each kernel set this CPU supports, side by side.
+//!
 //! The benches skip, with a message, when the data directory is absent.
 
 use std::path::{Path, PathBuf};
@@ -14,7 +17,7 @@ use std::time::Duration;
 
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use lode_sparse::{
-    Backend, ConvGradsMut, ConvOperands, Coord, CoordSet, CpuBackend, KernelMap, VoxelGrid, voxelize,
+    Backend, ConvGradsMut, ConvOperands, Coord, CoordSet, CpuBackend, Isa, KernelMap, VoxelGrid, voxelize,
 };
 
 fn data_dir() -> Option<PathBuf> {
@@ -164,6 +167,48 @@ fn benches(c: &mut Criterion) {
                 .unwrap()
             })
         });
+    }
+    g.finish();
+
+    // The kernel sets side by side (the shipped model's widths are 8 to 64).
+    let mut g = c.benchmark_group("conv_isa");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(2));
+    for isa in [Isa::Avx512, Isa::Avx2, Isa::Portable]
+        .into_iter()
+        .filter(|i| i.supported())
+    {
+        let be = CpuBackend::with_isa(isa);
+        for ch in [16usize, 64] {
+            let x = features(fine.len() * ch, 8);
+            let w = features(27 * ch * ch, 9);
+            let gy = features(fine.len() * ch, 10);
+            let mut y = vec![0.0f32; fine.len() * ch];
+            let mut gx = vec![0.0f32; x.len()];
+            let mut gw = vec![0.0f32; w.len()];
+            g.throughput(Throughput::Elements((2 * sub.num_pairs() * ch * ch) as u64));
+            g.bench_function(format!("{}/fwd_c{ch}/kitti_0.05m", be.name()), |b| {
+                b.iter(|| {
+                    be.conv_forward(ConvOperands::new(&sub, &x, &w, ch, ch), &mut y)
+                        .unwrap()
+                })
+            });
+            g.throughput(Throughput::Elements((4 * sub.num_pairs() * ch * ch) as u64));
+            g.bench_function(format!("{}/bwd_c{ch}/kitti_0.05m", be.name()), |b| {
+                b.iter(|| {
+                    be.conv_backward(
+                        ConvOperands::new(&sub, &x, &w, ch, ch),
+                        &gy,
+                        ConvGradsMut {
+                            input: Some(&mut gx),
+                            weights: Some(&mut gw),
+                        },
+                    )
+                    .unwrap()
+                })
+            });
+        }
     }
     g.finish();
 }

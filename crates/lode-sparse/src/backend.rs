@@ -107,8 +107,9 @@ pub trait Backend: Send + Sync + fmt::Debug {
 ///
 /// Determinism: every output element is accumulated in a fixed order (offsets in kernel order,
 /// channels in order, weight-gradient segments of a fixed size reduced in order), so results are
-/// bitwise identical run to run and for any number of threads. They differ (by rounding) between
-/// [`Isa::Avx512`] and [`Isa::Portable`], which order the FMAs differently.
+/// bitwise identical run to run and for any number of threads, and between [`Isa::Avx512`] and
+/// [`Isa::Avx2`] (one fused multiply-add per term, in the same order). They differ (by
+/// rounding) from [`Isa::Portable`], which multiplies and adds separately.
 #[derive(Debug, Clone, Copy)]
 pub struct CpuBackend {
     isa: Isa,
@@ -131,13 +132,8 @@ impl CpuBackend {
 
     /// The backend with a given kernel set (falls back to portable when the CPU lacks it).
     pub fn with_isa(isa: Isa) -> Self {
-        let best = Self::new().isa;
         Self {
-            isa: if isa == Isa::Avx512 && best != Isa::Avx512 {
-                Isa::Portable
-            } else {
-                isa
-            },
+            isa: if isa.supported() { isa } else { Isa::Portable },
         }
     }
 
@@ -151,6 +147,7 @@ impl Backend for CpuBackend {
     fn name(&self) -> &'static str {
         match self.isa {
             Isa::Avx512 => "cpu-avx512",
+            Isa::Avx2 => "cpu-avx2",
             Isa::Portable => "cpu-portable",
         }
     }

@@ -13,9 +13,10 @@ use lode_sparse::{
 /// Channel pairs: tiny, odd, not multiples of 16, and one wider than a 64-column block.
 const CHANNELS: [(usize, usize); 4] = [(1, 1), (3, 5), (17, 33), (70, 19)];
 
-fn backends() -> [CpuBackend; 2] {
+fn backends() -> [CpuBackend; 3] {
     [
         CpuBackend::with_isa(Isa::Avx512),
+        CpuBackend::with_isa(Isa::Avx2),
         CpuBackend::with_isa(Isa::Portable),
     ]
 }
