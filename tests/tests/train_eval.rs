@@ -58,12 +58,22 @@ fn train_eval_score_agree() {
         "curves",
         &format!("tiny={}", s(&run)),
         "--set",
-        "synthetic",
+        "dataset",
         "--plot",
         &s(&curve),
     ]);
     assert!(table.contains("| tiny | 2 |"), "{table}");
     assert!(curve.exists());
+    // The set's earlier name still works.
+    let old = lode_ok(&[
+        "curves",
+        &format!("tiny={}", s(&run)),
+        "--set",
+        "synthetic",
+        "--plot",
+        &s(&curve),
+    ]);
+    assert_eq!(old, table);
     let out = lode(&["curves", &format!("tiny={}", s(&run)), "--plot", &s(&curve)]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no real"));

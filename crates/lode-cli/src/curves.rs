@@ -14,8 +14,9 @@ use crate::plot::{CURVE_COLOURS, ChartLabels, Series, line_chart};
 pub enum Set {
     /// `real_val_iou`: the `[real_validation]` set.
     Real,
-    /// `val_iou`: the training data's validation split.
-    Synthetic,
+    /// `val_iou`: the training data's own validation split (synthetic or real).
+    #[value(alias = "synthetic")]
+    Dataset,
 }
 
 #[derive(Debug, clap::Args)]
@@ -54,7 +55,7 @@ pub fn run(a: Args) -> Result<()> {
             .filter_map(|m| {
                 let v = match a.set {
                     Set::Real => m.real_val_iou,
-                    Set::Synthetic => m.val_iou,
+                    Set::Dataset => m.val_iou,
                 }?;
                 Some((m.step as f64, 100.0 * v))
             })
@@ -65,7 +66,7 @@ pub fn run(a: Args) -> Result<()> {
                 path.display(),
                 match a.set {
                     Set::Real => "real ([real_validation])",
-                    Set::Synthetic => "synthetic",
+                    Set::Dataset => "validation-split",
                 }
             );
         }
@@ -97,7 +98,7 @@ pub fn run(a: Args) -> Result<()> {
         &ChartLabels {
             title: match a.set {
                 Set::Real => "IoU on the real validation frames",
-                Set::Synthetic => "IoU on the synthetic validation frames",
+                Set::Dataset => "IoU on the training data's validation frames",
             },
             x: "training step",
             y: "IoU % (best threshold)",

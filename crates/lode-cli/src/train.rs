@@ -35,8 +35,8 @@ pub struct Args {
 }
 
 /// Writes `loss.png` from `metrics.jsonl`: the total loss per step (log scale) and, below it
-/// when the run validated, the validation IoU per step on the synthetic set and on the real
-/// set (`real_validation`).
+/// when the run validated, the validation IoU per step on the training data's validation split
+/// and on the real set (`real_validation`).
 pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     let text = std::fs::read_to_string(run.join("metrics.jsonl"))?;
     let m: Vec<StepMetrics> = text
@@ -47,7 +47,7 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     let sdf: Vec<(f64, f64)> = m.iter().map(|m| (m.step as f64, m.sdf.total)).collect();
     let png = run.join("loss.png");
     let (loss, xr, yr) = draw_loss_chart(&total, &sdf);
-    let synthetic: Vec<(f64, f64)> = m
+    let split: Vec<(f64, f64)> = m
         .iter()
         .filter_map(|m| Some((m.step as f64, 100.0 * m.val_iou?)))
         .collect();
@@ -60,7 +60,7 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
         .filter_map(|m| Some((m.step as f64, 100.0 * m.val_miou?)))
         .collect();
     let mut panels = vec![loss];
-    if !synthetic.is_empty() || !real.is_empty() {
+    if !split.is_empty() || !real.is_empty() {
         let (val, _, _) = draw_line_chart(
             &ChartLabels {
                 title: "validation IoU (best threshold)",
@@ -69,9 +69,9 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
             },
             &[
                 Series {
-                    points: &synthetic,
+                    points: &split,
                     colour: [30, 150, 60],
-                    name: if synthetic.is_empty() { "" } else { "synthetic" },
+                    name: if split.is_empty() { "" } else { "validation split" },
                 },
                 Series {
                     points: &real,
@@ -81,7 +81,11 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
                 Series {
                     points: &miou,
                     colour: [130, 50, 170],
-                    name: if miou.is_empty() { "" } else { "synthetic mIoU" },
+                    name: if miou.is_empty() {
+                        ""
+                    } else {
+                        "validation-split mIoU"
+                    },
                 },
             ],
             false,
@@ -93,9 +97,9 @@ pub fn write_loss_curve(run: &Path) -> Result<PathBuf> {
     stacked_png(&png, &panels)?;
     // The caption names the validation series the chart has, no more.
     let drawn: Vec<&str> = [
-        (!synthetic.is_empty(), "green synthetic IoU"),
+        (!split.is_empty(), "green validation-split IoU"),
         (!real.is_empty(), "orange real-frame IoU"),
-        (!miou.is_empty(), "purple synthetic mIoU"),
+        (!miou.is_empty(), "purple validation-split mIoU"),
     ]
     .into_iter()
     .filter_map(|(drawn, name)| drawn.then_some(name))
@@ -199,7 +203,7 @@ pub fn run(a: Args) -> Result<()> {
     // The last checkpoint holds the optimiser moments for --resume; model.safetensors holds
     // the weights only, for eval / complete / shipping.
     // model.safetensors: the selected checkpoint (best validation IoU, on the real set when
-    // the configuration has one, or best synthetic mIoU with `select_by = "miou"`) with its
+    // the configuration has one, or best validation-split mIoU with `select_by = "miou"`) with its
     // threshold, else the last one.
     let (source, mut meta) = match &summary.best {
         Some(b) => (

@@ -82,8 +82,8 @@ pub struct TrainConfig {
     /// (unless `select_by = "miou"`).
     pub real_validation: Option<RealValidation>,
     /// What selects the best checkpoint: the completion IoU (`"iou"`, the default: of the real
-    /// set when there is one) or, for a semantic model, the mIoU of the synthetic validation
-    /// (`"miou"`; a real set, which has no classes, is then only logged).
+    /// set when there is one) or, for a semantic model, the mIoU of the training data's
+    /// validation split (`"miou"`; a real set, which has no classes, is then only logged).
     #[serde(skip_serializing_if = "Selection::is_default")]
     pub select_by: Selection,
     /// Training frames kept in memory with their geometry (about 18 MB each; 400, about
@@ -107,7 +107,7 @@ pub enum Selection {
     /// The completion IoU at the best threshold (of the real set when there is one).
     #[default]
     Iou,
-    /// A semantic model's mIoU on the synthetic validation frames, at the threshold of the
+    /// A semantic model's mIoU on the training data's validation frames, at the threshold of the
     /// best completion IoU (the figure `lode eval` reports).
     Miou,
 }
@@ -288,7 +288,8 @@ pub enum TrainEvent {
     Validation {
         /// After this step.
         step: usize,
-        /// Which set: `"synthetic"` (the training data's validation split) or `"real"`.
+        /// Which set: `"dataset"` (the training data's own validation split, synthetic or real)
+        /// or `"real"` (`[real_validation]`).
         set: &'static str,
         /// The report.
         report: EvalReport,
@@ -331,7 +332,8 @@ pub struct BestCheckpoint {
     pub miou: Option<f64>,
     /// The threshold of that IoU: the model's operating point.
     pub threshold: f32,
-    /// The selecting set (`"real"` or `"synthetic"`).
+    /// The selecting set (`"real"` or `"dataset"`; checkpoints of older runs say
+    /// `"synthetic"` for the latter).
     pub set: String,
 }
 
@@ -662,7 +664,7 @@ pub fn train(
             model.forget_background();
         }
         // The best threshold's scores of the set that selects checkpoints: the real one when
-        // the configuration has it, else the synthetic one.
+        // the configuration has it, else the training data's own.
         let mut selected: Option<(&'static str, ThresholdScores)> = None;
         if validate {
             let map = index.config.kind.label_map();
@@ -686,11 +688,11 @@ pub fn train(
                 ));
             }
             if real.is_none() || by_miou {
-                selected = Some(("synthetic", b.clone()));
+                selected = Some(("dataset", b.clone()));
             }
             on_event(&TrainEvent::Validation {
                 step,
-                set: "synthetic",
+                set: "dataset",
                 report: report.clone(),
             });
             last_val = Some(report);

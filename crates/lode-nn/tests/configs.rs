@@ -25,6 +25,8 @@ fn every_config_parses_and_builds_a_model() {
         "cpu-small-realsel.toml",
         "finetune-partial.toml",
         "cpu-small-b.toml",
+        "cpu-small-b-400.toml",
+        "cpu-small-b-400-wide.toml",
         "cpu-small-a.toml",
         "semantickitti-a.toml",
         "semantickitti-b.toml",
@@ -66,6 +68,27 @@ fn every_config_parses_and_builds_a_model() {
             ck.load_into(model.params(), &model.config_json(), &candle_core::Device::Cpu)
                 .expect("the shipped model has the configuration's architecture");
         }
+        if name == "cpu-small-b-400.toml" {
+            // The shipped semantic model (configs/cpu-small-b.toml) on ten times the frames:
+            // only the schedule differs.
+            let shipped = TrainConfig::load(configs().join("cpu-small-b.toml")).unwrap();
+            assert_eq!(c.model, shipped.model);
+        }
+        if name == "cpu-small-b-400-wide.toml" {
+            // configs/cpu-small-b-400.toml with wider embeddings and heads, for 20 epochs.
+            let narrow = TrainConfig::load(configs().join("cpu-small-b-400.toml")).unwrap();
+            let mut same = c.clone();
+            same.epochs = narrow.epochs;
+            same.model.unet.embedding_hidden = narrow.model.unet.embedding_hidden.clone();
+            same.model.unet.embedding_dim = narrow.model.unet.embedding_dim;
+            same.model.mlp.embed_dim = narrow.model.mlp.embed_dim;
+            same.model.mlp.width = narrow.model.mlp.width;
+            assert_eq!(same, narrow);
+            assert_eq!(
+                (c.epochs, c.model.unet.embedding_dim, c.model.mlp.width),
+                (20, 32, 128)
+            );
+        }
         if name.starts_with("semantickitti-") {
             // The reference LODE plus the extension: only [model.semantic] (and, for A, the
             // U-Net's input channels) differ from configs/semantickitti.toml.
@@ -74,7 +97,13 @@ fn every_config_parses_and_builds_a_model() {
             geometry.model.unet.in_channels = 1;
             assert_eq!(geometry, TrainConfig::default(), "{name}");
         }
-        if name.starts_with("cpu-small-") && !["cpu-small-400.toml", "cpu-small-realsel.toml"].contains(&name)
+        if name.starts_with("cpu-small-")
+            && ![
+                "cpu-small-400.toml",
+                "cpu-small-realsel.toml",
+                "cpu-small-b-400-wide.toml",
+            ]
+            .contains(&name)
         {
             // Extension A and B at CPU size: the shipped geometry recipe plus the extension.
             let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();

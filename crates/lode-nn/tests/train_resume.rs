@@ -235,9 +235,9 @@ fn real_validation_selects_the_best_checkpoint_and_resumes() {
         sets,
         vec![
             (2, "real"),
-            (3, "synthetic"),
+            (3, "dataset"),
             (4, "real"),
-            (6, "synthetic"),
+            (6, "dataset"),
             (6, "real")
         ]
     );
@@ -392,7 +392,7 @@ fn miou_selects_the_best_checkpoint_of_a_semantic_model() {
     let best = a.best.clone().expect("a best checkpoint");
     assert_eq!(
         (best.set.as_str(), best.step, best.miou),
-        ("synthetic", want, Some(top))
+        ("dataset", want, Some(top))
     );
     let at = lines.iter().find(|m| m.step == want).unwrap();
     assert_eq!(Some(best.iou), at.val_iou);
