@@ -22,7 +22,9 @@ pub struct Args {
     /// Run directory for checkpoints, metrics.jsonl and loss.png (default runs/<config name>).
     #[arg(long)]
     run: Option<PathBuf>,
-    /// Continue from the run's last checkpoint.
+    /// Continue from the run's last checkpoint, exactly. The configuration must be the run's;
+    /// only `epochs` may differ, to lengthen or shorten the run (the steps before both ends are
+    /// the same).
     #[arg(long)]
     resume: bool,
     /// Stop after global step N with a checkpoint, as Ctrl-C does (a budgeted session;

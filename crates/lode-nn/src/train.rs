@@ -491,15 +491,42 @@ pub fn train(
     if resume {
         let ck_path = last_checkpoint(run_dir);
         let ck = Checkpoint::read(&ck_path)?;
-        if ck.extra("train_config") != Some(config_json.as_str()) {
-            return Err(NnError::config(
-                &ck_path,
-                "the run was started with another training configuration; resume with the same one",
-            ));
+        let recorded = ck.extra("train_config");
+        if recorded != Some(config_json.as_str()) {
+            // Another number of epochs only moves the end of the run: the learning rate, the
+            // frame order and every draw are functions of the step, so the steps before both
+            // ends are the same either way.
+            let other_length = recorded
+                .and_then(|j| serde_json::from_str::<TrainConfig>(j).ok())
+                .is_some_and(|r| {
+                    TrainConfig {
+                        epochs: config.epochs,
+                        cache_frames: DEFAULT_CACHE_FRAMES,
+                        ..r
+                    } == TrainConfig {
+                        cache_frames: DEFAULT_CACHE_FRAMES,
+                        ..config.clone()
+                    }
+                });
+            if !other_length {
+                return Err(NnError::config(
+                    &ck_path,
+                    "the run was started with another training configuration; resume with the same one (only `epochs` may change)",
+                ));
+            }
         }
         ck.load_into(model.params(), &model_json, device)?;
         opt.load_state(&ck, device)?;
         start = ck.extra("step").and_then(|s| s.parse().ok()).unwrap_or(0);
+        if start > total {
+            return Err(NnError::config(
+                &ck_path,
+                format!(
+                    "the run's checkpoint is at step {start}, beyond the {total} steps of {} epochs; resume with more epochs",
+                    config.epochs
+                ),
+            ));
+        }
         best = best_from(&ck, run_dir);
         // Keep the metrics of the steps the checkpoint covers; later lines are redone.
         if let Ok(text) = std::fs::read_to_string(&metrics_path) {

@@ -75,7 +75,7 @@ fn every_config_parses_and_builds_a_model() {
             assert_eq!(c.model, shipped.model);
         }
         if name == "cpu-small-b-400-wide.toml" {
-            // configs/cpu-small-b-400.toml with wider embeddings and heads, for 20 epochs.
+            // configs/cpu-small-b-400.toml with wider embeddings and heads, for 16 epochs.
             let narrow = TrainConfig::load(configs().join("cpu-small-b-400.toml")).unwrap();
             let mut same = c.clone();
             same.epochs = narrow.epochs;

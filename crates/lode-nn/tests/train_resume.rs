@@ -198,6 +198,32 @@ fn train_validate_checkpoint_and_resume_exactly() {
     );
     train(&tiny_cache, &data, &run_b, true, &Device::Cpu, &never, |_| {}).unwrap();
 
+    // Another number of epochs moves the end only: a 2-epoch run resumed with 3 epochs ends
+    // with the weights of the uninterrupted 3-epoch run.
+    let run_d = d.path().join("d");
+    let short = TrainConfig {
+        epochs: 2,
+        ..cfg.clone()
+    };
+    assert_eq!(
+        train(&short, &data, &run_d, false, &Device::Cpu, &never, |_| {})
+            .unwrap()
+            .steps,
+        4
+    );
+    let s = train(&cfg, &data, &run_d, true, &Device::Cpu, &never, |_| {}).unwrap();
+    assert_eq!(s.steps, 6);
+    assert_eq!(
+        params_of(&last_checkpoint(&run_a)),
+        params_of(&last_checkpoint(&run_d))
+    );
+    // A checkpoint beyond the new end is an error naming it.
+    let e = train(&short, &data, &run_a, true, &Device::Cpu, &never, |_| {}).unwrap_err();
+    assert!(
+        e.to_string().contains("step 6") && e.to_string().contains("last.safetensors"),
+        "{e}"
+    );
+
     // Resuming with another configuration is refused.
     let mut other = cfg.clone();
     other.seed = 5;
