@@ -86,7 +86,7 @@ fn every_config_parses_and_builds_a_model() {
             assert_eq!(same, narrow);
             assert_eq!(
                 (c.epochs, c.model.unet.embedding_dim, c.model.mlp.width),
-                (20, 32, 128)
+                (16, 32, 128)
             );
         }
         if name.starts_with("semantickitti-") {

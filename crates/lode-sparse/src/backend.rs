@@ -122,11 +122,33 @@ impl Default for CpuBackend {
 }
 
 impl CpuBackend {
-    /// The backend with the fastest kernels this CPU supports.
+    /// The backend with the fastest kernels this CPU supports, or those `LODE_SPARSE_ISA`
+    /// names (`avx512`, `avx2` or `portable`; one this CPU lacks, or another word, is ignored
+    /// with a warning): to reproduce, on one CPU, the roundings of another.
     pub fn new() -> Self {
         static ISA: OnceLock<Isa> = OnceLock::new();
         Self {
-            isa: *ISA.get_or_init(Isa::detect),
+            isa: *ISA.get_or_init(|| {
+                let best = Isa::detect();
+                let Ok(asked) = std::env::var("LODE_SPARSE_ISA") else {
+                    return best;
+                };
+                let isa = match asked.as_str() {
+                    "avx512" => Some(Isa::Avx512),
+                    "avx2" => Some(Isa::Avx2),
+                    "portable" => Some(Isa::Portable),
+                    _ => None,
+                };
+                match isa {
+                    Some(i) if i.supported() => i,
+                    _ => {
+                        eprintln!(
+                            "warning: LODE_SPARSE_ISA={asked:?} is not a kernel set this CPU runs (avx512, avx2, portable); using {best:?}"
+                        );
+                        best
+                    }
+                }
+            }),
         }
     }
 
