@@ -79,12 +79,24 @@ const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
     operating_point: &["--data", PROXY],
 };
 
-/// The semantic model (extension B): the same data, its operating point on the real frames.
+/// The semantic model (extension B, wider, 6,080 steps): ten times the campus streets (380
+/// training frames; the 40 of the geometry model's data teach a label head the streets more
+/// than the classes, docs/RESULTS.md), its operating point on the real frames.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
-    synth: KITTI_GEOMETRY.synth,
-    data: KITTI_GEOMETRY.data,
-    config: "configs/cpu-small-b.toml",
-    run: "runs/cpu-small-b",
+    synth: &[
+        "--config",
+        "configs/synth-kitti-campus.toml",
+        "--sequences",
+        "20",
+        "--seed",
+        "11",
+        "--voxels-only",
+        "--out",
+        "data/campus-400",
+    ],
+    data: "data/campus-400",
+    config: "configs/cpu-small-b-400-wide.toml",
+    run: "runs/cpu-small-b-400-wide",
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
 };
