@@ -61,6 +61,58 @@ fn features(n: usize, seed: u32) -> Vec<f32> {
         .collect()
 }
 
+/// `group/name`: forward of the `ch -> ch` convolution `map` on `be` (throughput: FLOPs).
+fn bench_fwd(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: String,
+    be: &CpuBackend,
+    map: &KernelMap,
+    ch: usize,
+    seed: u32,
+) {
+    let x = features(map.in_len() * ch, seed);
+    let w = features(map.kernel_volume() * ch * ch, seed + 1);
+    let mut y = vec![0.0f32; map.out_len() * ch];
+    g.throughput(Throughput::Elements((2 * map.num_pairs() * ch * ch) as u64));
+    g.bench_function(name, |b| {
+        b.iter(|| {
+            be.conv_forward(ConvOperands::new(map, &x, &w, ch, ch), &mut y)
+                .unwrap()
+        })
+    });
+}
+
+/// `group/name`: both gradients of the `ch -> ch` convolution `map` on `be` (throughput:
+/// 2 x the forward's FLOPs).
+fn bench_bwd(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: String,
+    be: &CpuBackend,
+    map: &KernelMap,
+    ch: usize,
+    seed: u32,
+) {
+    let x = features(map.in_len() * ch, seed);
+    let w = features(map.kernel_volume() * ch * ch, seed + 1);
+    let gy = features(map.out_len() * ch, seed + 2);
+    let mut gx = vec![0.0f32; x.len()];
+    let mut gw = vec![0.0f32; w.len()];
+    g.throughput(Throughput::Elements((4 * map.num_pairs() * ch * ch) as u64));
+    g.bench_function(name, |b| {
+        b.iter(|| {
+            be.conv_backward(
+                ConvOperands::new(map, &x, &w, ch, ch),
+                &gy,
+                ConvGradsMut {
+                    input: Some(&mut gx),
+                    weights: Some(&mut gw),
+                },
+            )
+            .unwrap()
+        })
+    });
+}
+
 fn benches(c: &mut Criterion) {
     let Some(dir) = data_dir() else {
         eprintln!("lode-sparse benches: ../shared/data/semantickitti-mini not found, skipping");
@@ -108,16 +160,14 @@ fn benches(c: &mut Criterion) {
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
     for ch in [32usize, 64, 128] {
-        let x = features(fine.len() * ch, 1);
-        let w = features(27 * ch * ch, 2);
-        let mut y = vec![0.0f32; fine.len() * ch];
-        g.throughput(Throughput::Elements((2 * sub.num_pairs() * ch * ch) as u64));
-        g.bench_function(format!("submanifold_k3/c{ch}/kitti_0.05m"), |b| {
-            b.iter(|| {
-                be.conv_forward(ConvOperands::new(&sub, &x, &w, ch, ch), &mut y)
-                    .unwrap()
-            })
-        });
+        bench_fwd(
+            &mut g,
+            format!("submanifold_k3/c{ch}/kitti_0.05m"),
+            &be,
+            &sub,
+            ch,
+            1,
+        );
     }
     let (parents, _) = fine.downsample(2).unwrap();
     let (_, gen_map) = KernelMap::generative_transposed(&parents).unwrap();
@@ -126,48 +176,22 @@ fn benches(c: &mut Criterion) {
         parents.len(),
         gen_map.out_len()
     );
-    {
-        let ch = 32;
-        let x = features(parents.len() * ch, 3);
-        let w = features(8 * ch * ch, 4);
-        let mut y = vec![0.0f32; gen_map.out_len() * ch];
-        g.throughput(Throughput::Elements((2 * gen_map.num_pairs() * ch * ch) as u64));
-        g.bench_function(format!("generative_t2/c{ch}/kitti_0.05m"), |b| {
-            b.iter(|| {
-                be.conv_forward(ConvOperands::new(&gen_map, &x, &w, ch, ch), &mut y)
-                    .unwrap()
-            })
-        });
-    }
+    bench_fwd(
+        &mut g,
+        "generative_t2/c32/kitti_0.05m".into(),
+        &be,
+        &gen_map,
+        32,
+        3,
+    );
     g.finish();
 
     let mut g = c.benchmark_group("conv_bwd");
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(3));
-    {
-        let ch = 64;
-        let x = features(fine.len() * ch, 5);
-        let w = features(27 * ch * ch, 6);
-        let gy = features(fine.len() * ch, 7);
-        let mut gx = vec![0.0f32; x.len()];
-        let mut gw = vec![0.0f32; w.len()];
-        // Both gradients: 2 x (2 x pairs x C_in x C_out).
-        g.throughput(Throughput::Elements((4 * sub.num_pairs() * ch * ch) as u64));
-        g.bench_function(format!("submanifold_k3/c{ch}/kitti_0.05m"), |b| {
-            b.iter(|| {
-                be.conv_backward(
-                    ConvOperands::new(&sub, &x, &w, ch, ch),
-                    &gy,
-                    ConvGradsMut {
-                        input: Some(&mut gx),
-                        weights: Some(&mut gw),
-                    },
-                )
-                .unwrap()
-            })
-        });
-    }
+    // Both gradients: 2 x (2 x pairs x C_in x C_out).
+    bench_bwd(&mut g, "submanifold_k3/c64/kitti_0.05m".into(), &be, &sub, 64, 5);
     g.finish();
 
     // The kernel sets side by side (the shipped model's widths are 8 to 64).
@@ -181,33 +205,22 @@ fn benches(c: &mut Criterion) {
     {
         let be = CpuBackend::with_isa(isa);
         for ch in [16usize, 64] {
-            let x = features(fine.len() * ch, 8);
-            let w = features(27 * ch * ch, 9);
-            let gy = features(fine.len() * ch, 10);
-            let mut y = vec![0.0f32; fine.len() * ch];
-            let mut gx = vec![0.0f32; x.len()];
-            let mut gw = vec![0.0f32; w.len()];
-            g.throughput(Throughput::Elements((2 * sub.num_pairs() * ch * ch) as u64));
-            g.bench_function(format!("{}/fwd_c{ch}/kitti_0.05m", be.name()), |b| {
-                b.iter(|| {
-                    be.conv_forward(ConvOperands::new(&sub, &x, &w, ch, ch), &mut y)
-                        .unwrap()
-                })
-            });
-            g.throughput(Throughput::Elements((4 * sub.num_pairs() * ch * ch) as u64));
-            g.bench_function(format!("{}/bwd_c{ch}/kitti_0.05m", be.name()), |b| {
-                b.iter(|| {
-                    be.conv_backward(
-                        ConvOperands::new(&sub, &x, &w, ch, ch),
-                        &gy,
-                        ConvGradsMut {
-                            input: Some(&mut gx),
-                            weights: Some(&mut gw),
-                        },
-                    )
-                    .unwrap()
-                })
-            });
+            bench_fwd(
+                &mut g,
+                format!("{}/fwd_c{ch}/kitti_0.05m", be.name()),
+                &be,
+                &sub,
+                ch,
+                8,
+            );
+            bench_bwd(
+                &mut g,
+                format!("{}/bwd_c{ch}/kitti_0.05m", be.name()),
+                &be,
+                &sub,
+                ch,
+                8,
+            );
         }
     }
     g.finish();
