@@ -329,16 +329,9 @@ impl Mlp {
     /// The MLP input `[e, PE(x)]` (N, in_dim) from `e` (N, d_e) (None when d_e = 0) and
     /// `x` (N, 3).
     pub fn input(&self, e: Option<&Tensor>, x: &Tensor) -> Result<Tensor> {
-        let pe = self.pe.encode(x)?;
         match (e, self.config.embed_dim) {
-            (None, 0) => Ok(pe),
-            (Some(e), d) if e.dims() == [x.dim(0)?, d] => {
-                if pe.dim(1)? == 0 {
-                    Ok(e.clone())
-                } else {
-                    Tensor::cat(&[e, &pe], 1)
-                }
-            }
+            (None, 0) => self.pe.encode(x),
+            (Some(e), d) if e.dims() == [x.dim(0)?, d] => self.pe.encode_after(Some(e), x),
             (e, d) => candle_core::bail!(
                 "MLP input: expected an embedding of shape ({}, {d}), got {:?}",
                 x.dim(0)?,
