@@ -57,7 +57,7 @@ pub use lode::{
     KnownCells, Lode, LodeBatch, LodeConfig, LodeLosses, OUTSIDE_BAND, QueryRegion, SemanticConfig,
     SemanticMode, TrainStage, class_weights_from_counts, weighted_cross_entropy,
 };
-pub use sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
+pub use sampling::{CellTable, SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 pub use semantic_a::{ExtAConfig, SegNet, SscDecoder, full_set, nearest_class, pixel_shuffle_3d};
 pub use sparse::{
     SparsePath, SparseTensor, densify, prune, set_sparse_path, sparse_avg_pool, sparse_conv, sparse_path,

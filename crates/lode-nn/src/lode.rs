@@ -8,13 +8,14 @@ use std::sync::{Arc, Mutex};
 use candle_core::{DType, Device, Result, Tensor};
 use lode_data::TrainingSample;
 use lode_sparse::CoordSet;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::NnError;
 use crate::layers::Params;
 use crate::loss::{SdfLossWeights, SdfLosses, sdf_backward, sdf_losses};
 use crate::mlp::{InputGradMode, Mlp, MlpConfig};
-use crate::sampling::{SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
+use crate::sampling::{CellTable, SampleMode, SamplingPlan, embedding_jacobian_term, sample_embeddings};
 use crate::semantic_a::{ExtA, ExtAConfig, nearest_class};
 use crate::sparse::SparseTensor;
 use crate::unet::{UNet, UNetConfig, UNetOutput, prune_loss};
@@ -712,6 +713,17 @@ impl Lode {
         )?))
     }
 
+    /// The cell table of `out`'s embeddings for queries of batches below `batches`.
+    fn cell_table(&self, out: &UNetOutput, batches: usize) -> Result<CellTable> {
+        CellTable::new(
+            &out.embedding.coords,
+            self.config.coarse_dims(),
+            self.config.half_extent(),
+            batches,
+            self.config.sample_mode,
+        )
+    }
+
     /// The training losses of a batch (`train`: batch norm in training mode and teacher
     /// forcing).
     pub fn losses(&self, batch: &LodeBatch, train: bool) -> Result<LodeLosses> {
@@ -1039,8 +1051,10 @@ impl Lode {
         mut f: impl FnMut(&Tensor) -> Result<()>,
     ) -> Result<()> {
         let emb = encoded.embedding.features.detach();
+        let batches = batch.iter().map(|&b| b as usize + 1).max().unwrap_or(0);
+        let table = self.cell_table(encoded, batches)?;
         for (p, b) in points.chunks(chunk.max(1)).zip(batch.chunks(chunk.max(1))) {
-            let plan = self.plan(encoded, p, b)?;
+            let plan = Arc::new(SamplingPlan::with_table(&table, p, b)?);
             let e = sample_embeddings(&emb, &plan)?;
             let xs = flat3(p, &self.device)?;
             f(&self.mlp.input(Some(&e), &xs)?)?;
@@ -1191,25 +1205,29 @@ impl Lode {
 
     fn sdf_on_lattice_support(&self, encoded: &UNetOutput, resolution: usize) -> Result<Vec<f32>> {
         let r = resolution.max(1);
-        let background = self.background_field(r)?;
-        let nx = self.config.grid_dims[0] * r;
-        let mut out = Vec::with_capacity(background.len());
-        for x in 0..nx {
-            let pts = self.lattice_plane(x, r);
-            let base = out.len();
-            out.extend_from_slice(&background[base..base + pts.len()]);
-            let plan = self.plan(encoded, &pts, &vec![0u32; pts.len()])?;
-            let (idx, touched): (Vec<usize>, Vec<[f32; 3]>) = (0..pts.len())
-                .filter(|&q| plan.touches_embedding(q))
-                .map(|q| (q, pts[q]))
-                .unzip();
-            if touched.is_empty() {
-                continue;
-            }
-            let f = self.sdf(encoded, &touched, &vec![0u32; touched.len()], 65_536)?;
-            for (q, v) in idx.into_iter().zip(f) {
-                out[base + q] = v;
-            }
+        let mut out = self.background_field(r)?.as_ref().clone();
+        let [nx, ny, nz] = self.config.grid_dims.map(|d| d * r);
+        let table = self.cell_table(encoded, 1)?;
+        let h = self.config.half_extent();
+        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        // The lattice samples that read a kept embedding, in lattice order (one x-plane per
+        // task); everywhere else the background field is the model's answer.
+        let touched: Vec<(usize, [f32; 3])> = (0..nx)
+            .into_par_iter()
+            .flat_map_iter(|x| {
+                let table = &table;
+                (0..ny).flat_map(move |y| {
+                    (0..nz).filter_map(move |z| {
+                        let p = [coord(x), coord(y), coord(z)];
+                        table.touches(p, 0).then_some(((x * ny + y) * nz + z, p))
+                    })
+                })
+            })
+            .collect();
+        let points: Vec<[f32; 3]> = touched.iter().map(|&(_, p)| p).collect();
+        let f = self.sdf(encoded, &points, &vec![0u32; points.len()], 65_536)?;
+        for (&(k, _), v) in touched.iter().zip(f) {
+            out[k] = v;
         }
         Ok(out)
     }

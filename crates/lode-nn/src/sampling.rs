@@ -59,6 +59,119 @@ struct PlanTensors {
     dweights: Tensor,
 }
 
+/// The embedding row of every coarse cell of every batch (`EMPTY` where there is none): what a
+/// [`SamplingPlan`] looks corners up in. Built once, it serves any number of query points.
+#[derive(Debug, Clone)]
+pub struct CellTable {
+    table: Vec<u32>,
+    coarse_dims: [usize; 3],
+    half_extent: f32,
+    stride: f32,
+    batches: usize,
+    mode: SampleMode,
+    embeddings: usize,
+}
+
+impl CellTable {
+    /// The table of the embeddings at `coords` (tensor stride = `scale`, coordinates in fine
+    /// voxels, cells `coarse_dims` per batch) for queries of at most `batches` batches (at
+    /// least those of `coords`), read in `mode`; `half_extent` is H above (128 for
+    /// SemanticKITTI).
+    pub fn new(
+        coords: &CoordSet,
+        coarse_dims: [usize; 3],
+        half_extent: f32,
+        batches: usize,
+        mode: SampleMode,
+    ) -> Result<Self> {
+        let s = coords.stride();
+        let [dx, dy, dz] = coarse_dims;
+        let batches = coords.batch_count().max(batches);
+        let cells = dx * dy * dz;
+        let mut table = vec![EMPTY; batches * cells];
+        for (row, c) in coords.iter().enumerate() {
+            let (b, x, y, z) = (c[0] as usize, c[1] / s, c[2] / s, c[3] / s);
+            if x < 0 || y < 0 || z < 0 || x as usize >= dx || y as usize >= dy || z as usize >= dz {
+                candle_core::bail!("sampling: embedding voxel {c:?} lies outside the {coarse_dims:?} grid");
+            }
+            table[b * cells + (x as usize * dy + y as usize) * dz + z as usize] = row as u32;
+        }
+        Ok(Self {
+            table,
+            coarse_dims,
+            half_extent,
+            stride: s as f32,
+            batches,
+            mode,
+            embeddings: coords.len(),
+        })
+    }
+
+    /// The corner rows of normalised point `p` of batch `b`, their blend weights and the
+    /// weights' derivatives (a point of a batch beyond the table reads nothing).
+    #[inline]
+    fn corners(&self, p: [f32; 3], b: usize) -> ([u32; 8], [f32; 8], [[f32; 3]; 8]) {
+        let mut r = [EMPTY; 8];
+        let mut w = [0.0f32; 8];
+        let mut dw = [[0.0f32; 3]; 8];
+        if b >= self.batches {
+            return (r, w, dw);
+        }
+        let [dx, dy, dz] = self.coarse_dims;
+        let (sf, half_extent) = (self.stride, self.half_extent);
+        let du_dx = half_extent / sf;
+        let base = b * dx * dy * dz;
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3];
+        let mut t = [0f32; 3];
+        let mut dt = [0f32; 3];
+        for a in 0..3 {
+            let size = self.coarse_dims[a];
+            let i = (p[a] + 1.0) * half_extent - 0.5;
+            let u = (i - (sf - 1.0) / 2.0) / sf;
+            let max = (size - 1) as f32;
+            let (uc, inside) = if u <= 0.0 {
+                (0.0, false)
+            } else if u >= max {
+                (max, false)
+            } else {
+                (u, true)
+            };
+            let f = uc.floor();
+            lo[a] = f as usize;
+            hi[a] = (lo[a] + 1).min(size - 1);
+            t[a] = uc - f;
+            dt[a] = if inside { du_dx } else { 0.0 };
+        }
+        match self.mode {
+            SampleMode::Trilinear => {
+                for c in 0..8 {
+                    let bits = [(c >> 2) & 1, (c >> 1) & 1, c & 1];
+                    let idx: [usize; 3] = std::array::from_fn(|a| if bits[a] == 1 { hi[a] } else { lo[a] });
+                    let f: [f32; 3] = std::array::from_fn(|a| if bits[a] == 1 { t[a] } else { 1.0 - t[a] });
+                    let df: [f32; 3] = std::array::from_fn(|a| if bits[a] == 1 { dt[a] } else { -dt[a] });
+                    r[c] = self.table[base + (idx[0] * dy + idx[1]) * dz + idx[2]];
+                    w[c] = f[0] * f[1] * f[2];
+                    dw[c] = [df[0] * f[1] * f[2], f[0] * df[1] * f[2], f[0] * f[1] * df[2]];
+                }
+            }
+            SampleMode::Nearest => {
+                let idx: [usize; 3] = std::array::from_fn(|a| if t[a] >= 0.5 { hi[a] } else { lo[a] });
+                r[0] = self.table[base + (idx[0] * dy + idx[1]) * dz + idx[2]];
+                w[0] = 1.0;
+            }
+        }
+        (r, w, dw)
+    }
+
+    /// Whether normalised point `p` of batch `b` reads any embedding (a corner row present
+    /// with a non-zero weight): [`SamplingPlan::touches_embedding`] without the plan.
+    pub fn touches(&self, p: [f32; 3], b: u32) -> bool {
+        let (r, w, _) = self.corners(p, b as usize);
+        r.iter().zip(&w).any(|(&r, &w)| r != EMPTY && w != 0.0)
+    }
+}
+
 impl SamplingPlan {
     /// Plans sampling of the embeddings at `coords` (tensor stride = `scale`, coordinates in
     /// fine voxels, cells `coarse_dims` per batch) at `points` (normalised, `(N, 3)`) of
@@ -71,6 +184,13 @@ impl SamplingPlan {
         batch: &[u32],
         mode: SampleMode,
     ) -> Result<Self> {
+        let batches = batch.iter().map(|&b| b as usize + 1).max().unwrap_or(0);
+        let table = CellTable::new(coords, coarse_dims, half_extent, batches, mode)?;
+        Self::with_table(&table, points, batch)
+    }
+
+    /// [`Self::new`] with the cell table already built.
+    pub fn with_table(table: &CellTable, points: &[[f32; 3]], batch: &[u32]) -> Result<Self> {
         if points.len() != batch.len() {
             candle_core::bail!(
                 "sampling: {} points but {} batch indices",
@@ -78,22 +198,6 @@ impl SamplingPlan {
                 batch.len()
             );
         }
-        let s = coords.stride();
-        let [dx, dy, dz] = coarse_dims;
-        let batches = coords
-            .batch_count()
-            .max(batch.iter().map(|&b| b as usize + 1).max().unwrap_or(0));
-        let cells = dx * dy * dz;
-        let mut table = vec![EMPTY; batches * cells];
-        for (row, c) in coords.iter().enumerate() {
-            let (b, x, y, z) = (c[0] as usize, c[1] / s, c[2] / s, c[3] / s);
-            if x < 0 || y < 0 || z < 0 || x as usize >= dx || y as usize >= dy || z as usize >= dz {
-                candle_core::bail!("sampling: embedding voxel {c:?} lies outside the {coarse_dims:?} grid");
-            }
-            table[b * cells + (x as usize * dy + y as usize) * dz + z as usize] = row as u32;
-        }
-        let sf = s as f32;
-        let du_dx = half_extent / sf;
         let n = points.len();
         let mut rows = vec![[EMPTY; 8]; n];
         let mut weights = vec![[0.0f32; 8]; n];
@@ -103,58 +207,13 @@ impl SamplingPlan {
             .zip(dweights.par_iter_mut())
             .enumerate()
             .for_each(|(q, ((r, w), dw))| {
-                let p = points[q];
-                let b = batch[q] as usize;
-                let mut lo = [0usize; 3];
-                let mut hi = [0usize; 3];
-                let mut t = [0f32; 3];
-                let mut dt = [0f32; 3];
-                for a in 0..3 {
-                    let size = coarse_dims[a];
-                    let i = (p[a] + 1.0) * half_extent - 0.5;
-                    let u = (i - (sf - 1.0) / 2.0) / sf;
-                    let max = (size - 1) as f32;
-                    let (uc, inside) = if u <= 0.0 {
-                        (0.0, false)
-                    } else if u >= max {
-                        (max, false)
-                    } else {
-                        (u, true)
-                    };
-                    let f = uc.floor();
-                    lo[a] = f as usize;
-                    hi[a] = (lo[a] + 1).min(size - 1);
-                    t[a] = uc - f;
-                    dt[a] = if inside { du_dx } else { 0.0 };
-                }
-                match mode {
-                    SampleMode::Trilinear => {
-                        for c in 0..8 {
-                            let bits = [(c >> 2) & 1, (c >> 1) & 1, c & 1];
-                            let idx: [usize; 3] =
-                                std::array::from_fn(|a| if bits[a] == 1 { hi[a] } else { lo[a] });
-                            let f: [f32; 3] =
-                                std::array::from_fn(|a| if bits[a] == 1 { t[a] } else { 1.0 - t[a] });
-                            let df: [f32; 3] =
-                                std::array::from_fn(|a| if bits[a] == 1 { dt[a] } else { -dt[a] });
-                            r[c] = table[b * cells + (idx[0] * dy + idx[1]) * dz + idx[2]];
-                            w[c] = f[0] * f[1] * f[2];
-                            dw[c] = [df[0] * f[1] * f[2], f[0] * df[1] * f[2], f[0] * f[1] * df[2]];
-                        }
-                    }
-                    SampleMode::Nearest => {
-                        let idx: [usize; 3] =
-                            std::array::from_fn(|a| if t[a] >= 0.5 { hi[a] } else { lo[a] });
-                        r[0] = table[b * cells + (idx[0] * dy + idx[1]) * dz + idx[2]];
-                        w[0] = 1.0;
-                    }
-                }
+                (*r, *w, *dw) = table.corners(points[q], batch[q] as usize);
             });
         Ok(Self {
             rows,
             weights,
             dweights,
-            embeddings: coords.len(),
+            embeddings: table.embeddings,
             tensors: OnceLock::new(),
         })
     }

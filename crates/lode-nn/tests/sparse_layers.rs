@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use candle_core::{D, Device, Tensor, Var};
 use lode_nn::{
-    BatchNorm, Params, SampleMode, SamplingPlan, SparseTensor, densify, embedding_jacobian_term, prune,
-    prune_targets, sample_embeddings, sparse_avg_pool, sparse_conv, union_add,
+    BatchNorm, CellTable, Params, SampleMode, SamplingPlan, SparseTensor, densify, embedding_jacobian_term,
+    prune, prune_targets, sample_embeddings, sparse_avg_pool, sparse_conv, union_add,
 };
 use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap};
 use rand::{Rng, SeedableRng};
@@ -460,4 +460,57 @@ fn trilinear_sampling_matches_grid_sample_and_its_derivatives() {
     let e = sample_embeddings(emb.as_tensor(), &plan).unwrap();
     let norms = e.sqr().unwrap().sum(D::Minus1).unwrap().to_vec1::<f32>().unwrap();
     assert!(norms.iter().all(|v| v.is_finite()));
+}
+
+/// A cell table built once says which points read an embedding exactly as each point's
+/// sampling plan does, and a plan made from it samples what `SamplingPlan::new` samples, in
+/// both modes, over two batches, on cells at the grid's edges and off them.
+#[test]
+fn cell_table_agrees_with_the_sampling_plan() {
+    let mut r = rng(12);
+    let (s, h) = (4, 16.0f32);
+    let coarse = [8usize, 8, 2];
+    let coords: Vec<[i32; 4]> = (0..40)
+        .map(|_| {
+            [
+                r.random_range(0..2),
+                r.random_range(0..8) * s,
+                r.random_range(0..8) * s,
+                r.random_range(0..2) * s,
+            ]
+        })
+        .collect();
+    let set = Arc::new(CoordSet::from_unsorted(&coords, s).unwrap());
+    let emb = randn(&mut r, &[set.len(), 3]);
+    let n = 3000;
+    let pts: Vec<[f32; 3]> = (0..n)
+        .map(|_| std::array::from_fn(|_| r.random_range(-1.1f32..1.1)))
+        .collect();
+    let batch: Vec<u32> = (0..n).map(|_| r.random_range(0..2)).collect();
+    for mode in [SampleMode::Trilinear, SampleMode::Nearest] {
+        let plan = SamplingPlan::new(&set, coarse, h, &pts, &batch, mode).unwrap();
+        let table = CellTable::new(&set, coarse, h, 2, mode).unwrap();
+        let touched = (0..n).filter(|&q| plan.touches_embedding(q)).count();
+        assert!(
+            touched > n / 10 && touched < n,
+            "{mode:?}: {touched} of {n} points read an embedding"
+        );
+        for q in 0..n {
+            assert_eq!(
+                table.touches(pts[q], batch[q]),
+                plan.touches_embedding(q),
+                "{mode:?} point {q}"
+            );
+        }
+        let from_table = Arc::new(SamplingPlan::with_table(&table, &pts, &batch).unwrap());
+        let a = sample_embeddings(&emb, &Arc::new(plan))
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        let b = sample_embeddings(&emb, &from_table)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
+        assert_eq!(a, b, "{mode:?}");
+    }
 }
