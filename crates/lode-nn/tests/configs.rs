@@ -27,6 +27,7 @@ fn every_config_parses_and_builds_a_model() {
         "cpu-small-b.toml",
         "cpu-small-b-400.toml",
         "cpu-small-b-400-wide.toml",
+        "cpu-small-b-400-e32.toml",
         "cpu-small-a.toml",
         "semantickitti-a.toml",
         "semantickitti-b.toml",
@@ -89,6 +90,14 @@ fn every_config_parses_and_builds_a_model() {
                 (16, 32, 128)
             );
         }
+        if name == "cpu-small-b-400-e32.toml" {
+            // The wider recipe with the geometry model's 64-wide heads.
+            let wide = TrainConfig::load(configs().join("cpu-small-b-400-wide.toml")).unwrap();
+            let mut same = c.clone();
+            same.model.mlp.width = wide.model.mlp.width;
+            assert_eq!(same, wide);
+            assert_eq!((c.model.unet.embedding_dim, c.model.mlp.width), (32, 64));
+        }
         if name.starts_with("semantickitti-") {
             // The reference LODE plus the extension: only [model.semantic] (and, for A, the
             // U-Net's input channels) differ from configs/semantickitti.toml.
@@ -102,6 +111,7 @@ fn every_config_parses_and_builds_a_model() {
                 "cpu-small-400.toml",
                 "cpu-small-realsel.toml",
                 "cpu-small-b-400-wide.toml",
+                "cpu-small-b-400-e32.toml",
             ]
             .contains(&name)
         {
