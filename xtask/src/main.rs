@@ -79,9 +79,11 @@ const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
     operating_point: &["--data", PROXY],
 };
 
-/// The semantic model (extension B, wider, 6,080 steps): ten times the campus streets (380
-/// training frames; the 40 of the geometry model's data teach a label head the streets more
-/// than the classes, docs/RESULTS.md), its operating point on the real frames.
+/// The semantic model (extension B, 32-dimensional embeddings, 6,080 steps): ten times the
+/// campus streets (380 training frames; the 40 of the geometry model's data teach a label
+/// head the streets more than the classes, docs/RESULTS.md), the geometry model's 64-wide
+/// heads (1.27x its `lode complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its
+/// operating point on the real frames.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     synth: &[
         "--config",
@@ -95,8 +97,8 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
         "data/campus-400",
     ],
     data: "data/campus-400",
-    config: "configs/cpu-small-b-400-wide.toml",
-    run: "runs/cpu-small-b-400-wide",
+    config: "configs/cpu-small-b-400-e32.toml",
+    run: "runs/cpu-small-b-400-e32",
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
 };
