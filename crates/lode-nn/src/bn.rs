@@ -482,10 +482,32 @@ mod tests {
         let acts = [None, Some(Activation::Elu), Some(Activation::LeakyRelu(0.01))];
         for (k, act) in acts.into_iter().enumerate() {
             for train in [true, false] {
-                let (x, w, b) = inputs(BLOCK_ROWS * 2 + 37, 24, k as u64);
+                // Draws (unseeded) whose pre-activation lies within 1e-5 of the leaky ReLU's
+                // kink are drawn again: there the two ops' roundings may fall on either side,
+                // and the slopes 1 and 0.01 differ (a spurious failure, seen once).
+                let (x, w, b, rm, rv) = (0..100)
+                    .map(|_| {
+                        let (x, w, b) = inputs(BLOCK_ROWS * 2 + 37, 24, k as u64);
+                        let rm = Tensor::randn(0f32, 0.5, 24, &Device::Cpu).unwrap();
+                        let rv = Tensor::rand(0.5f32, 2.0, 24, &Device::Cpu).unwrap();
+                        (x, w, b, rm, rv)
+                    })
+                    .find(|(x, w, b, rm, rv)| {
+                        let stats = (!train).then_some((rm, rv));
+                        let (pre, _) = bn_act_plain(x, stats, affine(w, b, None)).unwrap();
+                        let near: f32 = pre
+                            .abs()
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .min(0)
+                            .unwrap()
+                            .to_scalar()
+                            .unwrap();
+                        act != Some(Activation::LeakyRelu(0.01)) || near > 1e-5
+                    })
+                    .expect("a draw away from the kink");
                 let x = Var::from_tensor(&x).unwrap();
-                let rm = Tensor::randn(0f32, 0.5, 24, &Device::Cpu).unwrap();
-                let rv = Tensor::rand(0.5f32, 2.0, 24, &Device::Cpu).unwrap();
                 let stats = (!train).then_some((&rm, &rv));
                 // A weighted sum as the loss so that the output gradient is not uniform.
                 let coef = Tensor::randn(0f32, 1.0, x.shape(), &Device::Cpu).unwrap();

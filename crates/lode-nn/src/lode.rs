@@ -1211,23 +1211,28 @@ impl Lode {
         let h = self.config.half_extent();
         let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
         // The lattice samples that read a kept embedding, in lattice order (one x-plane per
-        // task); everywhere else the background field is the model's answer.
-        let touched: Vec<(usize, [f32; 3])> = (0..nx)
-            .into_par_iter()
-            .flat_map_iter(|x| {
-                let table = &table;
-                (0..ny).flat_map(move |y| {
-                    (0..nz).filter_map(move |z| {
-                        let p = [coord(x), coord(y), coord(z)];
-                        table.touches(p, 0).then_some(((x * ny + y) * nz + z, p))
+        // task), a slab of x-planes of at most 2^21 samples at a time (the whole grid at
+        // resolution 1) to bound the memory at finer resolutions; everywhere else the
+        // background field is the model's answer.
+        let slab = ((1usize << 21) / (ny * nz).max(1)).max(1);
+        for x0 in (0..nx).step_by(slab) {
+            let touched: Vec<(usize, [f32; 3])> = (x0..(x0 + slab).min(nx))
+                .into_par_iter()
+                .flat_map_iter(|x| {
+                    let table = &table;
+                    (0..ny).flat_map(move |y| {
+                        (0..nz).filter_map(move |z| {
+                            let p = [coord(x), coord(y), coord(z)];
+                            table.touches(p, 0).then_some(((x * ny + y) * nz + z, p))
+                        })
                     })
                 })
-            })
-            .collect();
-        let points: Vec<[f32; 3]> = touched.iter().map(|&(_, p)| p).collect();
-        let f = self.sdf(encoded, &points, &vec![0u32; points.len()], 65_536)?;
-        for (&(k, _), v) in touched.iter().zip(f) {
-            out[k] = v;
+                .collect();
+            let points: Vec<[f32; 3]> = touched.iter().map(|&(_, p)| p).collect();
+            let f = self.sdf(encoded, &points, &vec![0u32; points.len()], 65_536)?;
+            for (&(k, _), v) in touched.iter().zip(f) {
+                out[k] = v;
+            }
         }
         Ok(out)
     }
