@@ -122,9 +122,10 @@ impl PositionalEncoding {
     }
 
     /// `[prefix, PE(x)]`: the (N, P) `prefix` (the MLP's embeddings) and the encoding side by
-    /// side in one (N, P + D) tensor. On the CPU, when no gradient flows through `x` or
-    /// `prefix`, it is written in one pass straight into one buffer, with the same roundings
-    /// as the tensor ops (`x * w_k`, then `sin` and `cos`): bitwise the same result.
+    /// side in one (N, P + D) tensor. On the CPU, when no gradient flows through `x`, it is
+    /// written in one pass straight into one buffer (the prefix too, unless a gradient flows
+    /// through it), with the same roundings as the tensor ops (`x * w_k`, then `sin` and
+    /// `cos`): bitwise the same result.
     pub fn encode_after(&self, prefix: Option<&Tensor>, x: &Tensor) -> Result<Tensor> {
         check_points(x)?;
         let n = x.dim(0)?;
