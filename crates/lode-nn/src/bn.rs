@@ -493,6 +493,9 @@ mod tests {
                         (x, w, b, rm, rv)
                     })
                     .find(|(x, w, b, rm, rv)| {
+                        if act != Some(Activation::LeakyRelu(0.01)) {
+                            return true;
+                        }
                         let stats = (!train).then_some((rm, rv));
                         let (pre, _) = bn_act_plain(x, stats, affine(w, b, None)).unwrap();
                         let near: f32 = pre
@@ -504,7 +507,7 @@ mod tests {
                             .unwrap()
                             .to_scalar()
                             .unwrap();
-                        act != Some(Activation::LeakyRelu(0.01)) || near > 1e-5
+                        near > 1e-5
                     })
                     .expect("a draw away from the kink");
                 let x = Var::from_tensor(&x).unwrap();

@@ -1111,8 +1111,7 @@ impl Lode {
         let r = resolution.max(1);
         let [gx, gy, gz] = self.config.grid_dims;
         let [ny, nz] = [gy * r, gz * r];
-        let h = self.config.half_extent();
-        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        let coord = |i: usize| self.lattice_coord(i, r);
         // Lattice samples in band voxels, in lattice order.
         let band = self.band_voxels(encoded, radius);
         let mut idx: Vec<usize> = Vec::with_capacity(band.len() * r * r * r);
@@ -1141,12 +1140,17 @@ impl Lode {
         Ok(out)
     }
 
+    /// The normalised coordinate of lattice index `i` at `resolution` `r` (fine voxel position
+    /// `(i + 0.5) / r - 0.5`).
+    fn lattice_coord(&self, i: usize, r: usize) -> f32 {
+        lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, self.config.half_extent())
+    }
+
     /// The lattice positions of x-plane `x` at `resolution` (z fastest).
     fn lattice_plane(&self, x: usize, resolution: usize) -> Vec<[f32; 3]> {
         let r = resolution.max(1);
         let [_, ny, nz] = self.config.grid_dims.map(|d| d * r);
-        let h = self.config.half_extent();
-        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        let coord = |i: usize| self.lattice_coord(i, r);
         let mut pts = Vec::with_capacity(ny * nz);
         for y in 0..ny {
             for z in 0..nz {
@@ -1208,8 +1212,7 @@ impl Lode {
         let mut out = self.background_field(r)?.as_ref().clone();
         let [nx, ny, nz] = self.config.grid_dims.map(|d| d * r);
         let table = self.cell_table(encoded, 1)?;
-        let h = self.config.half_extent();
-        let coord = |i: usize| lode_data::normalise_index((i as f32 + 0.5) / r as f32 - 0.5, h);
+        let coord = |i: usize| self.lattice_coord(i, r);
         // The lattice samples that read a kept embedding, in lattice order (one x-plane per
         // task), a slab of x-planes of at most 2^21 samples at a time (the whole grid at
         // resolution 1) to bound the memory at finer resolutions; everywhere else the

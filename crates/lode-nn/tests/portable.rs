@@ -15,7 +15,7 @@ use lode_nn::{
 use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sparse_support::random_set;
+use sparse_support::{random_cells, random_set};
 
 fn var(r: &mut ChaCha8Rng, shape: &[usize]) -> Var {
     let n: usize = shape.iter().product();
@@ -170,16 +170,7 @@ fn portable_path_matches_the_fast_path() {
     // Trilinear sampling and the Jacobian term, points of both batches, some outside the grid
     // (clamped) and some near cells without an embedding.
     let (s, h) = (4, 16.0f32);
-    let cells: Vec<[i32; 4]> = (0..70)
-        .map(|_| {
-            [
-                r.random_range(0..2),
-                r.random_range(0..8) * s,
-                r.random_range(0..8) * s,
-                r.random_range(0..2) * s,
-            ]
-        })
-        .collect();
+    let cells = random_cells(&mut r, 70, s);
     let emb_set = CoordSet::from_unsorted(&cells, s).unwrap();
     let n = 60;
     let pts: Vec<[f32; 3]> = (0..n)

@@ -13,7 +13,7 @@ use lode_nn::{
 use lode_sparse::{CoordSet, DenseGrid, KernelMap, PoolMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sparse_support::random_set;
+use sparse_support::{random_cells, random_set};
 
 fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
@@ -470,16 +470,7 @@ fn cell_table_agrees_with_the_sampling_plan() {
     let mut r = rng(12);
     let (s, h) = (4, 16.0f32);
     let coarse = [8usize, 8, 2];
-    let coords: Vec<[i32; 4]> = (0..40)
-        .map(|_| {
-            [
-                r.random_range(0..2),
-                r.random_range(0..8) * s,
-                r.random_range(0..8) * s,
-                r.random_range(0..2) * s,
-            ]
-        })
-        .collect();
+    let coords = random_cells(&mut r, 40, s);
     let set = Arc::new(CoordSet::from_unsorted(&coords, s).unwrap());
     let emb = randn(&mut r, &[set.len(), 3]);
     let n = 3000;
