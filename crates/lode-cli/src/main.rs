@@ -144,17 +144,19 @@ pub fn device(d: DeviceArg) -> anyhow::Result<candle_core::Device> {
     }
 }
 
-/// glibc's malloc serves blocks above its (dynamic, at most 32 MiB) mmap threshold with fresh
+/// glibc's malloc serves blocks above its mmap threshold (dynamic, at most 32 MiB) with fresh
 /// mappings and trims the heap's free top back to the kernel, so the large buffers of every
-/// MLP step come back as new pages the kernel must fault in and zero, step after step. Serving
-/// blocks up to 32 MiB from the heap and keeping up to 2 GiB of freed heap: a SIREN fit takes
-/// 3.2 M page faults instead of 11.7 M and 16.5 instead of 32-35 system CPU-seconds, with the
-/// same output (docs/RESULTS.md). Not glibc: nothing to do.
+/// step come back as new pages the kernel must fault in and zero, step after step. Serving
+/// every block from the heap (no mmap) and keeping up to 2 GiB of freed heap: a SIREN fit
+/// takes 3.2 M page faults instead of 11.7 M and 16.5 instead of 32-35 system CPU-seconds,
+/// and extension A's dense decoder, whose buffers (160 MB for the logits of the grid) lie
+/// above any threshold glibc allows, no longer spends a quarter of its step zeroing pages
+/// (docs/RESULTS.md). The same output. Not glibc: nothing to do.
 fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator parameters; called before any other thread.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_MMAP_MAX, 0);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
 }

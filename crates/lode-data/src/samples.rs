@@ -56,6 +56,19 @@ pub struct SampleConfig {
     /// The default (false) is the reference, which treats every label-0 voxel as empty.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub partial_ground_truth: bool,
+    /// Extra points for a semantic model's label head alone (not the reference, which trains
+    /// it on the SDF head's points): centres of occupied ground-truth voxels, drawn with
+    /// replacement, each labelled with its voxel's class. The label head needs no input
+    /// gradient, so its points cost a small part of an SDF point's. Default 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub label_on_surface: usize,
+    /// Extra label-head points at centres of (known) empty voxels, labelled 0. Default 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub label_off_empty: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for SampleConfig {
@@ -68,6 +81,8 @@ impl Default for SampleConfig {
             normal_orient: NormalOrient::PositiveZ,
             max_rotation_deg: 45,
             partial_ground_truth: false,
+            label_on_surface: 0,
+            label_off_empty: 0,
         }
     }
 }
@@ -143,6 +158,13 @@ pub struct TrainingSample {
     pub labels: Vec<u16>,
     /// `(N,)` whether the point's voxel is `.invalid` (its label is then ignored).
     pub label_invalid: Vec<bool>,
+    /// `(M, 3)` extra points of the label head alone ([`SampleConfig::label_on_surface`],
+    /// [`SampleConfig::label_off_empty`]), normalised voxel centres: occupied first, then empty.
+    pub label_points: Vec<[f32; 3]>,
+    /// `(M,)` the raw ground-truth label of each extra point (0 for the empty ones).
+    pub label_point_labels: Vec<u16>,
+    /// `(M,)` whether each extra point's voxel is `.invalid`.
+    pub label_point_invalid: Vec<bool>,
     /// The (rotated) frame's raw label volume, every voxel of the grid, z fastest: the dense
     /// targets of semantic extension A (its segmentation and SSC losses); empty when the
     /// frame has no labels or for a hand-made sample.
@@ -307,6 +329,28 @@ pub fn draw_sample(
             label_invalid.push(frame.invalid[k as usize]);
         }
     }
+    // The label head's extra points, drawn after the shared ones (so that a recipe without
+    // them draws exactly as before).
+    let n_label = config.label_on_surface + config.label_off_empty;
+    let mut label_points = Vec::with_capacity(n_label);
+    let mut label_point_labels = Vec::with_capacity(n_label);
+    let mut label_point_invalid = Vec::with_capacity(n_label);
+    if !geometry.occupied.is_empty() {
+        for _ in 0..config.label_on_surface {
+            let k = geometry.occupied[rng.random_range(0..geometry.occupied.len())];
+            label_points.push(norm_centre(voxel(k)));
+            label_point_labels.push(gt.map_or(0, |l| l[k as usize]));
+            label_point_invalid.push(frame.invalid[k as usize]);
+        }
+    }
+    if !known_empty.is_empty() {
+        for _ in 0..config.label_off_empty {
+            let k = known_empty[rng.random_range(0..known_empty.len())];
+            label_points.push(norm_centre(voxel(k)));
+            label_point_labels.push(0);
+            label_point_invalid.push(frame.invalid[k as usize]);
+        }
+    }
     let to_i32 = |v: [usize; 3]| v.map(|i| i as i32);
     let (volume_labels, volume_invalid) = match &frame.labels {
         Some(l) => (l.clone(), frame.invalid.clone()),
@@ -326,6 +370,9 @@ pub fn draw_sample(
         on_surface,
         labels,
         label_invalid,
+        label_points,
+        label_point_labels,
+        label_point_invalid,
         volume_labels,
         volume_invalid,
         partial: config.partial_ground_truth,
@@ -388,6 +435,53 @@ mod tests {
         // The frame's whole volume rides along (extension A's dense targets).
         assert_eq!(Some(&s.volume_labels), f.labels.as_ref());
         assert_eq!(s.volume_invalid, f.invalid);
+    }
+
+    #[test]
+    fn label_points_are_voxel_centres_drawn_after_the_shared_points() {
+        let f = toy_frame();
+        let grid = VoxelGrid::SEMANTIC_KITTI;
+        let base = SampleConfig {
+            max_rotation_deg: 20,
+            ..SampleConfig::default()
+        };
+        let extra = SampleConfig {
+            label_on_surface: 3_000,
+            label_off_empty: 1_000,
+            ..base.clone()
+        };
+        let g = FrameGeometry::new(f.labels.as_ref().unwrap(), &base);
+        // A seed whose rotation (the first draw) is not zero.
+        let deg_of = |seed: u64| ChaCha8Rng::seed_from_u64(seed).random_range(-20..=20);
+        let seed = (0..).find(|&s| deg_of(s) != 0).unwrap();
+        let plain = draw_sample(&f, &g, &base, &mut ChaCha8Rng::seed_from_u64(seed));
+        let s = draw_sample(&f, &g, &extra, &mut ChaCha8Rng::seed_from_u64(seed));
+        // The shared points are those of the recipe without extra points.
+        assert_eq!(s.points, plain.points);
+        assert_eq!(s.labels, plain.labels);
+        assert!(plain.label_points.is_empty());
+        assert_eq!(s.label_points.len(), 4_000);
+        assert_eq!(s.label_point_labels.len(), 4_000);
+        assert_eq!(s.label_point_invalid.len(), 4_000);
+        // The rotated frame the sample was drawn from.
+        let (r, _) = rotate_frame(&f, &g, deg_of(seed));
+        let h = grid.dims[0] as f32 / 2.0;
+        let points = s
+            .label_points
+            .iter()
+            .zip(&s.label_point_labels)
+            .zip(&s.label_point_invalid);
+        for (i, ((p, &l), &inv)) in points.enumerate() {
+            // A voxel centre: (i + 0.5) / h - 1 for integer i.
+            let idx = p.map(|c| (c + 1.0) * h - 0.5);
+            assert!(idx.iter().all(|v| (v - v.round()).abs() < 1e-3), "{p:?}");
+            let k = grid.linear(idx.map(|v| v.round() as usize));
+            // Occupied voxels of the rotated frame first, then empty ones, each with its flag.
+            let gt = r.labels.as_ref().unwrap()[k];
+            assert_eq!(l, gt);
+            assert_eq!(gt != 0, i < 3_000, "point {i}");
+            assert_eq!(inv, r.invalid[k]);
+        }
     }
 
     #[test]

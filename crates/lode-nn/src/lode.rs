@@ -213,8 +213,17 @@ pub struct LodeBatch {
     pub labels: Vec<u16>,
     /// `(N,)` whether each point's voxel is `.invalid`.
     pub label_invalid: Vec<bool>,
-    /// `(N,)` learning class targets of the label head (255: ignored), set by
-    /// [`LodeBatch::set_classes`].
+    /// `(M, 3)` extra points of the label head alone
+    /// ([`lode_data::SampleConfig::label_on_surface`]), normalised.
+    pub label_points: Vec<[f32; 3]>,
+    /// `(M,)` batch index of each extra label point.
+    pub label_batch: Vec<u32>,
+    /// `(M,)` raw ground-truth label of each extra label point.
+    pub label_point_labels: Vec<u16>,
+    /// `(M,)` whether each extra label point's voxel is `.invalid`.
+    pub label_point_invalid: Vec<bool>,
+    /// `(N + M,)` learning class targets of the label head (255: ignored): the points', then
+    /// the extra label points', set by [`LodeBatch::set_classes`].
     pub classes: Option<Vec<u8>>,
     /// Each frame's raw label volume and `.invalid` mask (z fastest), for extension A's
     /// targets; empty for hand-made samples without them.
@@ -302,6 +311,10 @@ impl LodeBatch {
             on_surface: Vec::new(),
             labels: Vec::new(),
             label_invalid: Vec::new(),
+            label_points: Vec::new(),
+            label_batch: Vec::new(),
+            label_point_labels: Vec::new(),
+            label_point_invalid: Vec::new(),
             classes: None,
             volumes: Vec::new(),
             input_classes: None,
@@ -343,6 +356,18 @@ impl LodeBatch {
                 .extend((0..n).map(|i| s.labels.get(i).copied().unwrap_or(0)));
             out.label_invalid
                 .extend((0..n).map(|i| s.label_invalid.get(i).copied().unwrap_or(false)));
+            let m = s.label_points.len();
+            if s.label_point_labels.len() != m || s.label_point_invalid.len() != m {
+                candle_core::bail!(
+                    "sample {b}: {m} label points with {} labels and {} invalid flags",
+                    s.label_point_labels.len(),
+                    s.label_point_invalid.len()
+                );
+            }
+            out.label_points.extend_from_slice(&s.label_points);
+            out.label_batch.extend(std::iter::repeat_n(b as u32, m));
+            out.label_point_labels.extend_from_slice(&s.label_point_labels);
+            out.label_point_invalid.extend_from_slice(&s.label_point_invalid);
         }
         if samples.iter().all(|s| !s.volume_labels.is_empty()) {
             out.volumes = samples
@@ -375,6 +400,7 @@ impl LodeBatch {
             self.labels
                 .iter()
                 .zip(&self.label_invalid)
+                .chain(self.label_point_labels.iter().zip(&self.label_point_invalid))
                 .map(|(&l, &inv)| class(l, inv))
                 .collect(),
         );
@@ -925,7 +951,14 @@ impl Lode {
                         "a semantic model's batch needs class targets (LodeBatch::set_classes)"
                     );
                 };
-                let input = self.mlp.input(Some(&e), &xs)?;
+                let mut input = self.mlp.input(Some(&e), &xs)?;
+                if !batch.label_points.is_empty() {
+                    // The extra label points: their own embeddings, the same input layout.
+                    let plan = self.plan(&out, &batch.label_points, &batch.label_batch)?;
+                    let e = sample_embeddings(emb, &plan)?;
+                    let xs = flat3(&batch.label_points, &self.device)?;
+                    input = Tensor::cat(&[&input, &self.mlp.input(Some(&e), &xs)?], 0)?;
+                }
                 let logits = head.forward(&input)?;
                 let weights = self.class_weights.lock().expect("class weights lock").clone();
                 let ce = weighted_cross_entropy(&logits, classes, weights.as_ref())?;

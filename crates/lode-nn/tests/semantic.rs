@@ -143,7 +143,7 @@ fn config(semantic: bool) -> LodeConfig {
     }
 }
 
-fn batch() -> LodeBatch {
+fn sample() -> TrainingSample {
     let mut r = ChaCha8Rng::seed_from_u64(3);
     let mut input = Vec::new();
     let mut gt = Vec::new();
@@ -166,7 +166,7 @@ fn batch() -> LodeBatch {
         })
         .collect();
     let on_surface: Vec<bool> = (0..n).map(|i| i < 30).collect();
-    let sample = TrainingSample {
+    TrainingSample {
         input,
         ground_truth: gt,
         points,
@@ -177,18 +177,28 @@ fn batch() -> LodeBatch {
             .map(|i| if i < 30 { [40u16, 50][i % 2] } else { 0 })
             .collect(),
         label_invalid: (0..n).map(|i| i == 7).collect(),
+        label_points: Vec::new(),
+        label_point_labels: Vec::new(),
+        label_point_invalid: Vec::new(),
         on_surface,
         volume_labels: Vec::new(),
         volume_invalid: Vec::new(),
         partial: false,
-    };
-    let mut b = LodeBatch::from_samples(&[sample]).unwrap();
-    // A three-class map: raw 40 -> 1, raw 50 -> 2.
-    let map = lode_data::LabelMap::from_toml(
+    }
+}
+
+/// A three-class map: raw 40 -> 1, raw 50 -> 2.
+fn three_class_map() -> lode_data::LabelMap {
+    lode_data::LabelMap::from_toml(
         std::path::Path::new("three.toml"),
         "name = \"three\"\nclasses = [\"empty\", \"road\", \"building\"]\n[labels]\n0 = \"unlabeled\"\n40 = \"road\"\n50 = \"building\"\n[learning_map]\n0 = 0\n40 = 1\n50 = 2\n",
     )
-    .unwrap();
+    .unwrap()
+}
+
+fn batch() -> LodeBatch {
+    let mut b = LodeBatch::from_samples(&[sample()]).unwrap();
+    let map = three_class_map();
     b.set_classes(&map.completion_lut()).unwrap();
     b
 }
@@ -265,6 +275,85 @@ fn label_loss_gradients_through_the_model() {
     let c = m.classes(&enc, &b.points, &b.batch, 16).unwrap().unwrap();
     assert_eq!(c.len(), b.points.len());
     assert!(c.iter().all(|&k| k < 3));
+}
+
+/// The batch with its last `m` points moved to the label head's extra points.
+fn batch_with_label_points(m: usize) -> LodeBatch {
+    let full = batch();
+    let n = full.points.len() - m;
+    let mut b = full.clone();
+    b.points.truncate(n);
+    b.batch.truncate(n);
+    b.normals.truncate(n);
+    b.on_surface.truncate(n);
+    b.labels.truncate(n);
+    b.label_invalid.truncate(n);
+    b.label_points = full.points[n..].to_vec();
+    b.label_batch = full.batch[n..].to_vec();
+    b.label_point_labels = full.labels[n..].to_vec();
+    b.label_point_invalid = full.label_invalid[n..].to_vec();
+    b.classes = None;
+    let map = three_class_map();
+    b.set_classes(&map.completion_lut()).unwrap();
+    b
+}
+
+#[test]
+fn extra_label_points_train_the_label_head_as_shared_points_would() {
+    let m = Lode::new(config(true), &Device::Cpu).unwrap();
+    let shared = batch();
+    // Points 25..60 (on- and off-surface ones) become the label head's own points.
+    let extra = batch_with_label_points(35);
+    assert_eq!(extra.points.len(), 25);
+    assert_eq!(extra.label_points.len(), 35);
+    assert_eq!(
+        extra.classes, shared.classes,
+        "the points' targets, then the extra points'"
+    );
+    let a = m.losses(&shared, true).unwrap();
+    let b = m.losses(&extra, true).unwrap();
+    // The same inputs in the same order: the same cross-entropy.
+    let ce = |l: &lode_nn::LodeLosses| l.label.as_ref().unwrap().to_scalar::<f32>().unwrap();
+    assert!(
+        (ce(&a) - ce(&b)).abs() <= 1e-6 * ce(&a).abs(),
+        "{} vs {}",
+        ce(&a),
+        ce(&b)
+    );
+    // The SDF head sees only the shared points.
+    let sdf = |l: &lode_nn::LodeLosses| l.sdf.total.to_scalar::<f32>().unwrap();
+    assert!((sdf(&a) - sdf(&b)).abs() > 1e-3 * sdf(&a).abs());
+    // And the same gradients of the cross-entropy, into the head and through the embeddings.
+    let ga = a.label.as_ref().unwrap().backward().unwrap();
+    let gb = b.label.as_ref().unwrap().backward().unwrap();
+    let mut compared = 0;
+    for (name, var) in m.params().vars() {
+        let (Some(x), Some(y)) = (ga.get(var.as_tensor()), gb.get(var.as_tensor())) else {
+            assert!(
+                ga.get(var.as_tensor()).is_none() && gb.get(var.as_tensor()).is_none(),
+                "{name}: a gradient in one batch only"
+            );
+            continue;
+        };
+        let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let y = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let scale = x.iter().fold(1e-6f32, |s, v| s.max(v.abs()));
+        for (u, v) in x.iter().zip(&y) {
+            assert!((u - v).abs() <= 1e-4 * scale, "{name}: {u} vs {v}");
+        }
+        compared += 1;
+    }
+    assert!(compared >= 8, "{compared}");
+    // Mismatched extra-point arrays are refused when batched.
+    let mut s = lode_data::TrainingSample {
+        label_points: vec![[0.0; 3]; 2],
+        label_point_labels: vec![40],
+        ..sample()
+    };
+    assert!(LodeBatch::from_samples(std::slice::from_ref(&s)).is_err());
+    s.label_point_labels.push(50);
+    s.label_point_invalid = vec![false; 2];
+    assert!(LodeBatch::from_samples(&[s]).is_ok());
 }
 
 #[test]
