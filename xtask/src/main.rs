@@ -54,6 +54,9 @@ struct ShippedRecipe {
     data: &'static str,
     config: &'static str,
     run: &'static str,
+    /// A second stage trained after the first, `(config, run)`: its config's `init` is the
+    /// first stage's `run/model.safetensors`; the shipped weights are its own.
+    then: Option<(&'static str, &'static str)>,
     shipped: &'static str,
     /// `lode eval` arguments choosing the operating point (`--data DIR` first; skipped where
     /// DIR is absent).
@@ -75,6 +78,7 @@ const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
     data: "data/synth-campus",
     config: "configs/cpu-small.toml",
     run: "runs/cpu-small",
+    then: None,
     shipped: SHIPPED,
     operating_point: &["--data", PROXY],
 };
@@ -99,6 +103,10 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     data: "data/campus-400",
     config: "configs/cpu-small-b-400-e32.toml",
     run: "runs/cpu-small-b-400-e32",
+    then: Some((
+        "configs/cpu-small-b-400-e32-labels.toml",
+        "runs/cpu-small-b-400-e32-labels",
+    )),
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
 };
@@ -116,6 +124,7 @@ const POSS_GEOMETRY: ShippedRecipe = ShippedRecipe {
     data: "data/poss-synth",
     config: "configs/cpu-small.toml",
     run: "runs/cpu-small-poss",
+    then: None,
     shipped: SHIPPED_POSS,
     operating_point: &["--data", "data/poss-synth", "--split", "train"],
 };
@@ -132,9 +141,24 @@ fn train_and_ship(r: &ShippedRecipe, name: &str, rest: &[&str]) -> Result<()> {
         eprintln!("xtask: stopped with --until; `cargo xtask {name} --resume` continues, models/ unchanged");
         return Ok(());
     }
+    let mut last_run = r.run;
+    if let Some((config, run_dir)) = r.then {
+        // The second stage starts from the first's weights (its config's `init`); with
+        // `--resume` it continues where it stopped, if it had started.
+        let started = root()
+            .join(run_dir)
+            .join("checkpoints/last.safetensors")
+            .is_file();
+        let mut args = vec!["train", "--config", config, "--data", r.data, "--run", run_dir];
+        if started && rest.contains(&"--resume") {
+            args.push("--resume");
+        }
+        run(&mut lode(&args))?;
+        last_run = run_dir;
+    }
     std::fs::create_dir_all(root().join("models"))?;
     std::fs::copy(
-        root().join(r.run).join("model.safetensors"),
+        root().join(last_run).join("model.safetensors"),
         root().join(r.shipped),
     )
     .context("copying the trained weights to models/")?;

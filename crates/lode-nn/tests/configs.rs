@@ -28,7 +28,9 @@ fn every_config_parses_and_builds_a_model() {
         "cpu-small-b-400.toml",
         "cpu-small-b-400-wide.toml",
         "cpu-small-b-400-e32.toml",
+        "cpu-small-b-400-e32-labels.toml",
         "cpu-small-a.toml",
+        "cpu-small-a-400-e32.toml",
         "semantickitti-a.toml",
         "semantickitti-b.toml",
     ] {
@@ -98,6 +100,65 @@ fn every_config_parses_and_builds_a_model() {
             assert_eq!(same, wide);
             assert_eq!((c.model.unet.embedding_dim, c.model.mlp.width), (32, 64));
         }
+        if name == "cpu-small-b-400-e32-labels.toml" {
+            // The second stage: the first stage's model (init), extra label-head points, a
+            // lower learning rate, no validation (the last step).
+            let first = TrainConfig::load(configs().join("cpu-small-b-400-e32.toml")).unwrap();
+            assert_eq!(c.model, first.model);
+            assert_eq!(
+                c.init.as_deref(),
+                Some(std::path::Path::new("runs/cpu-small-b-400-e32/model.safetensors"))
+            );
+            assert_eq!(
+                (c.samples.label_on_surface, c.samples.label_off_empty),
+                (16_000, 16_000)
+            );
+            let mut same = c.clone();
+            same.init = None;
+            same.samples.label_on_surface = 0;
+            same.samples.label_off_empty = 0;
+            same.epochs = first.epochs;
+            same.validate_every = first.validate_every;
+            same.optim = first.optim.clone();
+            assert_eq!(same, first);
+            assert_eq!((c.epochs, c.validate_every), (12, 0));
+        }
+        if name == "cpu-small-a-400-e32.toml" {
+            // Extension A with extension B's shipped embeddings and schedule.
+            let a = TrainConfig::load(configs().join("cpu-small-a.toml")).unwrap();
+            let b = TrainConfig::load(configs().join("cpu-small-b-400-e32.toml")).unwrap();
+            assert_eq!(c.model.unet.embedding_dim, b.model.unet.embedding_dim);
+            assert_eq!(c.model.unet.embedding_hidden, b.model.unet.embedding_hidden);
+            assert_eq!(c.model.mlp, b.model.mlp);
+            assert_eq!(
+                (
+                    c.epochs,
+                    c.validate_every,
+                    c.validation_frames,
+                    c.select_by,
+                    &c.optim
+                ),
+                (
+                    b.epochs,
+                    b.validate_every,
+                    b.validation_frames,
+                    b.select_by,
+                    &b.optim
+                )
+            );
+            let ext = c.model.semantic.a.clone().expect("[model.semantic.a]");
+            assert_eq!(ext.pretrain_steps, 380);
+            let mut same = c.clone();
+            same.model.unet = a.model.unet.clone();
+            same.model.mlp = a.model.mlp.clone();
+            same.model.semantic.a = a.model.semantic.a.clone();
+            same.epochs = a.epochs;
+            same.validate_every = a.validate_every;
+            same.validation_frames = a.validation_frames;
+            same.select_by = a.select_by;
+            same.optim = a.optim.clone();
+            assert_eq!(same, a);
+        }
         if name.starts_with("semantickitti-") {
             // The reference LODE plus the extension: only [model.semantic] (and, for A, the
             // U-Net's input channels) differ from configs/semantickitti.toml.
@@ -112,6 +173,8 @@ fn every_config_parses_and_builds_a_model() {
                 "cpu-small-realsel.toml",
                 "cpu-small-b-400-wide.toml",
                 "cpu-small-b-400-e32.toml",
+                "cpu-small-b-400-e32-labels.toml",
+                "cpu-small-a-400-e32.toml",
             ]
             .contains(&name)
         {
