@@ -104,8 +104,8 @@ fn semantic_train_eval_score_agree() {
     );
 }
 
-/// The shipped semantic model completes a real scan into several classes, written as raw
-/// SemanticKITTI ids, with a class-coloured mesh.
+/// The shipped semantic model, `lode complete`'s default, completes a real scan into several
+/// classes, written as raw SemanticKITTI ids, with a class-coloured mesh.
 #[test]
 fn shipped_semantic_model_labels_a_real_scan() {
     let Some(mini) = lode_e2e::kitti_mini() else {
@@ -140,4 +140,19 @@ fn shipped_semantic_model_labels_a_real_scan() {
     assert!(ids.contains(&40) && ids.contains(&50), "{ids:?}");
     let mesh = lode_geom::read_ply(d.path().join("000000.ply")).unwrap();
     assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
+    // It is `lode complete`'s default for SemanticKITTI: the same prediction without
+    // --checkpoint.
+    let default = d.path().join("default");
+    let o = lode(&[
+        "complete",
+        scan.to_str().unwrap(),
+        "--out",
+        default.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        std::fs::read(default.join("000000.label")).unwrap()
+            == std::fs::read(d.path().join("000000.label")).unwrap(),
+        "the default model's prediction differs from the semantic model's"
+    );
 }

@@ -20,7 +20,8 @@ pub struct Args {
     out: PathBuf,
     /// Model checkpoint; default the shipped model of the input's dataset (the `kind` of the
     /// lode-dataset.toml above it: models/lode-cpu-small-semanticposs.safetensors for
-    /// SemanticPOSS, else models/lode-cpu-small.safetensors).
+    /// SemanticPOSS, else the semantic model models/lode-cpu-small-semantic.safetensors,
+    /// which writes classes; models/lode-cpu-small.safetensors is the geometry-only one).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Mesh lattice resolution: samples per voxel edge (1: 256x256x32, 2: 512x512x64, ...).
@@ -105,7 +106,7 @@ pub fn run(a: Args) -> Result<()> {
     let kind = lode_data::dataset_kind_of(&a.input)?.unwrap_or_default();
     let ckpt = match &a.checkpoint {
         Some(p) => p.clone(),
-        None => crate::output::shipped_model_for(kind)?,
+        None => crate::output::completion_model_for(kind)?,
     };
     let occupied_label = a
         .occupied_label

@@ -7,8 +7,8 @@ use anyhow::{Context, Result};
 use lode_data::synth;
 use lode_nn::EvalReport;
 
-/// The shipped SemanticKITTI model: `models/lode-cpu-small.safetensors` next to the working
-/// directory or in the source tree this binary was built from.
+/// The shipped SemanticKITTI geometry model: `models/lode-cpu-small.safetensors` next to the
+/// working directory or in the source tree this binary was built from.
 pub(crate) fn shipped_model() -> Result<PathBuf> {
     shipped_model_for(lode_data::DatasetKind::SemanticKitti)
 }
@@ -17,10 +17,25 @@ pub(crate) fn shipped_model() -> Result<PathBuf> {
 /// `models/lode-cpu-small-semanticposs.safetensors` for SemanticPOSS (trained on the
 /// simulated Pandar40), next to the working directory or in the source tree.
 pub(crate) fn shipped_model_for(kind: lode_data::DatasetKind) -> Result<PathBuf> {
-    let name = match kind {
+    find_shipped(match kind {
         lode_data::DatasetKind::SemanticKitti => "models/lode-cpu-small.safetensors",
         lode_data::DatasetKind::SemanticPoss => "models/lode-cpu-small-semanticposs.safetensors",
-    };
+    })
+}
+
+/// The default model of `lode complete` for a dataset: for SemanticKITTI the shipped semantic
+/// model, `models/lode-cpu-small-semantic.safetensors` (classes as well as the completion,
+/// which it scores at least as well as the geometry model on the real frames:
+/// docs/RESULTS.md), else [`shipped_model_for`]'s.
+pub(crate) fn completion_model_for(kind: lode_data::DatasetKind) -> Result<PathBuf> {
+    match kind {
+        lode_data::DatasetKind::SemanticKitti => find_shipped("models/lode-cpu-small-semantic.safetensors"),
+        other => shipped_model_for(other),
+    }
+}
+
+/// `name` next to the working directory or in the source tree this binary was built from.
+fn find_shipped(name: &str) -> Result<PathBuf> {
     let candidates = [
         PathBuf::from(name),
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(name),
