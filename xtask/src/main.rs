@@ -83,11 +83,12 @@ const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
     operating_point: &["--data", PROXY],
 };
 
-/// The semantic model (extension B, 32-dimensional embeddings, 6,080 steps): ten times the
-/// campus streets (380 training frames; the 40 of the geometry model's data teach a label
-/// head the streets more than the classes, docs/RESULTS.md), the geometry model's 64-wide
-/// heads (1.27x its `lode complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its
-/// operating point on the real frames.
+/// The semantic model (extension B, 32-dimensional embeddings, 6,080 steps, then 4,560 more
+/// with 32,000 points a step of the label head's own): ten times the campus streets (380
+/// training frames; the 40 of the geometry model's data teach a label head the streets more
+/// than the classes, docs/RESULTS.md), the geometry model's 64-wide heads (1.27x its `lode
+/// complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its operating point on the
+/// real frames. `lode complete`'s default for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     synth: &[
         "--config",
