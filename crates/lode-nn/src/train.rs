@@ -206,6 +206,14 @@ impl TrainConfig {
                 "select_by = \"miou\" needs a semantic model ([model.semantic] mode = \"a\" or \"b\")",
             ));
         }
+        let extra = config.samples.label_on_surface + config.samples.label_off_empty;
+        if extra > 0 && config.model.semantic.mode != SemanticMode::B {
+            return Err(NnError::config(
+                path,
+                "[samples] label_on_surface and label_off_empty are points of extension B's label \
+                 head: they need [model.semantic] mode = \"b\"",
+            ));
+        }
         // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
         // initial value. Two different numbers would silently train with the schedule's.
         let (adam, base) = (config.optim.adam.lr, config.optim.schedule.base_lr);

@@ -252,3 +252,26 @@ fn selection_by_miou_needs_a_semantic_model() {
 fn print_reference() {
     println!("{}", toml::to_string(&TrainConfig::default()).unwrap());
 }
+
+#[test]
+fn label_head_points_need_extension_b() {
+    let d = tempfile::tempdir().unwrap();
+    let p = d.path().join("labels.toml");
+    let semantic = |mode: &str, inputs: usize| {
+        format!(
+            "[samples]\nlabel_on_surface = 100\n[model.unet]\nin_channels = {inputs}\n[model.semantic]\nmode = \"{mode}\"\nclasses = 20\n"
+        )
+    };
+    std::fs::write(&p, "[samples]\nlabel_off_empty = 10\n").unwrap();
+    let e = TrainConfig::load(&p).unwrap_err().to_string();
+    assert!(
+        e.contains("labels.toml") && e.contains("label_off_empty") && e.contains("mode = \"b\""),
+        "{e}"
+    );
+    std::fs::write(&p, semantic("a", 20)).unwrap();
+    let e = TrainConfig::load(&p).unwrap_err().to_string();
+    assert!(e.contains("labels.toml") && e.contains("label_on_surface"), "{e}");
+    std::fs::write(&p, semantic("b", 1)).unwrap();
+    let c = TrainConfig::load(&p).unwrap();
+    assert_eq!((c.samples.label_on_surface, c.samples.label_off_empty), (100, 0));
+}
