@@ -20,7 +20,7 @@ pub struct Args {
     /// Output directory (dataset, pictures, mesh, report.md).
     #[arg(long, default_value = "demo-out")]
     out: PathBuf,
-    /// Model checkpoint; default the shipped model.
+    /// Model checkpoint; default the shipped geometry model (models/lode-cpu-small.safetensors).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Scans per synthetic sequence (two sequences: one to look at, one for validation).

@@ -42,7 +42,10 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "lode")]
     method: EvalMethod,
     /// Model checkpoint (`run/model.safetensors` or any training checkpoint) for `--method
-    /// lode`; default the shipped model of the dataset's kind (models/).
+    /// lode`; default the shipped geometry model of the dataset's kind
+    /// (models/lode-cpu-small.safetensors for SemanticKITTI, whose figures docs/RESULTS.md
+    /// reports; models/lode-cpu-small-semantic.safetensors, `lode complete`'s default, adds
+    /// per-class scores).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Baselines: where each frame's fitted SDF is cached (a rerun skips cached frames);
