@@ -292,7 +292,6 @@ fn batch_with_label_points(m: usize) -> LodeBatch {
     b.label_batch = full.batch[n..].to_vec();
     b.label_point_labels = full.labels[n..].to_vec();
     b.label_point_invalid = full.label_invalid[n..].to_vec();
-    b.classes = None;
     let map = three_class_map();
     b.set_classes(&map.completion_lut()).unwrap();
     b
