@@ -45,18 +45,21 @@ fn lode(args: &[&str]) -> Command {
     c
 }
 
-/// A shipped model: how its data is made, how it is trained, and where its operating point
-/// (threshold and carving) is chosen.
-struct ShippedRecipe {
+/// One training run of a shipped model: how its data is made, its config and run directory.
+struct Stage {
     /// `lode synth` arguments (after `synth`) that make the training data when it is missing.
     synth: &'static [&'static str],
     /// The dataset root.
     data: &'static str,
     config: &'static str,
     run: &'static str,
-    /// A second stage trained after the first, `(config, run)`: its config's `init` is the
-    /// first stage's `run/model.safetensors`; the shipped weights are its own.
-    then: Option<(&'static str, &'static str)>,
+}
+
+/// A shipped model: its stages, each after the one before (a later stage's config's `init` is
+/// the stage before's `run/model.safetensors`; the shipped weights are the last stage's), and
+/// where its operating point (threshold and carving) is chosen.
+struct ShippedRecipe {
+    stages: &'static [Stage],
     shipped: &'static str,
     /// `lode eval` arguments choosing the operating point (`--data DIR` first; skipped where
     /// DIR is absent).
@@ -65,49 +68,78 @@ struct ShippedRecipe {
 
 const PROXY: &str = "../shared/data/semantickitti-proxy";
 
+const CAMPUS: &[&str] = &[
+    "--config",
+    "configs/synth-kitti-campus.toml",
+    "--voxels-only",
+    "--out",
+    "data/synth-campus",
+];
+
 /// The default geometry model: trained on the campus-like streets (which judged best on the
 /// real frames, docs/RESULTS.md), its operating point on the real frames.
 const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
-    synth: &[
-        "--config",
-        "configs/synth-kitti-campus.toml",
-        "--voxels-only",
-        "--out",
-        "data/synth-campus",
-    ],
-    data: "data/synth-campus",
-    config: "configs/cpu-small.toml",
-    run: "runs/cpu-small",
-    then: None,
+    stages: &[Stage {
+        synth: CAMPUS,
+        data: "data/synth-campus",
+        config: "configs/cpu-small.toml",
+        run: "runs/cpu-small",
+    }],
     shipped: SHIPPED,
     operating_point: &["--data", PROXY],
 };
 
-/// The semantic model (extension B, 32-dimensional embeddings, 6,080 steps, then 4,560 more
-/// with 32,000 points a step of the label head's own): ten times the campus streets (380
-/// training frames; the 40 of the geometry model's data teach a label head the streets more
-/// than the classes, docs/RESULTS.md), the geometry model's 64-wide heads (1.27x its `lode
-/// complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its operating point on the
-/// real frames. `lode complete`'s default for SemanticKITTI.
+/// The campus streets of the semantic model's first stages: 20 sequences, 400 frames.
+const CAMPUS_400: &[&str] = &[
+    "--config",
+    "configs/synth-kitti-campus.toml",
+    "--sequences",
+    "20",
+    "--seed",
+    "11",
+    "--voxels-only",
+    "--out",
+    "data/campus-400",
+];
+
+/// The semantic model (extension B, 32-dimensional embeddings): 6,080 steps on ten times the
+/// campus streets (380 training frames; the 40 of the geometry model's data teach a label head
+/// the streets more than the classes, docs/RESULTS.md), 4,560 more with 32,000 points a step
+/// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets). The
+/// geometry model's 64-wide heads (1.27x its `lode complete` time; 128-wide heads: 1.70x for
+/// +0.5 points of mIoU), its operating point on the real frames. `lode complete`'s default
+/// for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
-    synth: &[
-        "--config",
-        "configs/synth-kitti-campus.toml",
-        "--sequences",
-        "20",
-        "--seed",
-        "11",
-        "--voxels-only",
-        "--out",
-        "data/campus-400",
+    stages: &[
+        Stage {
+            synth: CAMPUS_400,
+            data: "data/campus-400",
+            config: "configs/cpu-small-b-400-e32.toml",
+            run: "runs/cpu-small-b-400-e32",
+        },
+        Stage {
+            synth: CAMPUS_400,
+            data: "data/campus-400",
+            config: "configs/cpu-small-b-400-e32-labels.toml",
+            run: "runs/cpu-small-b-400-e32-labels",
+        },
+        Stage {
+            synth: &[
+                "--config",
+                "configs/synth-kitti-campus.toml",
+                "--sequences",
+                "50",
+                "--seed",
+                "12",
+                "--voxels-only",
+                "--out",
+                "data/campus-1000",
+            ],
+            data: "data/campus-1000",
+            config: "configs/cpu-small-b-1000-labels.toml",
+            run: "runs/cpu-small-b-1000-labels",
+        },
     ],
-    data: "data/campus-400",
-    config: "configs/cpu-small-b-400-e32.toml",
-    run: "runs/cpu-small-b-400-e32",
-    then: Some((
-        "configs/cpu-small-b-400-e32-labels.toml",
-        "runs/cpu-small-b-400-e32-labels",
-    )),
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
 };
@@ -115,48 +147,69 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
 /// The SemanticPOSS model: no real POSS frames here, so its operating point is chosen on the
 /// simulated training split.
 const POSS_GEOMETRY: ShippedRecipe = ShippedRecipe {
-    synth: &[
-        "--dataset",
-        "semantic-poss",
-        "--voxels-only",
-        "--out",
-        "data/poss-synth",
-    ],
-    data: "data/poss-synth",
-    config: "configs/cpu-small.toml",
-    run: "runs/cpu-small-poss",
-    then: None,
+    stages: &[Stage {
+        synth: &[
+            "--dataset",
+            "semantic-poss",
+            "--voxels-only",
+            "--out",
+            "data/poss-synth",
+        ],
+        data: "data/poss-synth",
+        config: "configs/cpu-small.toml",
+        run: "runs/cpu-small-poss",
+    }],
     shipped: SHIPPED_POSS,
     operating_point: &["--data", "data/poss-synth", "--split", "train"],
 };
 
 /// Makes the data if missing, trains (`rest`: e.g. `--resume`, `--until N`), copies the
 /// selected weights to `models/` and writes their operating point into them.
+///
+/// `rest` goes to the first stage; with `--until` the recipe stops after it. A later stage
+/// starts from the stage before's weights (its config's `init`). With `--resume` a stage whose
+/// next stage has started is done and skipped, and a started stage continues where it stopped.
 fn train_and_ship(r: &ShippedRecipe, name: &str, rest: &[&str]) -> Result<()> {
-    if !root().join(r.data).join("lode-dataset.toml").is_file() {
-        run(&mut lode(&[["synth"].as_slice(), r.synth].concat()))?;
-    }
-    let base = ["train", "--config", r.config, "--data", r.data, "--run", r.run];
-    run(&mut lode(&[base.as_slice(), rest].concat()))?;
-    if rest.contains(&"--until") {
-        eprintln!("xtask: stopped with --until; `cargo xtask {name} --resume` continues, models/ unchanged");
-        return Ok(());
-    }
-    let mut last_run = r.run;
-    if let Some((config, run_dir)) = r.then {
-        // The second stage starts from the first's weights (its config's `init`); with
-        // `--resume` it continues where it stopped, if it had started.
-        let started = root()
+    let resume = rest.contains(&"--resume");
+    let started = |run_dir: &str| {
+        root()
             .join(run_dir)
             .join("checkpoints/last.safetensors")
-            .is_file();
-        let mut args = vec!["train", "--config", config, "--data", r.data, "--run", run_dir];
-        if started && rest.contains(&"--resume") {
+            .is_file()
+    };
+    let mut last_run = None;
+    for (i, stage) in r.stages.iter().enumerate() {
+        last_run = Some(stage.run);
+        if resume && r.stages.get(i + 1).is_some_and(|next| started(next.run)) {
+            eprintln!("xtask: {} is done (the next stage has started)", stage.run);
+            continue;
+        }
+        if !root().join(stage.data).join("lode-dataset.toml").is_file() {
+            run(&mut lode(&[["synth"].as_slice(), stage.synth].concat()))?;
+        }
+        let mut args = vec![
+            "train",
+            "--config",
+            stage.config,
+            "--data",
+            stage.data,
+            "--run",
+            stage.run,
+        ];
+        if i == 0 {
+            args.extend_from_slice(rest);
+        } else if resume && started(stage.run) {
             args.push("--resume");
         }
         run(&mut lode(&args))?;
-        last_run = run_dir;
+        if i == 0 && rest.contains(&"--until") {
+            eprintln!(
+                "xtask: stopped with --until; `cargo xtask {name} --resume` continues, models/ unchanged"
+            );
+            return Ok(());
+        }
     }
+    let last_run = last_run.context("a recipe has at least one stage")?;
     std::fs::create_dir_all(root().join("models"))?;
     std::fs::copy(
         root().join(last_run).join("model.safetensors"),
@@ -198,14 +251,14 @@ fn main() -> Result<()> {
         Some("train-poss") => train_and_ship(&POSS_GEOMETRY, "train-poss", &rest),
         Some("eval") => {
             for (data, synth) in [
-                (KITTI_GEOMETRY.data, KITTI_GEOMETRY.synth),
+                (KITTI_GEOMETRY.stages[0].data, KITTI_GEOMETRY.stages[0].synth),
                 ("data/synth", ["--out", "data/synth"].as_slice()),
             ] {
                 if !root().join(data).join("lode-dataset.toml").is_file() {
                     run(&mut lode(&[["synth"].as_slice(), synth].concat()))?;
                 }
             }
-            for data in [PROXY, KITTI_GEOMETRY.data, "data/synth"] {
+            for data in [PROXY, KITTI_GEOMETRY.stages[0].data, "data/synth"] {
                 run(&mut lode(
                     &[
                         ["eval", "--checkpoint", SHIPPED, "--data", data].as_slice(),

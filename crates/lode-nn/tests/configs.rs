@@ -29,6 +29,7 @@ fn every_config_parses_and_builds_a_model() {
         "cpu-small-b-400-wide.toml",
         "cpu-small-b-400-e32.toml",
         "cpu-small-b-400-e32-labels.toml",
+        "cpu-small-b-1000-labels.toml",
         "cpu-small-a.toml",
         "cpu-small-a-400-e32.toml",
         "semantickitti-a.toml",
@@ -123,6 +124,22 @@ fn every_config_parses_and_builds_a_model() {
             assert_eq!(same, first);
             assert_eq!((c.epochs, c.validate_every), (12, 0));
         }
+        if name == "cpu-small-b-1000-labels.toml" {
+            // The third stage: the second stage's recipe from its model (init), 5 epochs of
+            // the 980 frames of data/campus-1000.
+            let second = TrainConfig::load(configs().join("cpu-small-b-400-e32-labels.toml")).unwrap();
+            assert_eq!(
+                c.init.as_deref(),
+                Some(std::path::Path::new(
+                    "runs/cpu-small-b-400-e32-labels/model.safetensors"
+                ))
+            );
+            assert_eq!(c.epochs, 5);
+            let mut same = c.clone();
+            same.init = second.init.clone();
+            same.epochs = second.epochs;
+            assert_eq!(same, second);
+        }
         if name == "cpu-small-a-400-e32.toml" {
             // Extension A with extension B's shipped embeddings and schedule.
             let a = TrainConfig::load(configs().join("cpu-small-a.toml")).unwrap();
@@ -174,6 +191,7 @@ fn every_config_parses_and_builds_a_model() {
                 "cpu-small-b-400-wide.toml",
                 "cpu-small-b-400-e32.toml",
                 "cpu-small-b-400-e32-labels.toml",
+                "cpu-small-b-1000-labels.toml",
                 "cpu-small-a-400-e32.toml",
             ]
             .contains(&name)
