@@ -163,53 +163,62 @@ const POSS_GEOMETRY: ShippedRecipe = ShippedRecipe {
     operating_point: &["--data", "data/poss-synth", "--split", "train"],
 };
 
-/// Makes the data if missing, trains (`rest`: e.g. `--resume`, `--until N`), copies the
-/// selected weights to `models/` and writes their operating point into them.
-///
-/// `rest` goes to the first stage; with `--until` the recipe stops after it. A later stage
-/// starts from the stage before's weights (its config's `init`). With `--resume` a stage whose
-/// next stage has started is done and skipped, and a started stage continues where it stopped.
+/// The `lode train` arguments of each stage to train, in order. Without `--resume` every
+/// stage trains from its start and `rest` goes to the first. With `--resume` training
+/// continues at the last stage that has started (the ones before it are done: a later stage
+/// starts from their weights), which gets `rest`. With `--until` the plan stops after the
+/// stage that gets `rest`.
+fn plan<'a>(
+    stages: &'a [Stage],
+    rest: &[&'a str],
+    started: impl Fn(&str) -> bool,
+) -> Vec<(&'a Stage, Vec<&'a str>)> {
+    let first = if rest.contains(&"--resume") {
+        (0..stages.len())
+            .rev()
+            .find(|&i| started(stages[i].run))
+            .unwrap_or(0)
+    } else {
+        0
+    };
+    let last = if rest.contains(&"--until") {
+        first + 1
+    } else {
+        stages.len()
+    };
+    (first..last.min(stages.len()))
+        .map(|i| {
+            let s = &stages[i];
+            let mut args = vec!["train", "--config", s.config, "--data", s.data, "--run", s.run];
+            if i == first {
+                args.extend_from_slice(rest);
+            }
+            (s, args)
+        })
+        .collect()
+}
+
+/// Makes the data if missing, trains (`rest`: e.g. `--resume`, `--until N`; see [`plan`]),
+/// copies the last stage's selected weights to `models/` and writes their operating point into
+/// them.
 fn train_and_ship(r: &ShippedRecipe, name: &str, rest: &[&str]) -> Result<()> {
-    let resume = rest.contains(&"--resume");
     let started = |run_dir: &str| {
         root()
             .join(run_dir)
             .join("checkpoints/last.safetensors")
             .is_file()
     };
-    let mut last_run = None;
-    for (i, stage) in r.stages.iter().enumerate() {
-        last_run = Some(stage.run);
-        if resume && r.stages.get(i + 1).is_some_and(|next| started(next.run)) {
-            eprintln!("xtask: {} is done (the next stage has started)", stage.run);
-            continue;
-        }
+    for (stage, args) in plan(r.stages, rest, started) {
         if !root().join(stage.data).join("lode-dataset.toml").is_file() {
             run(&mut lode(&[["synth"].as_slice(), stage.synth].concat()))?;
         }
-        let mut args = vec![
-            "train",
-            "--config",
-            stage.config,
-            "--data",
-            stage.data,
-            "--run",
-            stage.run,
-        ];
-        if i == 0 {
-            args.extend_from_slice(rest);
-        } else if resume && started(stage.run) {
-            args.push("--resume");
-        }
         run(&mut lode(&args))?;
-        if i == 0 && rest.contains(&"--until") {
-            eprintln!(
-                "xtask: stopped with --until; `cargo xtask {name} --resume` continues, models/ unchanged"
-            );
-            return Ok(());
-        }
     }
-    let last_run = last_run.context("a recipe has at least one stage")?;
+    if rest.contains(&"--until") {
+        eprintln!("xtask: stopped with --until; `cargo xtask {name} --resume` continues, models/ unchanged");
+        return Ok(());
+    }
+    let last_run = r.stages.last().context("a recipe has at least one stage")?.run;
     std::fs::create_dir_all(root().join("models"))?;
     std::fs::copy(
         root().join(last_run).join("model.safetensors"),
@@ -277,6 +286,83 @@ fn main() -> Result<()> {
         None => {
             eprintln!("usage: cargo xtask <ci|bench|demo|train|train-semantic|train-poss|eval> [ARGS...]");
             Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn runs(p: &[(&Stage, Vec<&str>)]) -> Vec<String> {
+        p.iter().map(|(_, a)| a.join(" ")).collect()
+    }
+
+    #[test]
+    fn a_fresh_recipe_trains_every_stage_with_the_arguments_on_the_first() {
+        let p = plan(KITTI_SEMANTIC.stages, &[], |_| true);
+        assert_eq!(p.len(), 3);
+        let p = plan(KITTI_SEMANTIC.stages, &["--until", "7"], |_| false);
+        assert_eq!(
+            runs(&p),
+            [
+                "train --config configs/cpu-small-b-400-e32.toml --data data/campus-400 --run runs/cpu-small-b-400-e32 --until 7"
+            ]
+        );
+        let p = plan(KITTI_GEOMETRY.stages, &[], |_| false);
+        assert_eq!(
+            runs(&p),
+            ["train --config configs/cpu-small.toml --data data/synth-campus --run runs/cpu-small"]
+        );
+    }
+
+    #[test]
+    fn resume_continues_at_the_last_started_stage_and_starts_the_later_ones() {
+        let started = |runs: &'static [&'static str]| move |r: &str| runs.contains(&r);
+        // The second stage has started: the first is done.
+        let p = plan(
+            KITTI_SEMANTIC.stages,
+            &["--resume"],
+            started(&["runs/cpu-small-b-400-e32", "runs/cpu-small-b-400-e32-labels"]),
+        );
+        assert_eq!(
+            runs(&p),
+            [
+                "train --config configs/cpu-small-b-400-e32-labels.toml --data data/campus-400 --run runs/cpu-small-b-400-e32-labels --resume",
+                "train --config configs/cpu-small-b-1000-labels.toml --data data/campus-1000 --run runs/cpu-small-b-1000-labels",
+            ]
+        );
+        // Only the first has started; --until stops after it.
+        let p = plan(
+            KITTI_SEMANTIC.stages,
+            &["--resume", "--until", "9"],
+            started(&["runs/cpu-small-b-400-e32"]),
+        );
+        assert_eq!(
+            runs(&p),
+            [
+                "train --config configs/cpu-small-b-400-e32.toml --data data/campus-400 --run runs/cpu-small-b-400-e32 --resume --until 9"
+            ]
+        );
+        // The last has started.
+        let p = plan(KITTI_SEMANTIC.stages, &["--resume"], |_| true);
+        assert_eq!(p.len(), 1);
+        assert_eq!(p[0].0.run, "runs/cpu-small-b-1000-labels");
+    }
+
+    #[test]
+    fn every_stage_config_and_dataset_is_named_consistently() {
+        for r in [&KITTI_GEOMETRY, &KITTI_SEMANTIC, &POSS_GEOMETRY] {
+            for (i, s) in r.stages.iter().enumerate() {
+                let config = std::fs::read_to_string(root().join(s.config)).expect(s.config);
+                if i > 0 {
+                    // A later stage starts from the stage before's weights.
+                    let init = format!("init = \"{}/model.safetensors\"", r.stages[i - 1].run);
+                    assert!(config.lines().any(|l| l == init), "{}: {init}", s.config);
+                }
+                let out = s.synth.iter().position(|a| *a == "--out").expect("--out");
+                assert_eq!(s.synth[out + 1], s.data);
+            }
         }
     }
 }
