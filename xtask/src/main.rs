@@ -8,6 +8,8 @@
 //!   configs/cpu-small.toml`, then the weights copied to the shipped model (`SHIPPED`) and its
 //!   operating point chosen on the real frames. Extra arguments go to `lode train`
 //!   (`--resume`, `--until N`).
+//! - `train-semantic`, `train-poss`: the same for the semantic model (three stages, each from
+//!   the stage before's weights: `plan`) and the SemanticPOSS model.
 //! - `eval`: `lode eval` of the shipped model on the real-frame proxy, on its own synthetic
 //!   validation split and on the default streets' (`data/synth`); data made if absent.
 
