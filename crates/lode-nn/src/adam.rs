@@ -12,12 +12,19 @@ use crate::optim::AdamConfig;
 
 /// Adam (PyTorch's `torch.optim.Adam`, bias-corrected, no weight decay) over a fixed list of
 /// variables, with first and second moments that can be saved and restored.
+///
+/// As in PyTorch, each variable counts its own steps (the updates it has had), so a variable
+/// that first gets a gradient late (extension A's LODE after the first stage) starts with a
+/// first step's bias correction, not the run's.
 #[derive(Debug)]
 pub struct Adam {
     vars: Vec<Var>,
     m: Vec<Var>,
     v: Vec<Var>,
+    /// Steps taken.
     t: u64,
+    /// Updates each variable has had (PyTorch's per-parameter `state["step"]`).
+    var_t: Vec<u64>,
     lr: f64,
     config: AdamConfig,
 }
@@ -29,6 +36,7 @@ impl Adam {
         let m = vars.iter().map(zeros).collect::<Result<Vec<_>>>()?;
         let v2 = vars.iter().map(zeros).collect::<Result<Vec<_>>>()?;
         Ok(Self {
+            var_t: vec![0; vars.len()],
             vars,
             m,
             v: v2,
@@ -58,12 +66,19 @@ impl Adam {
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.t += 1;
         let (b1, b2, eps) = (self.config.beta1, self.config.beta2, self.config.eps);
-        let c1 = 1.0 - b1.powi(self.t as i32);
-        let c2 = 1.0 - b2.powi(self.t as i32);
-        for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+        for (((var, m), v), t) in self
+            .vars
+            .iter()
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+            .zip(&mut self.var_t)
+        {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
+            *t += 1;
+            let c1 = 1.0 - b1.powi(*t as i32);
+            let c2 = 1.0 - b2.powi(*t as i32);
             // Gradients may still hang on to the graph of the step that made them; moments
             // built from them as fresh tensors kept every step's graph alive through the
             // m_t -> m_{t-1} chain (measured: +350 MB per step). Detached gradients and
@@ -89,9 +104,13 @@ impl Adam {
         Ok(())
     }
 
-    /// Metadata entries of the state (the step count).
+    /// Metadata entries of the state (the step count, and each variable's).
     pub fn state_metadata(&self) -> Vec<(&'static str, String)> {
-        vec![("adam_steps", self.t.to_string())]
+        let var_steps: Vec<String> = self.var_t.iter().map(u64::to_string).collect();
+        vec![
+            ("adam_steps", self.t.to_string()),
+            ("adam_var_steps", var_steps.join(",")),
+        ]
     }
 
     /// Restores the moments and step count from a checkpoint written with
@@ -103,10 +122,77 @@ impl Adam {
             .ok_or_else(|| {
                 NnError::Checkpoint(ck.metadata_error("no optimiser state (adam_steps)".into()))
             })?;
+        // Checkpoints written before the per-variable counts: every variable had every step
+        // (the count this optimiser then used for all of them).
+        self.var_t = match ck.extra("adam_var_steps") {
+            None => vec![self.t; self.vars.len()],
+            Some(list) => {
+                let t: Vec<u64> = list
+                    .split(',')
+                    .map(|x| x.parse())
+                    .collect::<std::result::Result<_, _>>()
+                    .map_err(|e| NnError::Checkpoint(ck.metadata_error(format!("adam_var_steps: {e}"))))?;
+                if t.len() != self.vars.len() {
+                    return Err(NnError::Checkpoint(ck.metadata_error(format!(
+                        "adam_var_steps has {} counts for {} variables",
+                        t.len(),
+                        self.vars.len()
+                    )))
+                    .into());
+                }
+                t
+            }
+        };
         for (i, var) in self.vars.iter().enumerate() {
             self.m[i].set(&ck.tensor(&format!("adam.m.{i}"), var.dims(), device)?)?;
             self.v[i].set(&ck.tensor(&format!("adam.v.{i}"), var.dims(), device)?)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A variable that first gets a gradient at the second step takes PyTorch's first Adam
+    /// step (m / sqrt(v) = g / |g|: an update of lr), not the second step's bias correction
+    /// (0.74 lr here), while the other variable's second step is the usual one.
+    #[test]
+    fn a_variable_first_updated_late_starts_with_a_first_step() {
+        let dev = Device::Cpu;
+        let a = Var::new(&[1.0f32], &dev).unwrap();
+        let b = Var::new(&[1.0f32], &dev).unwrap();
+        let config = AdamConfig {
+            lr: 0.01,
+            ..AdamConfig::default()
+        };
+        let mut adam = Adam::new(vec![a.clone(), b.clone()], &config).unwrap();
+        let scalar = |v: &Var| v.as_tensor().to_vec1::<f32>().unwrap()[0] as f64;
+        // Step 1: a alone (loss 3a).
+        let g = (a.as_tensor() * 3.0)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        adam.step(&g).unwrap();
+        assert!((scalar(&a) - (1.0 - 0.01)).abs() < 1e-6);
+        assert_eq!(scalar(&b), 1.0);
+        // Step 2: both (loss 3a + 2b).
+        let loss = ((a.as_tensor() * 3.0).unwrap() + (b.as_tensor() * 2.0).unwrap()).unwrap();
+        let g = loss.sum_all().unwrap().backward().unwrap();
+        adam.step(&g).unwrap();
+        assert!((scalar(&b) - (1.0 - 0.01)).abs() < 1e-6, "b = {}", scalar(&b));
+        // a: the same gradient twice is again m_hat / sqrt(v_hat) = 1.
+        assert!((scalar(&a) - (1.0 - 0.02)).abs() < 1e-6, "a = {}", scalar(&a));
+        assert_eq!(adam.steps(), 2);
+        assert_eq!(
+            adam.state_metadata(),
+            vec![
+                ("adam_steps", "2".to_string()),
+                ("adam_var_steps", "2,1".to_string())
+            ]
+        );
     }
 }
