@@ -110,7 +110,7 @@ fn adam_matches_pytorch_update_over_steps() -> Result<()> {
         },
     )?;
     let (mut x, mut m, mut v) = ([1.0f64, -2.0, 0.5], [0.0f64; 3], [0.0f64; 3]);
-    let mut b_steps = 0;
+    let mut b_steps = 0i32;
     let (mut xb, mut mb, mut vb) = (4.0f64, 0.0f64, 0.0f64);
     for t in 1..=6 {
         // loss = sum(c_t * a^2) (+ b^3 on odd steps): gradient 2 c_t a (and 3 b^2).
@@ -136,13 +136,14 @@ fn adam_matches_pytorch_update_over_steps() -> Result<()> {
             x[k] -= lr * (m[k] / c1) / ((v[k] / c2).sqrt() + eps);
         }
         if t % 2 == 1 {
-            // The optimiser's step count is global (PyTorch's is per parameter, but every
-            // parameter of a LODE step has a gradient); b's correction uses it too.
+            // PyTorch counts steps per parameter (`state["step"]`): b's bias correction
+            // uses the updates b has had, not the optimiser's steps.
             b_steps += 1;
+            let (cb1, cb2) = (1.0 - b1.powi(b_steps), 1.0 - b2.powi(b_steps));
             let g = 3.0 * xb * xb;
             mb = b1 * mb + (1.0 - b1) * g;
             vb = b2 * vb + (1.0 - b2) * g * g;
-            xb -= lr * (mb / c1) / ((vb / c2).sqrt() + eps);
+            xb -= lr * (mb / cb1) / ((vb / cb2).sqrt() + eps);
         }
         let got = a.to_vec1::<f64>()?;
         for k in 0..3 {
