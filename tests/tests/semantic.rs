@@ -64,6 +64,76 @@ fn semantic_train_eval_score_agree() {
     let v: Value =
         serde_json::from_str(&lode_e2e::semantic_eval_agrees_with_score(&ck, &data, d.path())).unwrap();
     assert_eq!(v["semantic"]["class_iou"][8]["name"], "road");
+    // lode calibrate: label biases chosen on the validation split and written into a copy
+    // of the checkpoint. lode eval applies them and scores exactly the mIoU calibrate
+    // reported; --no-label-bias scores the plain argmax's; lode score agrees with the
+    // predictions written with them.
+    let cal = d.path().join("calibrated.safetensors");
+    std::fs::copy(&ck, &cal).unwrap();
+    let out = lode_ok(&[
+        "calibrate",
+        "--checkpoint",
+        &s(&cal),
+        "--data",
+        &s(&data),
+        "--threshold",
+        "0.01",
+        "--no-carve",
+    ]);
+    let row = out.lines().find(|l| l.starts_with("| **mIoU**")).expect(&out);
+    let m: Vec<f64> = row.split("**").filter_map(|x| x.trim().parse().ok()).collect();
+    assert!(m.len() == 2 && m[1] >= m[0], "{out}");
+    let plot_path = d.path().join("cal-iou.png");
+    let eval = |extra: &[&str]| -> Value {
+        let mut args = vec![
+            "eval",
+            "--checkpoint",
+            cal.to_str().unwrap(),
+            "--data",
+            data.to_str().unwrap(),
+            "--thresholds",
+            "0.01",
+            "--no-carve",
+            "--json",
+            "--plot",
+            plot_path.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        serde_json::from_str(&lode_ok(&args)).unwrap()
+    };
+    let v = eval(&[]);
+    let miou = |v: &Value| format!("{:.2}", 100.0 * v["semantic"]["miou"].as_f64().unwrap());
+    assert_eq!(miou(&v), format!("{:.2}", m[1]), "{out}\n{v}");
+    assert_eq!(
+        v["semantic"]["label_bias"].as_array().map(Vec::len),
+        Some(20),
+        "{v}"
+    );
+    let plain = eval(&["--no-label-bias"]);
+    assert_eq!(miou(&plain), format!("{:.2}", m[0]), "{out}\n{plain}");
+    assert!(plain["semantic"].get("label_bias").is_none(), "{plain}");
+    let cal_dir = d.path().join("cal");
+    std::fs::create_dir_all(&cal_dir).unwrap();
+    lode_e2e::semantic_eval_agrees_with_score(&s(&cal), &data, &cal_dir);
+    // --reset restores the reference's argmax.
+    lode_ok(&["calibrate", "--checkpoint", &s(&cal), "--reset"]);
+    assert_eq!(miou(&eval(&[])), miou(&plain));
+    // A model without a label head: a clear error, nothing written.
+    let geometry = lode_e2e::workspace_root().join("models/lode-cpu-small.safetensors");
+    let before = std::fs::read(&geometry).unwrap();
+    let o = lode(&[
+        "calibrate",
+        "--checkpoint",
+        geometry.to_str().unwrap(),
+        "--data",
+        &s(&data),
+        "--threshold",
+        "0.01",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("has none"), "{err}");
+    assert!(std::fs::read(&geometry).unwrap() == before);
+
     // The table names the classes.
     let plot = s(&d.path().join("iou.png"));
     let table = lode_ok(&["eval", "--checkpoint", &ck, "--data", &s(&data), "--plot", &plot]);

@@ -66,6 +66,18 @@ struct ShippedRecipe {
     /// `lode eval` arguments choosing the operating point (`--data DIR` first; skipped where
     /// DIR is absent).
     operating_point: &'static [&'static str],
+    /// Extension B's label biases, chosen after the operating point (`lode calibrate`).
+    calibration: Option<Calibration>,
+}
+
+/// Where a semantic model's label biases are chosen: frames no stage trains on.
+struct Calibration {
+    /// `lode synth` arguments (after `synth`) that make the calibration data when it is missing.
+    synth: &'static [&'static str],
+    /// The dataset root.
+    data: &'static str,
+    /// `lode calibrate` arguments after `--checkpoint SHIPPED --data DATA`.
+    args: &'static [&'static str],
 }
 
 const PROXY: &str = "../shared/data/semantickitti-proxy";
@@ -89,6 +101,7 @@ const KITTI_GEOMETRY: ShippedRecipe = ShippedRecipe {
     }],
     shipped: SHIPPED,
     operating_point: &["--data", PROXY],
+    calibration: None,
 };
 
 /// The campus streets of the semantic model's first stages: 20 sequences, 400 frames.
@@ -109,8 +122,8 @@ const CAMPUS_400: &[&str] = &[
 /// the streets more than the classes, docs/RESULTS.md), 4,560 more with 32,000 points a step
 /// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets). The
 /// geometry model's 64-wide heads (1.2x its `lode complete` time; 128-wide heads: 1.70x for
-/// +0.5 points of mIoU), its operating point on the real frames. `lode complete`'s default
-/// for SemanticKITTI.
+/// +0.5 points of mIoU), its operating point on the real frames, its label biases on 200
+/// frames of ten streets no stage trains on. `lode complete`'s default for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     stages: &[
         Stage {
@@ -144,6 +157,30 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     ],
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
+    // 200 frames of ten new campus streets (a seed no stage uses), every sequence, at the
+    // best completion threshold of the synthetic validation, as the paper's protocol scores
+    // it (no carving).
+    calibration: Some(Calibration {
+        synth: &[
+            "--config",
+            "configs/synth-kitti-campus.toml",
+            "--sequences",
+            "10",
+            "--seed",
+            "13",
+            "--voxels-only",
+            "--out",
+            "data/campus-cal",
+        ],
+        data: "data/campus-cal",
+        args: &[
+            "--sequences",
+            "00,01,02,03,04,05,06,07,08,09",
+            "--threshold",
+            "0.015",
+            "--no-carve",
+        ],
+    }),
 };
 
 /// The SemanticPOSS model: no real POSS frames here, so its operating point is chosen on the
@@ -163,6 +200,7 @@ const POSS_GEOMETRY: ShippedRecipe = ShippedRecipe {
     }],
     shipped: SHIPPED_POSS,
     operating_point: &["--data", "data/poss-synth", "--split", "train"],
+    calibration: None,
 };
 
 /// The `lode train` arguments of each stage to train, in order. Without `--resume` every
@@ -244,6 +282,13 @@ fn train_and_ship(r: &ShippedRecipe, name: &str, rest: &[&str]) -> Result<()> {
             "xtask: {op_data} not found: {} keeps the threshold of its synthetic validation and no carving",
             r.shipped
         );
+    }
+    if let Some(c) = &r.calibration {
+        if !root().join(c.data).join("lode-dataset.toml").is_file() {
+            run(&mut lode(&[["synth"].as_slice(), c.synth].concat()))?;
+        }
+        let calibrate = ["calibrate", "--checkpoint", r.shipped, "--data", c.data];
+        run(&mut lode(&[calibrate.as_slice(), c.args].concat()))?;
     }
     Ok(())
 }
@@ -364,6 +409,21 @@ mod tests {
                 }
                 let out = s.synth.iter().position(|a| *a == "--out").expect("--out");
                 assert_eq!(s.synth[out + 1], s.data);
+            }
+            if let Some(c) = &r.calibration {
+                let out = c.synth.iter().position(|a| *a == "--out").expect("--out");
+                assert_eq!(c.synth[out + 1], c.data);
+                // Calibrated on frames no stage trains on: another dataset, another seed.
+                let seed = |synth: &[&str]| {
+                    synth
+                        .iter()
+                        .position(|a| *a == "--seed")
+                        .map(|i| synth[i + 1].to_string())
+                };
+                for st in r.stages {
+                    assert_ne!(st.data, c.data);
+                    assert_ne!(seed(st.synth), seed(c.synth), "{}", st.data);
+                }
             }
         }
     }

@@ -39,6 +39,8 @@ pub struct Args {
     region: crate::RegionArgs,
     #[command(flatten)]
     carve: crate::CarveArgs,
+    #[command(flatten)]
+    label_bias: crate::LabelBiasArgs,
     /// Device.
     #[arg(long, value_enum, default_value = "cpu")]
     device: crate::DeviceArg,
@@ -111,7 +113,8 @@ pub fn run(a: Args) -> Result<()> {
     let occupied_label = a
         .occupied_label
         .unwrap_or_else(|| kind.label_map().default_occupied_raw());
-    let model = load_model(&ckpt, &device)?;
+    let mut model = load_model(&ckpt, &device)?;
+    a.label_bias.apply(&mut model, false)?;
     let (threshold, origin) = match a.threshold {
         Some(t) => (t, "--threshold"),
         None => match lode_nn::Checkpoint::read(&ckpt)?.operating_threshold()? {

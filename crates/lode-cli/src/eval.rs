@@ -98,6 +98,8 @@ pub struct Args {
     region: crate::RegionArgs,
     #[command(flatten)]
     carve: crate::CarveArgs,
+    #[command(flatten)]
+    label_bias: crate::LabelBiasArgs,
     /// Write the best threshold of this evaluation, and the carving it used, into the
     /// checkpoint's metadata as its operating point (`lode complete` and `lode demo` use it by
     /// default). `--method lode` only.
@@ -162,11 +164,14 @@ pub fn run(a: Args) -> Result<()> {
     };
     let carving = a.carve.carving(checkpoint.as_deref())?;
     let mut semantic_model = false;
+    let mut label_bias: Option<Vec<f32>> = None;
     let report = match a.method.baseline() {
         None => {
             let checkpoint = checkpoint.as_ref().expect("a LODE checkpoint");
             let device = crate::device(a.device)?;
-            let model = load_model(checkpoint, &device)?;
+            let mut model = load_model(checkpoint, &device)?;
+            a.label_bias.apply(&mut model, a.json)?;
+            label_bias = model.label_bias().map(<[f32]>::to_vec);
             semantic_model = model.is_semantic();
             let region = a.region.region();
             crate::prepare_background(&model, checkpoint, 1, region)?;
@@ -264,6 +269,9 @@ pub fn run(a: Args) -> Result<()> {
         v.sequences = Some(names.iter().map(|n| n.to_string()).collect());
         v.carving = carving.as_ref().map(lode_nn::CarvingJson::from);
         v.checkpoint = checkpoint.as_ref().map(|ck| ck.display().to_string());
+        if let Some(s) = v.semantic.as_mut() {
+            s.label_bias = label_bias;
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }

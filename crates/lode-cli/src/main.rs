@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod calibrate;
 mod compare;
 mod complete;
 mod curves;
@@ -44,6 +45,9 @@ enum Command {
     Train(train::Args),
     /// Evaluate a checkpoint with the official protocol, one IoU per threshold.
     Eval(eval::Args),
+    /// Choose per-class label biases for an extension-B checkpoint on a calibration split
+    /// (maximising its mIoU) and write them into the checkpoint. Not part of the paper.
+    Calibrate(calibrate::Args),
     /// Fit a per-scene Eikonal baseline (SIREN, Fourier Features, BACON, DiGS) to one scan:
     /// the predicted volume, a mesh, a picture and, with ground truth, the scores.
     Fit(fit::Args),
@@ -124,6 +128,30 @@ impl CarveArgs {
     }
 }
 
+/// Extension B's label decision (`--no-label-bias`), shared by `complete` and `eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LabelBiasArgs {
+    /// Label with the reference's plain argmax, ignoring the per-class label biases the
+    /// checkpoint records (`lode calibrate`).
+    #[arg(long)]
+    no_label_bias: bool,
+}
+
+impl LabelBiasArgs {
+    /// Drops `model`'s label biases when the flag asks for the plain argmax; says on stderr
+    /// when biases are applied (unless `quiet`).
+    pub fn apply(&self, model: &mut lode_nn::Lode, quiet: bool) -> anyhow::Result<()> {
+        if self.no_label_bias {
+            model.set_label_bias(None)?;
+        } else if model.label_bias().is_some() && !quiet {
+            eprintln!(
+                "labels: the checkpoint's per-class label biases (lode calibrate; --no-label-bias for the reference's argmax)"
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Where the model runs.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum DeviceArg {
@@ -179,6 +207,7 @@ fn main() -> ExitCode {
         Command::Voxelize(a) => voxelize::run(a),
         Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Fit(a) => fit::run(a),
         Command::Complete(a) => complete::run(a),
         Command::Compare(a) => compare::run(a),

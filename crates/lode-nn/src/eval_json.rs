@@ -119,6 +119,10 @@ pub struct LayerJson {
 pub struct SemanticJson {
     /// IoU of classes 1.. at the best threshold.
     pub class_iou: Vec<ClassIouJson>,
+    /// The per-class label biases added to extension B's logits (`lode calibrate`; absent:
+    /// the reference's plain argmax).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_bias: Option<Vec<f32>>,
     /// mIoU at the best threshold.
     pub miou: f64,
     /// mIoU at every threshold.
@@ -206,6 +210,7 @@ impl EvalReport {
                         recall: best.scores.class_recall[c],
                     })
                     .collect(),
+                label_bias: None,
                 miou: best.scores.miou,
                 miou_per_threshold: self
                     .thresholds

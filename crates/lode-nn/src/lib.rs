@@ -14,6 +14,7 @@ mod adam;
 mod background;
 mod baselines;
 mod bn;
+mod calibrate;
 mod checkpoint;
 mod error;
 mod eval;
@@ -37,6 +38,9 @@ pub use baselines::{
     FieldDerivatives, FitBatch, FitConfig, FitGradients, FitProgress, FourierConfig, FourierNet, Jet,
     KeptSdf, Method, PREDICT_CHUNK, ScanPoints, SineNet, SirenConfig, baseline_loss, evaluate_baseline,
     fit_gradients, fit_scan, grid_box, predict_grid, sensor_position,
+};
+pub use calibrate::{
+    LabelCalibration, biased_argmax, collect_label_calibration, format_label_bias, parse_label_bias,
 };
 pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, save_checkpoint, update_checkpoint_extras};
 pub use error::{CheckpointError, NnError, NnResult};

@@ -512,6 +512,9 @@ pub struct Lode {
     ext_a: Option<ExtA>,
     /// The label cross-entropy's class weights `(classes,)`.
     class_weights: Mutex<Option<Tensor>>,
+    /// Extension B's per-class label biases, added to the label head's logits before the
+    /// argmax ([`crate::calibrate`]); `None`: the reference's plain argmax.
+    label_bias: Option<Vec<f32>>,
     params: Params,
     device: Device,
     /// [`Lode::background_field`] per resolution.
@@ -642,6 +645,7 @@ impl Lode {
             label_head,
             ext_a,
             class_weights: Mutex::new(class_weights),
+            label_bias: None,
             params,
             device: device.clone(),
             background: Mutex::new(HashMap::new()),
@@ -681,6 +685,33 @@ impl Lode {
     /// Whether the model predicts classes (extension A or B).
     pub fn is_semantic(&self) -> bool {
         self.label_head.is_some() || self.ext_a.is_some()
+    }
+
+    /// Extension B's per-class label biases (`None`: the reference's argmax).
+    pub fn label_bias(&self) -> Option<&[f32]> {
+        self.label_bias.as_deref()
+    }
+
+    /// Sets extension B's per-class label biases, one per class (`None`: the reference's
+    /// plain argmax). An error for a model without a label head, or a wrong count.
+    pub fn set_label_bias(&mut self, bias: Option<Vec<f32>>) -> Result<()> {
+        if let Some(b) = &bias {
+            if self.label_head.is_none() {
+                candle_core::bail!("label biases apply to extension B's label head; the model has none");
+            }
+            if b.len() != self.config.semantic.classes {
+                candle_core::bail!(
+                    "{} label biases for {} classes",
+                    b.len(),
+                    self.config.semantic.classes
+                );
+            }
+            if b.iter().any(|x| !x.is_finite()) {
+                candle_core::bail!("label biases must be finite");
+            }
+        }
+        self.label_bias = bias;
+        Ok(())
     }
 
     /// Extension A's first-stage length (`a.pretrain_steps`; 0 for other models).
@@ -993,11 +1024,65 @@ impl Lode {
         };
         let mut out = Vec::with_capacity(points.len());
         self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
-            let arg = head.predict(input)?.argmax(1)?;
-            out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
+            let logits = head.predict(input)?;
+            match &self.label_bias {
+                None => {
+                    let arg = logits.argmax(1)?;
+                    out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
+                }
+                Some(bias) => {
+                    let l = logits.flatten_all()?.to_vec1::<f32>()?;
+                    out.extend(
+                        l.chunks_exact(bias.len())
+                            .map(|row| crate::calibrate::biased_argmax(row, bias)),
+                    );
+                }
+            }
             Ok(())
         })?;
         Ok(Some(out))
+    }
+
+    /// The label head's logits (row-major `(points, classes)`, no bias) at normalised
+    /// `points` of batches `batch`; `None` for a model without a label head.
+    pub fn label_logits(
+        &self,
+        encoded: &UNetOutput,
+        points: &[[f32; 3]],
+        batch: &[u32],
+        chunk: usize,
+    ) -> Result<Option<Vec<f32>>> {
+        let Some(head) = &self.label_head else {
+            return Ok(None);
+        };
+        let mut out = Vec::with_capacity(points.len() * self.config.semantic.classes);
+        self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
+            out.extend(head.predict(input)?.flatten_all()?.to_vec1::<f32>()?);
+            Ok(())
+        })?;
+        Ok(Some(out))
+    }
+
+    /// The normalised centres of fine voxels `voxels` (linear indices, z fastest).
+    fn voxel_centres(&self, voxels: &[u32]) -> Vec<[f32; 3]> {
+        let d = self.config.grid_dims;
+        let h = self.config.half_extent();
+        voxels
+            .iter()
+            .map(|&k| {
+                let k = k as usize;
+                let v = [k / (d[1] * d[2]), (k / d[2]) % d[1], k % d[2]];
+                v.map(|i| lode_data::normalise_index(i as f32, h))
+            })
+            .collect()
+    }
+
+    /// [`Lode::label_logits`] at the centres of fine voxels `voxels` (linear indices, z
+    /// fastest) of one encoded frame.
+    pub fn label_logits_at_voxels(&self, encoded: &UNetOutput, voxels: &[u32]) -> Result<Option<Vec<f32>>> {
+        let points = self.voxel_centres(voxels);
+        let batch = vec![0u32; points.len()];
+        self.label_logits(encoded, &points, &batch, 65_536)
     }
 
     /// The class of fine voxels `voxels` (linear indices, z fastest) of one encoded frame:
@@ -1012,15 +1097,7 @@ impl Lode {
             let per: usize = d.iter().product();
             return Ok(Some(nearest_class(&ssc[..per.min(ssc.len())], d, voxels)));
         }
-        let h = self.config.half_extent();
-        let points: Vec<[f32; 3]> = voxels
-            .iter()
-            .map(|&k| {
-                let k = k as usize;
-                let v = [k / (d[1] * d[2]), (k / d[2]) % d[1], k % d[2]];
-                v.map(|i| lode_data::normalise_index(i as f32, h))
-            })
-            .collect();
+        let points = self.voxel_centres(voxels);
         let batch = vec![0u32; points.len()];
         self.classes(encoded, &points, &batch, 65_536)
     }

@@ -849,7 +849,14 @@ pub fn load_model(path: impl AsRef<Path>, device: &Device) -> NnResult<Lode> {
     let ck = Checkpoint::read(path.as_ref())?;
     let config: LodeConfig = serde_json::from_str(ck.config_json())
         .map_err(|e| NnError::config(path.as_ref(), format!("model configuration: {e}")))?;
-    let model = Lode::new(config, device)?;
+    let mut model = Lode::new(config, device)?;
     ck.load_into(model.params(), &model.config_json(), device)?;
+    if let Some(b) = ck.extra("label_bias") {
+        let bias =
+            crate::calibrate::parse_label_bias(b).map_err(|e| NnError::Checkpoint(ck.metadata_error(e)))?;
+        model
+            .set_label_bias(Some(bias))
+            .map_err(|e| NnError::Checkpoint(ck.metadata_error(format!("label_bias: {e}"))))?;
+    }
     Ok(model)
 }

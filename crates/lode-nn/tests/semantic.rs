@@ -382,3 +382,61 @@ fn geometry_only_configuration_is_serialised_as_before() {
     bad.semantic.class_weights = vec![1.0];
     assert!(Lode::new(bad, &Device::Cpu).is_err());
 }
+
+/// Label biases (`lode calibrate`): kept in the checkpoint's metadata, loaded with the model,
+/// and applied before the argmax (the classes are the biased argmax of the logits); a bias
+/// list that does not fit the model is an error naming the file, and a geometry model takes
+/// none.
+#[test]
+fn label_biases_load_from_the_checkpoint_and_move_the_argmax() {
+    let d = tempfile::tempdir().unwrap();
+    let m = Lode::new(config(true), &Device::Cpu).unwrap();
+    let b = batch();
+    let enc = m.encode(&b.input).unwrap();
+    let logits = m.label_logits(&enc, &b.points, &b.batch, 16).unwrap().unwrap();
+    assert_eq!(logits.len(), 3 * b.points.len());
+    let plain = m.classes(&enc, &b.points, &b.batch, 16).unwrap().unwrap();
+    let zero = [0.0f32; 3];
+    let by_hand: Vec<u8> = logits
+        .chunks(3)
+        .map(|r| lode_nn::biased_argmax(r, &zero))
+        .collect();
+    assert_eq!(plain, by_hand);
+
+    // A bias that makes class 2 win everywhere.
+    let save = |name: &str, bias: &str| {
+        let p = d.path().join(name);
+        lode_nn::save_checkpoint(&p, m.params(), &m.config_json(), &[("label_bias", bias.into())]).unwrap();
+        p
+    };
+    let p = save("biased.safetensors", "0,0,100");
+    let loaded = lode_nn::load_model(&p, &Device::Cpu).unwrap();
+    assert_eq!(loaded.label_bias(), Some(&[0.0, 0.0, 100.0][..]));
+    let enc = loaded.encode(&b.input).unwrap();
+    let c = loaded.classes(&enc, &b.points, &b.batch, 16).unwrap().unwrap();
+    assert!(c.iter().all(|&k| k == 2), "{c:?}");
+    // A milder bias: exactly the biased argmax of the same logits.
+    let p = save("mild.safetensors", "0,0.05,-0.05");
+    let loaded = lode_nn::load_model(&p, &Device::Cpu).unwrap();
+    let c = loaded.classes(&enc, &b.points, &b.batch, 16).unwrap().unwrap();
+    let bias = [0.0, 0.05, -0.05];
+    let by_hand: Vec<u8> = logits
+        .chunks(3)
+        .map(|r| lode_nn::biased_argmax(r, &bias))
+        .collect();
+    assert_eq!(c, by_hand);
+
+    // Two biases for three classes, and a word: errors naming the file.
+    for (name, bias, what) in [
+        ("short.safetensors", "0,1", "2 label biases for 3 classes"),
+        ("word.safetensors", "0,x,1", "\"x\""),
+    ] {
+        let p = save(name, bias);
+        let e = lode_nn::load_model(&p, &Device::Cpu).unwrap_err().to_string();
+        assert!(e.contains(name) && e.contains(what), "{e}");
+    }
+    // A geometry model has no label head to bias.
+    let mut g = Lode::new(config(false), &Device::Cpu).unwrap();
+    let e = g.set_label_bias(Some(vec![0.0; 3])).unwrap_err().to_string();
+    assert!(e.contains("label head"), "{e}");
+}

@@ -1,0 +1,183 @@
+//! `lode calibrate`: per-class label biases for extension B's label head, chosen on a
+//! calibration split and written into the checkpoint.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use lode_data::{DatasetIndex, Split};
+use lode_nn::{
+    Checkpoint, collect_label_calibration, format_label_bias, load_model, update_checkpoint_extras,
+};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// An extension-B checkpoint (a label head); the biases are written into it.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Dataset root of the calibration frames: frames the evaluation does not score (the
+    /// shipped semantic model: the validation sequence of data/campus-1000, which it never
+    /// trained on).
+    #[arg(long, required_unless_present = "reset")]
+    data: Option<PathBuf>,
+    /// Split to calibrate on.
+    #[arg(long, default_value = "valid")]
+    split: Split,
+    /// Calibrate on these sequences instead of a split (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    sequences: Option<Vec<String>>,
+    /// Use only the first N frames.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// The v_th on abs(f) whose kept voxels are labelled; default the checkpoint's operating
+    /// threshold.
+    #[arg(long)]
+    threshold: Option<f32>,
+    /// Coordinate-ascent rounds over the classes.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// The largest bias, in logits, either way.
+    #[arg(long, default_value_t = 8.0)]
+    max_bias: f32,
+    /// Print the biases and scores, write nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// Remove the checkpoint's label biases (back to the reference's plain argmax) and stop.
+    #[arg(long, conflicts_with = "dry_run")]
+    reset: bool,
+    #[command(flatten)]
+    region: crate::RegionArgs,
+    #[command(flatten)]
+    carve: crate::CarveArgs,
+    /// Device.
+    #[arg(long, value_enum, default_value = "cpu")]
+    device: crate::DeviceArg,
+}
+
+pub fn run(a: Args) -> Result<()> {
+    if a.reset {
+        update_checkpoint_extras(
+            &a.checkpoint,
+            &[("label_bias", None), ("label_bias_source", None)],
+        )?;
+        eprintln!(
+            "{}: label biases removed (the reference's argmax)",
+            a.checkpoint.display()
+        );
+        return Ok(());
+    }
+    if !(a.max_bias.is_finite() && a.max_bias > 0.0) {
+        bail!("--max-bias {}: must be a positive number", a.max_bias);
+    }
+    let data = a.data.clone().expect("clap requires --data without --reset");
+    let index = DatasetIndex::open(&data)?;
+    let map = index.config.kind.label_map();
+    let seqs = index.sequences_or_split(a.sequences.as_deref(), a.split)?;
+    let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
+    let mut frames: Vec<(PathBuf, u32)> = seqs
+        .iter()
+        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+        .collect();
+    if let Some(n) = a.limit {
+        frames.truncate(n);
+    }
+    if frames.is_empty() {
+        bail!(
+            "{}: sequences {} have no frames with ground truth",
+            data.display(),
+            names.join(", ")
+        );
+    }
+    let ck = Checkpoint::read(&a.checkpoint)?;
+    let threshold = match a.threshold {
+        Some(t) if t.is_finite() && t > 0.0 => t,
+        Some(t) => bail!("--threshold {t}: must be a positive number"),
+        None => ck.operating_threshold()?.ok_or_else(|| {
+            anyhow::anyhow!(
+                "{}: no operating threshold in its metadata; give --threshold",
+                a.checkpoint.display()
+            )
+        })?,
+    };
+    let carving = a.carve.carving(Some(&a.checkpoint))?;
+    let device = crate::device(a.device)?;
+    let mut model = load_model(&a.checkpoint, &device)?;
+    if model.label_head().is_none() {
+        bail!(
+            "{}: label biases calibrate extension B's label head, and this model has none (a geometry model, or extension A, which labels by nearest neighbour)",
+            a.checkpoint.display()
+        );
+    }
+    let previous = model.label_bias().map(<[f32]>::to_vec);
+    model.set_label_bias(None)?;
+    let region = a.region.region();
+    crate::prepare_background(&model, &a.checkpoint, 1, region)?;
+    let bar = ProgressBar::new(frames.len() as u64).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} frames  {per_sec}  ETA {eta}").expect("template"),
+    );
+    let cal = collect_label_calibration(&model, &frames, threshold, map, region, carving.as_ref(), || {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+    let n = cal.classes();
+    let zero = vec![0f32; n];
+    let bias = cal.fit(a.rounds, a.max_bias);
+    let (before, after) = (cal.miou(&zero), cal.miou(&bias));
+    let (iou0, iou1) = (cal.class_iou(&zero), cal.class_iou(&bias));
+    println!(
+        "{} frames of sequences {} of {}, v_th {threshold}{}: {} voxels labelled",
+        cal.frames(),
+        names.join(", "),
+        data.display(),
+        carving.map_or(String::new(), |c| format!(", carved {c}")),
+        cal.voxels()
+    );
+    println!();
+    println!("| class | bias | IoU % argmax | IoU % biased |");
+    println!("|---|---:|---:|---:|");
+    for c in 1..n {
+        println!(
+            "| {} | {:+.2} | {:.1} | {:.1} |",
+            map.classes.get(c).map_or("?", String::as_str),
+            bias[c],
+            100.0 * iou0[c],
+            100.0 * iou1[c]
+        );
+    }
+    println!(
+        "| **mIoU** | | **{:.2}** | **{:.2}** |",
+        100.0 * before,
+        100.0 * after
+    );
+    println!();
+    if a.dry_run {
+        println!("--dry-run: {} unchanged", a.checkpoint.display());
+        return Ok(());
+    }
+    let source = format!(
+        "lode calibrate on {} frames of sequences {} of {}, v_th {threshold}{}: mIoU {:.2} -> {:.2} %",
+        cal.frames(),
+        names.join(", "),
+        data.display(),
+        carving.map_or(String::new(), |c| format!(", carved {c}")),
+        100.0 * before,
+        100.0 * after
+    );
+    update_checkpoint_extras(
+        &a.checkpoint,
+        &[
+            ("label_bias", Some(format_label_bias(&bias))),
+            ("label_bias_source", Some(source)),
+        ],
+    )?;
+    println!(
+        "{}: label biases written{} (`lode eval`, `lode complete` and `lode demo` apply them; --no-label-bias for the reference's argmax; `lode calibrate --reset` removes them)",
+        a.checkpoint.display(),
+        if previous.is_some() {
+            ", replacing the earlier ones"
+        } else {
+            ""
+        }
+    );
+    Ok(())
+}

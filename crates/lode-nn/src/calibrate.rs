@@ -1,0 +1,508 @@
+//! Per-class label biases for extension B: a post-process, not part of the paper.
+//!
+//! The reference labels a kept voxel with the argmax of its label head's logits. The head is
+//! trained with class weights `(max f / f_c)^(1/3)`, which lift the rare classes: on the
+//! synthetic validation split the shipped model predicts fence ten times as often as there is
+//! fence (precision 6 %, recall 63 %), while it rarely dares to say bicyclist (precision 34 %,
+//! recall 4 %). Adding one bias per class to the logits before the argmax moves each class's
+//! decision boundary; [`LabelCalibration::fit`] chooses the biases that maximise the mIoU of
+//! `evaluate_completion.py` on a calibration split (coordinate ascent, each class's bias
+//! exactly optimal given the others), and the checkpoint keeps them (`lode calibrate`).
+//! Calibrate on frames the evaluation does not score.
+
+use lode_data::{CompletionLut, IGNORED, VoxelFrame};
+
+/// The class of the largest biased logit, `argmax_c (logits[c] + bias[c])`; the first on a tie.
+pub fn biased_argmax(logits: &[f32], bias: &[f32]) -> u8 {
+    let mut best = 0usize;
+    let mut top = f32::NEG_INFINITY;
+    for (c, (l, b)) in logits.iter().zip(bias).enumerate() {
+        let v = l + b;
+        if v > top {
+            top = v;
+            best = c;
+        }
+    }
+    best as u8
+}
+
+/// The voxels of a calibration split that a label decision can change, and the counts it
+/// cannot: for a threshold v_th, every scored voxel (valid, ground truth not 255) with
+/// `abs(f) < v_th` keeps its label head's logits and its ground-truth class; every scored
+/// voxel of a class `c >= 1` outside that set is a false negative of `c` whatever the biases.
+#[derive(Debug, Clone)]
+pub struct LabelCalibration {
+    classes: usize,
+    logits: Vec<f32>,
+    truth: Vec<u8>,
+    missed: Vec<u64>,
+    frames: usize,
+}
+
+/// Per-class counts of one label decision: predicted, ground truth, true positives.
+#[derive(Debug, Clone)]
+struct Counts {
+    pred: Vec<u64>,
+    gt: Vec<u64>,
+    tp: Vec<u64>,
+}
+
+fn iou(pred: u64, gt: u64, tp: u64) -> f64 {
+    // evaluate_completion.py: TP / (TP + FP + FN + 1e-15), FP = pred - TP, FN = gt - TP.
+    tp as f64 / ((pred + gt - tp) as f64 + 1e-15)
+}
+
+impl Counts {
+    fn miou(&self) -> f64 {
+        let n = self.pred.len();
+        if n < 2 {
+            return 0.0;
+        }
+        (1..n)
+            .map(|c| iou(self.pred[c], self.gt[c], self.tp[c]))
+            .sum::<f64>()
+            / (n - 1) as f64
+    }
+}
+
+impl LabelCalibration {
+    /// Empty, for a model of `classes` classes (class 0 empty).
+    pub fn new(classes: usize) -> Self {
+        Self {
+            classes,
+            logits: Vec::new(),
+            truth: Vec::new(),
+            missed: vec![0; classes],
+            frames: 0,
+        }
+    }
+
+    /// Classes, class 0 included.
+    pub fn classes(&self) -> usize {
+        self.classes
+    }
+
+    /// Frames added.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// Voxels whose label the biases decide.
+    pub fn voxels(&self) -> usize {
+        self.truth.len()
+    }
+
+    /// Adds a frame: `sdf` at every voxel centre (z fastest), `logits` of the voxels
+    /// `kept` (row-major, `classes` per voxel), `threshold` the v_th that keeps a voxel, `lut`
+    /// the dataset's learning map. Every voxel with `abs(f) < threshold` must be in `kept`.
+    pub fn add_frame(
+        &mut self,
+        sdf: &[f32],
+        kept: &[u32],
+        logits: &[f32],
+        threshold: f32,
+        frame: &VoxelFrame,
+        lut: &CompletionLut,
+    ) -> candle_core::Result<()> {
+        let Some(labels) = &frame.labels else {
+            candle_core::bail!("label calibration needs ground truth: the frame has no voxels/*.label");
+        };
+        if labels.len() != sdf.len() || frame.invalid.len() != sdf.len() {
+            candle_core::bail!(
+                "label calibration: {} SDF values for a grid of {} voxels",
+                sdf.len(),
+                labels.len()
+            );
+        }
+        if logits.len() != kept.len() * self.classes {
+            candle_core::bail!(
+                "label calibration: {} logits for {} voxels of {} classes",
+                logits.len(),
+                kept.len(),
+                self.classes
+            );
+        }
+        let mut row = vec![usize::MAX; sdf.len()];
+        for (i, &k) in kept.iter().enumerate() {
+            row[k as usize] = i;
+        }
+        let mut logit_rows = Vec::new();
+        let mut truth = Vec::new();
+        let mut missed = vec![0u64; self.classes];
+        for (k, (&f, (&l, &inv))) in sdf.iter().zip(labels.iter().zip(&frame.invalid)).enumerate() {
+            let t = lut.map(l);
+            if inv || t == IGNORED {
+                continue;
+            }
+            if t as usize >= self.classes {
+                candle_core::bail!(
+                    "label calibration: ground-truth class {t} for {} classes",
+                    self.classes
+                );
+            }
+            if f.abs() < threshold {
+                let i = row[k];
+                if i == usize::MAX {
+                    candle_core::bail!("label calibration: voxel {k} is kept but has no logits");
+                }
+                logit_rows.extend_from_slice(&logits[i * self.classes..(i + 1) * self.classes]);
+                truth.push(t);
+            } else if t != 0 {
+                missed[t as usize] += 1;
+            }
+        }
+        self.logits.extend(logit_rows);
+        self.truth.extend(truth);
+        self.missed.iter_mut().zip(missed).for_each(|(m, n)| *m += n);
+        self.frames += 1;
+        Ok(())
+    }
+
+    fn counts(&self, bias: &[f32]) -> Counts {
+        let n = self.classes;
+        let mut c = Counts {
+            pred: vec![0; n],
+            gt: self.missed.clone(),
+            tp: vec![0; n],
+        };
+        for (row, &t) in self.logits.chunks_exact(n).zip(&self.truth) {
+            let p = biased_argmax(row, bias) as usize;
+            let t = t as usize;
+            if p != 0 {
+                c.pred[p] += 1;
+            }
+            if t != 0 {
+                c.gt[t] += 1;
+                if p == t {
+                    c.tp[t] += 1;
+                }
+            }
+        }
+        c
+    }
+
+    /// The mIoU over classes `1..N` (`evaluate_completion.py`'s) of the split's voxels with
+    /// the label biases `bias` (all zero: the reference's argmax).
+    pub fn miou(&self, bias: &[f32]) -> f64 {
+        self.counts(bias).miou()
+    }
+
+    /// Every class's IoU with the label biases `bias` (class 0's is that of "empty").
+    pub fn class_iou(&self, bias: &[f32]) -> Vec<f64> {
+        let c = self.counts(bias);
+        (0..self.classes)
+            .map(|k| iou(c.pred[k], c.gt[k], c.tp[k]))
+            .collect()
+    }
+
+    /// The bias of class `c` in `[-limit, limit]` that maximises the mIoU with the other
+    /// biases as in `bias`, and that mIoU. Exact: class `c` wins a voxel exactly when its bias
+    /// exceeds the margin `max_{k != c} (l_k + b_k) - l_c`, so a sweep over the sorted
+    /// margins visits every distinct decision. Of equal optima, the one nearest the current
+    /// bias.
+    fn best_bias(&self, bias: &[f32], c: usize, limit: f32) -> (f32, f64) {
+        let n = self.classes;
+        // The decision without class c: the best other class and the margin c must beat.
+        let mut others: Vec<(f32, u8, u8)> = Vec::with_capacity(self.truth.len());
+        for (row, &t) in self.logits.chunks_exact(n).zip(&self.truth) {
+            let mut best = usize::MAX;
+            let mut top = f32::NEG_INFINITY;
+            for k in (0..n).filter(|&k| k != c) {
+                let v = row[k] + bias[k];
+                if v > top {
+                    top = v;
+                    best = k;
+                }
+            }
+            others.push((top - row[c], best as u8, t));
+        }
+        others.sort_by(|a, b| a.0.total_cmp(&b.0));
+        // State j: the j voxels of smallest margin go to c (bias in (m_{j-1}, m_j)).
+        let mut counts = Counts {
+            pred: vec![0; n],
+            gt: self.missed.clone(),
+            tp: vec![0; n],
+        };
+        for &(_, a, t) in &others {
+            let (a, t) = (a as usize, t as usize);
+            if a != 0 {
+                counts.pred[a] += 1;
+            }
+            if t != 0 {
+                counts.gt[t] += 1;
+                if a == t {
+                    counts.tp[t] += 1;
+                }
+            }
+        }
+        let term = |cn: &Counts, k: usize| {
+            if k == 0 {
+                0.0
+            } else {
+                iou(cn.pred[k], cn.gt[k], cn.tp[k])
+            }
+        };
+        let mut sum: f64 = (1..n).map(|k| term(&counts, k)).sum();
+        let denom = (n.max(2) - 1) as f64;
+        let current = bias[c];
+        let mut best: Option<(f32, f64)> = None;
+        let mut lo = f32::NEG_INFINITY;
+        for j in 0..=others.len() {
+            // State j holds for biases in (lo, hi); its representative lies in [-limit, limit].
+            let hi = others.get(j).map_or(f32::INFINITY, |o| o.0);
+            let (l, h) = (lo.max(-limit), hi.min(limit));
+            if l < h {
+                let b = if current > l && current < h {
+                    current
+                } else {
+                    0.5 * (l + h)
+                };
+                let m = sum / denom;
+                let better = best.is_none_or(|(bb, bm)| {
+                    m > bm + 1e-9 || ((m - bm).abs() <= 1e-9 && (b - current).abs() < (bb - current).abs())
+                });
+                if better {
+                    best = Some((b, m));
+                }
+            }
+            if j == others.len() || hi > limit {
+                break;
+            }
+            // Voxel j moves from its best other class a (never c) to c.
+            let (_, a, t) = others[j];
+            let (a, t) = (a as usize, t as usize);
+            sum -= term(&counts, a) + term(&counts, c);
+            if a != 0 {
+                counts.pred[a] -= 1;
+            }
+            counts.pred[c] += 1;
+            if t != 0 && t == a {
+                counts.tp[t] -= 1;
+            }
+            if t == c {
+                counts.tp[t] += 1;
+            }
+            sum += term(&counts, a) + term(&counts, c);
+            lo = hi;
+        }
+        best.unwrap_or((current, self.miou(bias)))
+    }
+
+    /// Label biases that maximise the mIoU: coordinate ascent over classes `1..N` (class 0,
+    /// empty, stays 0: only differences matter), each bias in `[-limit, limit]`, for `rounds`
+    /// rounds or until a round gains less than 1e-6. The mIoU never falls from the zero
+    /// biases'.
+    pub fn fit(&self, rounds: usize, limit: f32) -> Vec<f32> {
+        let mut bias = vec![0f32; self.classes];
+        let mut m = self.miou(&bias);
+        for _ in 0..rounds {
+            let start = m;
+            for c in 1..self.classes {
+                let (b, _) = self.best_bias(&bias, c, limit);
+                let old = bias[c];
+                bias[c] = b;
+                // Recounted, so that a rounding at a margin can never lower the mIoU.
+                let mb = self.miou(&bias);
+                if mb > m {
+                    m = mb;
+                } else {
+                    bias[c] = old;
+                }
+            }
+            if m - start < 1e-6 {
+                break;
+            }
+        }
+        bias
+    }
+}
+
+/// Label biases as the checkpoint's `label_bias` entry: comma separated.
+pub fn format_label_bias(bias: &[f32]) -> String {
+    bias.iter().map(|b| b.to_string()).collect::<Vec<_>>().join(",")
+}
+
+/// Parses a checkpoint's `label_bias` entry ([`format_label_bias`]).
+pub fn parse_label_bias(s: &str) -> Result<Vec<f32>, String> {
+    s.split(',')
+        .map(|x| {
+            let v: f32 = x
+                .trim()
+                .parse()
+                .map_err(|_| format!("label_bias: {x:?} is not a number"))?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(format!("label_bias: {x:?} is not finite"))
+            }
+        })
+        .collect()
+}
+
+/// Collects a model's [`LabelCalibration`] at `threshold` over frames `(sequence_dir,
+/// frame)`, the MLP queried in `region`, carved as [`crate::evaluate_frames`] carves, calling
+/// `on_frame` after each. An error for a model without a label head (extension A labels by
+/// nearest neighbour, geometry models have no labels) or of another class count than `map`.
+pub fn collect_label_calibration(
+    model: &crate::Lode,
+    frames: &[(std::path::PathBuf, u32)],
+    threshold: f32,
+    map: &lode_data::LabelMap,
+    region: crate::QueryRegion,
+    carving: Option<&lode_geom::Carving>,
+    mut on_frame: impl FnMut(),
+) -> crate::NnResult<LabelCalibration> {
+    if model.label_head().is_none() {
+        return Err(candle_core::Error::msg(
+            "label biases calibrate extension B's label head: the model has none (a geometry model, or extension A, which labels by nearest neighbour)",
+        )
+        .into());
+    }
+    model.check_classes(map)?;
+    let lut = map.completion_lut();
+    let mut cal = LabelCalibration::new(map.num_classes());
+    for (dir, f) in frames {
+        let frame = VoxelFrame::read(dir, *f)?;
+        let encoded = model.encode(&crate::input_coords(&frame)?)?;
+        let sdf = crate::completion_field(model, &encoded, &frame.input, 1, region, carving)?;
+        let kept: Vec<u32> = sdf
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.abs() < threshold)
+            .map(|(k, _)| k as u32)
+            .collect();
+        let logits = model
+            .label_logits_at_voxels(&encoded, &kept)?
+            .expect("a model with a label head has logits");
+        cal.add_frame(&sdf, &kept, &logits, threshold, &frame, &lut)
+            .map_err(|e| crate::NnError::dataset(dir, format!("frame {f:06}: {e}")))?;
+        on_frame();
+    }
+    Ok(cal)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lode_data::CompletionEvaluator;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A calibration set of `n` voxels over `classes` classes: ground truth drawn with
+    /// class 0 common, logits that favour the true class (noisy), class `inflated` lifted by
+    /// `lift` everywhere; plus `missed` false negatives per class.
+    fn random_set(n: usize, classes: usize, inflated: usize, lift: f32, seed: u64) -> LabelCalibration {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut cal = LabelCalibration::new(classes);
+        for _ in 0..n {
+            let t = if rng.random::<f32>() < 0.3 {
+                0
+            } else {
+                rng.random_range(1..classes)
+            };
+            for c in 0..classes {
+                let mut l = rng.random::<f32>() * 2.0 - 1.0;
+                if c == t {
+                    l += 0.8;
+                }
+                if c == inflated {
+                    l += lift;
+                }
+                cal.logits.push(l);
+            }
+            cal.truth.push(t as u8);
+        }
+        for c in 1..classes {
+            cal.missed[c] = rng.random_range(0..20);
+        }
+        cal
+    }
+
+    #[test]
+    fn the_biased_argmax_takes_the_largest_sum_and_the_first_on_a_tie() {
+        assert_eq!(biased_argmax(&[1.0, 2.0, 0.5], &[0.0; 3]), 1);
+        assert_eq!(biased_argmax(&[1.0, 2.0, 0.5], &[0.0, 0.0, 2.0]), 2);
+        assert_eq!(biased_argmax(&[1.0, 1.0, 0.0], &[0.0; 3]), 0);
+    }
+
+    /// The calibration's mIoU is evaluate_completion.py's on the same voxels: the official
+    /// metric's confusion matrix, absent classes counted as 0.
+    #[test]
+    fn its_miou_is_the_official_metrics_on_the_same_voxels() {
+        let cal = random_set(3000, 6, 2, 0.7, 1);
+        let mut bias = vec![0.0, 0.3, -0.5, 0.0, 1.1, -0.2];
+        for round in 0..2 {
+            let mut pred = Vec::new();
+            let mut target = Vec::new();
+            for (row, &t) in cal.logits.chunks_exact(6).zip(&cal.truth) {
+                pred.push(biased_argmax(row, &bias));
+                target.push(t);
+            }
+            for (c, &m) in cal.missed.iter().enumerate() {
+                for _ in 0..m {
+                    pred.push(0);
+                    target.push(c as u8);
+                }
+            }
+            // A class nobody has nor predicts: class 5 out of both.
+            let mut ev = CompletionEvaluator::new(6);
+            let invalid = vec![false; pred.len()];
+            ev.add_mapped(&pred, &target, &invalid).unwrap();
+            let s = ev.scores();
+            approx::assert_abs_diff_eq!(cal.miou(&bias), s.miou, epsilon = 1e-12);
+            for (a, b) in cal.class_iou(&bias).iter().zip(&s.class_iou).skip(1) {
+                approx::assert_abs_diff_eq!(*a, *b, epsilon = 1e-12);
+            }
+            if round == 0 {
+                bias = vec![0.0; 6];
+            }
+        }
+    }
+
+    /// Each class's bias is the best there is given the others: no bias on a fine grid of
+    /// [-limit, limit] scores higher, and the mIoU it reports is the recounted one.
+    #[test]
+    fn one_class_bias_is_optimal_against_a_brute_force_grid() {
+        let cal = random_set(1500, 5, 3, 0.9, 2);
+        let bias = vec![0.0, 0.2, -0.3, 0.0, 0.4];
+        for c in 1..5 {
+            let (b, m) = cal.best_bias(&bias, c, 3.0);
+            assert!(b.abs() <= 3.0, "class {c}: bias {b}");
+            let mut at = bias.clone();
+            at[c] = b;
+            approx::assert_abs_diff_eq!(cal.miou(&at), m, epsilon = 1e-9);
+            for i in 0..=1200 {
+                at[c] = -3.0 + 6.0 * i as f32 / 1200.0;
+                assert!(
+                    cal.miou(&at) <= m + 1e-9,
+                    "class {c}: bias {} scores {} > {m}",
+                    at[c],
+                    cal.miou(&at)
+                );
+            }
+        }
+    }
+
+    /// A class the logits over-predict gets a negative bias, and the fit raises the mIoU.
+    #[test]
+    fn the_fit_lowers_an_over_predicted_class_and_raises_the_miou() {
+        let cal = random_set(4000, 6, 4, 1.2, 3);
+        let zero = vec![0.0; 6];
+        let bias = cal.fit(3, 8.0);
+        assert_eq!(bias[0], 0.0);
+        assert!(bias[4] < -0.5, "{bias:?}");
+        let (before, after) = (cal.miou(&zero), cal.miou(&bias));
+        assert!(after > before + 0.02, "mIoU {before} -> {after}");
+        // More rounds never lower it.
+        assert!(cal.miou(&cal.fit(6, 8.0)) >= after - 1e-12);
+    }
+
+    #[test]
+    fn label_biases_round_trip_and_bad_ones_are_named() {
+        let b = vec![0.0, -1.25, 3.5e-3];
+        assert_eq!(parse_label_bias(&format_label_bias(&b)).unwrap(), b);
+        let e = parse_label_bias("0,x,1").unwrap_err();
+        assert!(e.contains("\"x\""), "{e}");
+        assert!(parse_label_bias("0,inf").unwrap_err().contains("not finite"));
+    }
+}
