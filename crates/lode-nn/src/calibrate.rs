@@ -288,16 +288,25 @@ impl LabelCalibration {
         best.unwrap_or((current, self.miou(bias)))
     }
 
-    /// Label biases that maximise the mIoU: coordinate ascent over classes `1..N` (class 0,
-    /// empty, stays 0: only differences matter), each bias in `[-limit, limit]`, for `rounds`
-    /// rounds or until a round gains less than 1e-6. The mIoU never falls from the zero
-    /// biases'.
+    /// Whether the split's ground truth holds class `c` (in a scored voxel).
+    fn present(&self, c: usize) -> bool {
+        self.missed[c] > 0 || self.truth.iter().any(|&t| t as usize == c)
+    }
+
+    /// Label biases that maximise the mIoU: coordinate ascent over the classes `1..N` the
+    /// split's ground truth holds, each bias in `[-limit, limit]`, for `rounds` rounds or until
+    /// a round gains less than 1e-6. Class 0 (empty) stays 0, as only differences matter, and
+    /// so does every class the split lacks: its IoU there is 0 however often it is predicted,
+    /// so its bias would only trade the other classes' voxels on this split (a larger one
+    /// makes it a dustbin for their doubtful voxels, a smaller one silences it), and data that
+    /// holds the class would pay for either. The mIoU never falls from the zero biases'.
     pub fn fit(&self, rounds: usize, limit: f32) -> Vec<f32> {
         let mut bias = vec![0f32; self.classes];
         let mut m = self.miou(&bias);
+        let fitted: Vec<usize> = (1..self.classes).filter(|&c| self.present(c)).collect();
         for _ in 0..rounds {
             let start = m;
-            for c in 1..self.classes {
+            for &c in &fitted {
                 let (b, _) = self.best_bias(&bias, c, limit);
                 let old = bias[c];
                 bias[c] = b;
@@ -495,6 +504,25 @@ mod tests {
         assert!(after > before + 0.02, "mIoU {before} -> {after}");
         // More rounds never lower it.
         assert!(cal.miou(&cal.fit(6, 8.0)) >= after - 1e-12);
+    }
+
+    /// A class the split lacks keeps bias 0, though another bias for it would score higher
+    /// on this split.
+    #[test]
+    fn a_class_the_split_lacks_is_not_a_dustbin() {
+        let mut cal = random_set(3000, 6, 4, 0.0, 4);
+        // Class 5: no ground truth, no false negatives.
+        for t in cal.truth.iter_mut() {
+            if *t == 5 {
+                *t = 1;
+            }
+        }
+        cal.missed[5] = 0;
+        let bias = cal.fit(3, 8.0);
+        assert_eq!(bias[5], 0.0, "{bias:?}");
+        // What it refuses: another bias for class 5 scores higher on this split.
+        let (b, m) = cal.best_bias(&bias, 5, 8.0);
+        assert!(m > cal.miou(&bias) + 1e-4, "{b} {m}");
     }
 
     #[test]
