@@ -44,6 +44,9 @@ pub struct LabelMap {
     pub raw_names: BTreeMap<u16, String>,
     /// Raw label id -> learning class.
     pub learning_map: BTreeMap<u16, u8>,
+    /// Learning class -> the raw id predictions are written with (the dataset's
+    /// `learning_map_inv`); a class it does not list takes the smallest raw id mapped to it.
+    pub learning_map_inv: BTreeMap<u8, u16>,
 }
 
 #[derive(Deserialize)]
@@ -53,6 +56,8 @@ struct LabelMapFile {
     classes: Vec<String>,
     labels: BTreeMap<String, String>,
     learning_map: BTreeMap<String, u8>,
+    #[serde(default)]
+    learning_map_inv: BTreeMap<String, u16>,
 }
 
 /// The built-in label map `data/$file`: embedded, parsed on first use, then kept. A macro
@@ -109,11 +114,27 @@ impl LabelMap {
                 )));
             }
         }
+        let mut learning_map_inv = BTreeMap::new();
+        for (k, &raw) in &file.learning_map_inv {
+            let class: u8 = k
+                .parse()
+                .map_err(|_| cfg(format!("learning_map_inv: class {k:?} is not a u8")))?;
+            if learning_map.get(&raw) != Some(&class) {
+                return Err(cfg(format!(
+                    "learning_map_inv: class {class} -> raw {raw}, but learning_map sends raw {raw} to {}",
+                    learning_map
+                        .get(&raw)
+                        .map_or("nothing".to_string(), |l| format!("class {l}"))
+                )));
+            }
+            learning_map_inv.insert(class, raw);
+        }
         Ok(LabelMap {
             name: file.name,
             classes: file.classes,
             raw_names,
             learning_map,
+            learning_map_inv,
         })
     }
 
@@ -142,12 +163,15 @@ impl LabelMap {
         self.learning_map.get(&raw).copied()
     }
 
-    /// The raw id written for learning class `class` (the smallest raw id the learning map
-    /// sends to it, as the dataset's `learning_map_inv` picks the static class), 0 for class 0
-    /// or a class no raw id maps to.
+    /// The raw id written for learning class `class`: the dataset's `learning_map_inv`
+    /// (SemanticKITTI's other-vehicle is 20, not bus, 13), else the smallest raw id the
+    /// learning map sends to it; 0 for class 0 or a class no raw id maps to.
     pub fn raw_of_class(&self, class: u8) -> u16 {
         if class == 0 {
             return 0;
+        }
+        if let Some(&raw) = self.learning_map_inv.get(&class) {
+            return raw;
         }
         self.learning_map
             .iter()
@@ -211,6 +235,15 @@ mod tests {
         assert_eq!(k.raw_of_class(1), 10);
         assert_eq!(k.raw_of_class(9), 40);
         assert_eq!(k.raw_of_class(19), 81);
+        // 5 other-vehicle -> 20, not the smallest raw id of the class (13 bus).
+        assert_eq!(k.raw_of_class(5), 20);
+        // Every class 1..19 as semantic-kitti.yaml's learning_map_inv.
+        let inv = [
+            10, 11, 15, 18, 20, 30, 31, 32, 40, 44, 48, 49, 50, 51, 70, 71, 72, 80, 81,
+        ];
+        for (c, raw) in (1u8..).zip(inv) {
+            assert_eq!(k.raw_of_class(c), raw, "class {c}");
+        }
         assert_eq!(k.raw_of_class(0), 0);
         assert_eq!(k.default_occupied_raw(), 40);
         let p = LabelMap::semantic_poss();
@@ -249,6 +282,17 @@ mod tests {
         let e = LabelMap::from_toml(Path::new("x.toml"), "classes = [\"a\"]\n").unwrap_err();
         assert!(
             e.to_string().contains("x.toml") && e.to_string().contains("name"),
+            "{e}"
+        );
+        // An inverse entry the learning map contradicts.
+        let e = LabelMap::from_toml(
+            Path::new("inv.toml"),
+            "name = \"x\"\nclasses = [\"a\", \"b\"]\n[labels]\n0 = \"u\"\n7 = \"b\"\n[learning_map]\n0 = 0\n7 = 1\n[learning_map_inv]\n1 = 0\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("inv.toml") && e.contains("class 1 -> raw 0") && e.contains("class 0"),
             "{e}"
         );
     }
