@@ -1010,8 +1010,9 @@ impl Lode {
         ))
     }
 
-    /// The label head's class (argmax of its logits) at normalised `points` of batches
-    /// `batch`, for inference; `None` for a geometry-only model.
+    /// The label head's class (argmax of its logits, plus the label biases when the model
+    /// has them: [`Lode::set_label_bias`]) at normalised `points` of batches `batch`, for
+    /// inference; `None` for a model without a label head.
     pub fn classes(
         &self,
         encoded: &UNetOutput,
