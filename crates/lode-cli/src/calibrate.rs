@@ -15,9 +15,10 @@ pub struct Args {
     /// An extension-B checkpoint (a label head); the biases are written into it.
     #[arg(long)]
     checkpoint: PathBuf,
-    /// Dataset root of the calibration frames: frames the evaluation does not score (the
-    /// shipped semantic model: the validation sequence of data/campus-1000, which it never
-    /// trained on).
+    /// Dataset root of the calibration frames: frames the model did not train on and the
+    /// evaluation does not score, from many streets (one street's class mix does not carry
+    /// over; the shipped semantic model's: the 200 frames of data/campus-cal, ten streets of
+    /// a seed no stage uses, `cargo xtask train-semantic`).
     #[arg(long, required_unless_present = "reset")]
     data: Option<PathBuf>,
     /// Split to calibrate on.
