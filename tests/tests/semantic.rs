@@ -210,6 +210,24 @@ fn shipped_semantic_model_labels_a_real_scan() {
     assert!(ids.contains(&40) && ids.contains(&50), "{ids:?}");
     let mesh = lode_geom::read_ply(d.path().join("000000.ply")).unwrap();
     assert_eq!(mesh.colors.as_ref().map(Vec::len), Some(mesh.vertices.len()));
+    // The real-frame proxy's ground truth is geometry only (one class): lode calibrate
+    // refuses it and leaves the checkpoint as it was.
+    if let Some(proxy) = lode_e2e::kitti_proxy() {
+        let copy = d.path().join("semantic.safetensors");
+        std::fs::copy(&model, &copy).unwrap();
+        let o = lode(&[
+            "calibrate",
+            "--checkpoint",
+            copy.to_str().unwrap(),
+            "--data",
+            proxy.to_str().unwrap(),
+            "--limit",
+            "1",
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("cannot judge labels"), "{err}");
+        assert!(std::fs::read(&copy).unwrap() == std::fs::read(&model).unwrap());
+    }
     // It is `lode complete`'s default for SemanticKITTI: the same prediction without
     // --checkpoint.
     let default = d.path().join("default");

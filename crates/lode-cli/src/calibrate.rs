@@ -120,6 +120,14 @@ pub fn run(a: Args) -> Result<()> {
         bar.inc(1)
     })?;
     bar.finish_and_clear();
+    if cal.ground_truth_classes() < 2 {
+        bail!(
+            "{}: the ground truth of sequences {} holds {} class(es) at most, so it cannot judge labels (a geometry-only ground truth, as the real-frame proxy's?); nothing written",
+            data.display(),
+            names.join(", "),
+            cal.ground_truth_classes()
+        );
+    }
     let n = cal.classes();
     let zero = vec![0f32; n];
     let bias = cal.fit(a.rounds, a.max_bias);

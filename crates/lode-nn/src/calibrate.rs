@@ -293,6 +293,13 @@ impl LabelCalibration {
         self.missed[c] > 0 || self.truth.iter().any(|&t| t as usize == c)
     }
 
+    /// How many classes `1..N` the split's ground truth holds. Under two, it cannot judge a
+    /// label decision (a geometry-only ground truth, as the real-frame proxy's, marks every
+    /// surface as one class).
+    pub fn ground_truth_classes(&self) -> usize {
+        (1..self.classes).filter(|&c| self.present(c)).count()
+    }
+
     /// Label biases that maximise the mIoU: coordinate ascent over the classes `1..N` the
     /// split's ground truth holds, each bias in `[-limit, limit]`, for `rounds` rounds or until
     /// a round gains less than 1e-6. Class 0 (empty) stays 0, as only differences matter, and
@@ -520,6 +527,7 @@ mod tests {
         cal.missed[5] = 0;
         let bias = cal.fit(3, 8.0);
         assert_eq!(bias[5], 0.0, "{bias:?}");
+        assert_eq!(cal.ground_truth_classes(), 4);
         // What it refuses: another bias for class 5 scores higher on this split.
         let (b, m) = cal.best_bias(&bias, 5, 8.0);
         assert!(m > cal.miou(&bias) + 1e-4, "{b} {m}");
