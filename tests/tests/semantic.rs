@@ -225,7 +225,10 @@ fn shipped_semantic_model_labels_a_real_scan() {
             "1",
         ]);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success() && err.contains("cannot judge labels"), "{err}");
+        assert!(
+            !o.status.success() && err.contains("cannot judge labels"),
+            "{err}"
+        );
         assert!(std::fs::read(&copy).unwrap() == std::fs::read(&model).unwrap());
     }
     // It is `lode complete`'s default for SemanticKITTI: the same prediction without
