@@ -424,6 +424,16 @@ mod tests {
                     assert_ne!(st.data, c.data);
                     assert_ne!(seed(st.synth), seed(c.synth), "{}", st.data);
                 }
+                // Every sequence it makes is calibrated on.
+                let arg = |args: &[&str], key: &str| {
+                    args.iter()
+                        .position(|a| *a == key)
+                        .map(|i| args[i + 1].to_string())
+                };
+                let made: usize = arg(c.synth, "--sequences").expect("--sequences").parse().unwrap();
+                let used = arg(c.args, "--sequences").expect("--sequences");
+                let expected: Vec<String> = (0..made).map(|k| format!("{k:02}")).collect();
+                assert_eq!(used, expected.join(","));
             }
         }
     }
