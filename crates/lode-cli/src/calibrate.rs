@@ -75,10 +75,7 @@ pub fn run(a: Args) -> Result<()> {
     let map = index.config.kind.label_map();
     let seqs = index.sequences_or_split(a.sequences.as_deref(), a.split)?;
     let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
-    let mut frames: Vec<(PathBuf, u32)> = seqs
-        .iter()
-        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-        .collect();
+    let mut frames = lode_data::labelled_frames(&seqs);
     if let Some(n) = a.limit {
         frames.truncate(n);
     }

@@ -71,11 +71,7 @@ pub fn run(a: Args) -> Result<()> {
     // 2. Complete and score the validation frames, every threshold, and the input alone.
     let index = DatasetIndex::open(&data)?;
     let map = index.config.kind.label_map();
-    let frames: Vec<(PathBuf, u32)> = index
-        .split_sequences(Split::Valid)?
-        .iter()
-        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-        .collect();
+    let frames = lode_data::labelled_frames(&index.split_sequences(Split::Valid)?);
     let bar = ProgressBar::new(frames.len() as u64).with_style(
         ProgressStyle::with_template("completing {bar:30} {pos}/{len} frames  ETA {eta}").expect("template"),
     );

@@ -131,10 +131,7 @@ pub fn run(a: Args) -> Result<()> {
         Some(n) if !n.is_empty() => format!("sequences {}", names.join(", ")),
         _ => format!("the {:?} split", a.split),
     };
-    let mut frames: Vec<(PathBuf, u32)> = seqs
-        .iter()
-        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-        .collect();
+    let mut frames = lode_data::labelled_frames(&seqs);
     if let Some(n) = a.limit {
         frames.truncate(n);
     }

@@ -176,6 +176,14 @@ pub struct SequenceInfo {
     pub label_frames: Vec<u32>,
 }
 
+/// Every frame of `seqs` with a ground-truth volume, as `(sequence dir, frame)`, in sequence
+/// and frame order: what evaluation, calibration and training iterate over.
+pub fn labelled_frames(seqs: &[&SequenceInfo]) -> Vec<(PathBuf, u32)> {
+    seqs.iter()
+        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
+        .collect()
+}
+
 /// Frame numbers `NNNNNN` of the files `dir/NNNNNN.ext`, sorted.
 fn frames_with_ext(dir: &Path, ext: &str) -> Result<Vec<u32>> {
     if !dir.is_dir() {

@@ -38,7 +38,9 @@ mod voxels;
 
 pub use error::{DataError, Result};
 pub use fsutil::{f32_le_bytes, f32s_from_le_bytes, write_atomic};
-pub use index::{DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits};
+pub use index::{
+    DATASET_CONFIG_FILE, DatasetConfig, DatasetIndex, SequenceInfo, Split, Splits, labelled_frames,
+};
 pub use input::{FrameInput, is_voxel_volume};
 pub use inspect::{
     ClassCount, DatasetStats, GroundRings, Inspection, PointLabelStats, ScanStats, SequenceStats, TagStats,

@@ -37,11 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = load_model(&args[0], &Device::Cpu)?;
     // The frames `lode eval --data DATASET_ROOT` scores: the validation split's labelled ones.
     let index = DatasetIndex::open(&args[1])?;
-    let frames: Vec<_> = index
-        .split_sequences(Split::Valid)?
-        .into_iter()
-        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-        .collect();
+    let frames = lode_data::labelled_frames(&index.split_sequences(Split::Valid)?);
     let map = index.config.kind.label_map();
     let names = ["original", "mirrored", "average"];
     let mut evs: Vec<[ThresholdEvaluator; 2]> = names

@@ -53,15 +53,57 @@ fn iou(pred: u64, gt: u64, tp: u64) -> f64 {
 }
 
 impl Counts {
+    /// No voxel decided yet; `missed` false negatives per class.
+    fn new(missed: &[u64]) -> Self {
+        let n = missed.len();
+        Self {
+            pred: vec![0; n],
+            gt: missed.to_vec(),
+            tp: vec![0; n],
+        }
+    }
+
+    /// Counts a voxel of ground truth `t` predicted as `p` (class 0: empty, not counted).
+    fn add(&mut self, p: usize, t: usize) {
+        if p != 0 {
+            self.pred[p] += 1;
+        }
+        if t != 0 {
+            self.gt[t] += 1;
+            if p == t {
+                self.tp[t] += 1;
+            }
+        }
+    }
+
+    /// Undoes [`Counts::add`].
+    fn remove(&mut self, p: usize, t: usize) {
+        if p != 0 {
+            self.pred[p] -= 1;
+        }
+        if t != 0 {
+            self.gt[t] -= 1;
+            if p == t {
+                self.tp[t] -= 1;
+            }
+        }
+    }
+
+    /// Class `k`'s IoU (0 for class 0, which the mIoU leaves out).
+    fn class_iou(&self, k: usize) -> f64 {
+        if k == 0 {
+            0.0
+        } else {
+            iou(self.pred[k], self.gt[k], self.tp[k])
+        }
+    }
+
     fn miou(&self) -> f64 {
         let n = self.pred.len();
         if n < 2 {
             return 0.0;
         }
-        (1..n)
-            .map(|c| iou(self.pred[c], self.gt[c], self.tp[c]))
-            .sum::<f64>()
-            / (n - 1) as f64
+        (1..n).map(|c| self.class_iou(c)).sum::<f64>() / (n - 1) as f64
     }
 }
 
@@ -159,24 +201,9 @@ impl LabelCalibration {
     }
 
     fn counts(&self, bias: &[f32]) -> Counts {
-        let n = self.classes;
-        let mut c = Counts {
-            pred: vec![0; n],
-            gt: self.missed.clone(),
-            tp: vec![0; n],
-        };
-        for (row, &t) in self.logits.chunks_exact(n).zip(&self.truth) {
-            let p = biased_argmax(row, bias) as usize;
-            let t = t as usize;
-            if p != 0 {
-                c.pred[p] += 1;
-            }
-            if t != 0 {
-                c.gt[t] += 1;
-                if p == t {
-                    c.tp[t] += 1;
-                }
-            }
+        let mut c = Counts::new(&self.missed);
+        for (row, &t) in self.logits.chunks_exact(self.classes).zip(&self.truth) {
+            c.add(biased_argmax(row, bias) as usize, t as usize);
         }
         c
     }
@@ -187,12 +214,10 @@ impl LabelCalibration {
         self.counts(bias).miou()
     }
 
-    /// Every class's IoU with the label biases `bias` (class 0's is that of "empty").
+    /// Every class's IoU with the label biases `bias` (class 0, empty, is not scored: 0).
     pub fn class_iou(&self, bias: &[f32]) -> Vec<f64> {
         let c = self.counts(bias);
-        (0..self.classes)
-            .map(|k| iou(c.pred[k], c.gt[k], c.tp[k]))
-            .collect()
+        (0..self.classes).map(|k| c.class_iou(k)).collect()
     }
 
     /// The bias of class `c` in `[-limit, limit]` that maximises the mIoU with the other
@@ -218,31 +243,11 @@ impl LabelCalibration {
         }
         others.sort_by(|a, b| a.0.total_cmp(&b.0));
         // State j: the j voxels of smallest margin go to c (bias in (m_{j-1}, m_j)).
-        let mut counts = Counts {
-            pred: vec![0; n],
-            gt: self.missed.clone(),
-            tp: vec![0; n],
-        };
+        let mut counts = Counts::new(&self.missed);
         for &(_, a, t) in &others {
-            let (a, t) = (a as usize, t as usize);
-            if a != 0 {
-                counts.pred[a] += 1;
-            }
-            if t != 0 {
-                counts.gt[t] += 1;
-                if a == t {
-                    counts.tp[t] += 1;
-                }
-            }
+            counts.add(a as usize, t as usize);
         }
-        let term = |cn: &Counts, k: usize| {
-            if k == 0 {
-                0.0
-            } else {
-                iou(cn.pred[k], cn.gt[k], cn.tp[k])
-            }
-        };
-        let mut sum: f64 = (1..n).map(|k| term(&counts, k)).sum();
+        let mut sum: f64 = (1..n).map(|k| counts.class_iou(k)).sum();
         let denom = (n.max(2) - 1) as f64;
         let current = bias[c];
         let mut best: Option<(f32, f64)> = None;
@@ -271,18 +276,10 @@ impl LabelCalibration {
             // Voxel j moves from its best other class a (never c) to c.
             let (_, a, t) = others[j];
             let (a, t) = (a as usize, t as usize);
-            sum -= term(&counts, a) + term(&counts, c);
-            if a != 0 {
-                counts.pred[a] -= 1;
-            }
-            counts.pred[c] += 1;
-            if t != 0 && t == a {
-                counts.tp[t] -= 1;
-            }
-            if t == c {
-                counts.tp[t] += 1;
-            }
-            sum += term(&counts, a) + term(&counts, c);
+            sum -= counts.class_iou(a) + counts.class_iou(c);
+            counts.remove(a, t);
+            counts.add(c, t);
+            sum += counts.class_iou(a) + counts.class_iou(c);
             lo = hi;
         }
         best.unwrap_or((current, self.miou(bias)))

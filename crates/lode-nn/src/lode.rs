@@ -1023,22 +1023,18 @@ impl Lode {
         let Some(head) = &self.label_head else {
             return Ok(None);
         };
+        if let Some(bias) = &self.label_bias {
+            let logits = self.label_logits(encoded, points, batch, chunk)?;
+            return Ok(logits.map(|l| {
+                l.chunks_exact(bias.len())
+                    .map(|row| crate::calibrate::biased_argmax(row, bias))
+                    .collect()
+            }));
+        }
         let mut out = Vec::with_capacity(points.len());
         self.for_mlp_inputs(encoded, points, batch, chunk, |input| {
-            let logits = head.predict(input)?;
-            match &self.label_bias {
-                None => {
-                    let arg = logits.argmax(1)?;
-                    out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
-                }
-                Some(bias) => {
-                    let l = logits.flatten_all()?.to_vec1::<f32>()?;
-                    out.extend(
-                        l.chunks_exact(bias.len())
-                            .map(|row| crate::calibrate::biased_argmax(row, bias)),
-                    );
-                }
-            }
+            let arg = head.predict(input)?.argmax(1)?;
+            out.extend(arg.to_vec1::<u32>()?.into_iter().map(|c| c as u8));
             Ok(())
         })?;
         Ok(Some(out))

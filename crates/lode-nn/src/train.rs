@@ -406,11 +406,7 @@ pub fn train(
     mut on_event: impl FnMut(&TrainEvent),
 ) -> NnResult<TrainSummary> {
     let index = DatasetIndex::open(data_root)?;
-    let frames: Vec<(PathBuf, u32)> = index
-        .split_sequences(Split::Train)?
-        .iter()
-        .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-        .collect();
+    let frames = lode_data::labelled_frames(&index.split_sequences(Split::Train)?);
     if frames.is_empty() {
         return Err(NnError::dataset(
             data_root,
@@ -420,10 +416,9 @@ pub fn train(
     let valid: Vec<(PathBuf, u32)> = index
         .split_sequences(Split::Valid)
         .map(|seqs| {
-            seqs.iter()
-                .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-                .take(config.validation_frames)
-                .collect()
+            let mut v = lode_data::labelled_frames(&seqs);
+            v.truncate(config.validation_frames);
+            v
         })
         .unwrap_or_default();
     let real = match &config.real_validation {
@@ -431,15 +426,13 @@ pub fn train(
         Some(rv) => {
             let idx = DatasetIndex::open(&rv.data)
                 .map_err(|source| NnError::RealValidation { key: "data", source })?;
-            let all: Vec<(PathBuf, u32)> = idx
-                .sequences_or_split(Some(&rv.sequences), rv.split)
-                .map_err(|source| NnError::RealValidation {
-                    key: "sequences",
-                    source,
-                })?
-                .iter()
-                .flat_map(|s| s.label_frames.iter().map(|&f| (s.dir.clone(), f)))
-                .collect();
+            let all = lode_data::labelled_frames(
+                &idx.sequences_or_split(Some(&rv.sequences), rv.split)
+                    .map_err(|source| NnError::RealValidation {
+                        key: "sequences",
+                        source,
+                    })?,
+            );
             if all.is_empty() {
                 return Err(NnError::dataset(
                     &rv.data,
