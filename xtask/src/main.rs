@@ -8,7 +8,7 @@
 //!   configs/cpu-small.toml`, then the weights copied to the shipped model (`SHIPPED`) and its
 //!   operating point chosen on the real frames. Extra arguments go to `lode train`
 //!   (`--resume`, `--until N`).
-//! - `train-semantic`, `train-poss`: the same for the semantic model (three stages, each from
+//! - `train-semantic`, `train-poss`: the same for the semantic model (four stages, each from
 //!   the stage before's weights: `plan`) and the SemanticPOSS model.
 //! - `eval`: `lode eval` of the shipped model on the real-frame proxy, on its own synthetic
 //!   validation split and on the default streets' (`data/synth`); data made if absent.
@@ -120,8 +120,8 @@ const CAMPUS_400: &[&str] = &[
 /// The semantic model (extension B, 32-dimensional embeddings): 6,080 steps on ten times the
 /// campus streets (380 training frames; the 40 of the geometry model's data teach a label head
 /// the streets more than the classes, docs/RESULTS.md), 4,560 more with 32,000 points a step
-/// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets). The
-/// geometry model's 64-wide heads (1.2x its `lode complete` time; 128-wide heads: 1.70x for
+/// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets) and
+/// 3,900 on 780 more (45 times the streets). The geometry model's 64-wide heads (1.2x its `lode complete` time; 128-wide heads: 1.70x for
 /// +0.5 points of mIoU), its operating point on the real frames, its label biases on 200
 /// frames of ten streets no stage trains on. `lode complete`'s default for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
@@ -154,6 +154,22 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
             config: "configs/cpu-small-b-1000-labels.toml",
             run: "runs/cpu-small-b-1000-labels",
         },
+        Stage {
+            synth: &[
+                "--config",
+                "configs/synth-kitti-campus.toml",
+                "--sequences",
+                "40",
+                "--seed",
+                "14",
+                "--voxels-only",
+                "--out",
+                "data/campus-800",
+            ],
+            data: "data/campus-800",
+            config: "configs/cpu-small-b-800-labels.toml",
+            run: "runs/cpu-small-b-800-labels",
+        },
     ],
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
@@ -177,7 +193,7 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
             "--sequences",
             "00,01,02,03,04,05,06,07,08,09",
             "--threshold",
-            "0.015",
+            "0.012",
             "--no-carve",
         ],
     }),
@@ -348,7 +364,7 @@ mod tests {
     #[test]
     fn a_fresh_recipe_trains_every_stage_with_the_arguments_on_the_first() {
         let p = plan(KITTI_SEMANTIC.stages, &[], |_| true);
-        assert_eq!(p.len(), 3);
+        assert_eq!(p.len(), 4);
         let p = plan(KITTI_SEMANTIC.stages, &["--until", "7"], |_| false);
         assert_eq!(
             runs(&p),
@@ -377,6 +393,7 @@ mod tests {
             [
                 "train --config configs/cpu-small-b-400-e32-labels.toml --data data/campus-400 --run runs/cpu-small-b-400-e32-labels --resume",
                 "train --config configs/cpu-small-b-1000-labels.toml --data data/campus-1000 --run runs/cpu-small-b-1000-labels",
+                "train --config configs/cpu-small-b-800-labels.toml --data data/campus-800 --run runs/cpu-small-b-800-labels",
             ]
         );
         // Only the first has started; --until stops after it.
@@ -394,7 +411,7 @@ mod tests {
         // The last has started.
         let p = plan(KITTI_SEMANTIC.stages, &["--resume"], |_| true);
         assert_eq!(p.len(), 1);
-        assert_eq!(p[0].0.run, "runs/cpu-small-b-1000-labels");
+        assert_eq!(p[0].0.run, "runs/cpu-small-b-800-labels");
     }
 
     #[test]
