@@ -121,9 +121,10 @@ const CAMPUS_400: &[&str] = &[
 /// campus streets (380 training frames; the 40 of the geometry model's data teach a label head
 /// the streets more than the classes, docs/RESULTS.md), 4,560 more with 32,000 points a step
 /// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets) and
-/// 3,900 on 780 more (45 times the streets). The geometry model's 64-wide heads (1.2x its `lode complete` time; 128-wide heads: 1.70x for
-/// +0.5 points of mIoU), its operating point on the real frames, its label biases on 200
-/// frames of ten streets no stage trains on. `lode complete`'s default for SemanticKITTI.
+/// 3,900 on 780 more (45 times the streets). The geometry model's 64-wide heads (1.2x its
+/// `lode complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its operating point
+/// on the real frames, its label biases on 200 frames of ten streets no stage trains on.
+/// `lode complete`'s default for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     stages: &[
         Stage {
