@@ -64,7 +64,7 @@ fn semantic_train_eval_score_agree() {
     let v: Value =
         serde_json::from_str(&lode_e2e::semantic_eval_agrees_with_score(&ck, &data, d.path())).unwrap();
     assert_eq!(v["semantic"]["class_iou"][8]["name"], "road");
-    // lode calibrate: label biases chosen on the validation split and written into a copy
+    // lode calibrate: label biases and v_th scales chosen on the validation split and written into a copy
     // of the checkpoint. lode eval applies them and scores exactly the mIoU calibrate
     // reported; --no-label-bias scores the plain argmax's; lode score agrees with the
     // predictions written with them.
@@ -109,9 +109,24 @@ fn semantic_train_eval_score_agree() {
         Some(20),
         "{v}"
     );
+    // The v_th scales, where the fit chose any: one per class, class 0's 1.
+    if let Some(sc) = v["semantic"].get("label_scale") {
+        let sc: Vec<f64> = sc
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!(
+            sc.len() == 20 && sc[0] == 1.0 && sc.iter().all(|&x| x > 0.0 && x <= 1.0),
+            "{v}"
+        );
+        assert!(out.contains("v_th scales written"), "{out}");
+    }
     let plain = eval(&["--no-label-bias"]);
     assert_eq!(miou(&plain), format!("{:.2}", m[0]), "{out}\n{plain}");
     assert!(plain["semantic"].get("label_bias").is_none(), "{plain}");
+    assert!(plain["semantic"].get("label_scale").is_none(), "{plain}");
     let cal_dir = d.path().join("cal");
     std::fs::create_dir_all(&cal_dir).unwrap();
     lode_e2e::semantic_eval_agrees_with_score(&s(&cal), &data, &cal_dir);

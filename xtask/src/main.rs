@@ -66,11 +66,14 @@ struct ShippedRecipe {
     /// `lode eval` arguments choosing the operating point (`--data DIR` first; skipped where
     /// DIR is absent).
     operating_point: &'static [&'static str],
-    /// Extension B's label biases, chosen after the operating point (`lode calibrate`).
+    /// Extension B's label biases and v_th scales, chosen after the operating point (`lode
+    /// calibrate`). Chosen after them, the shipped semantic model's operating point would be
+    /// v_th 0.006 (+0.14 points on the real frames) at 1.27-1.30x the geometry model's
+    /// `lode complete` time, against 1.23x at 0.004 (docs/RESULTS.md).
     calibration: Option<Calibration>,
 }
 
-/// Where a semantic model's label biases are chosen: frames no stage trains on.
+/// Where a semantic model's label biases and v_th scales are chosen: frames no stage trains on.
 struct Calibration {
     /// `lode synth` arguments (after `synth`) that make the calibration data when it is missing.
     synth: &'static [&'static str],
@@ -123,7 +126,8 @@ const CAMPUS_400: &[&str] = &[
 /// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets) and
 /// 3,900 on 780 more (45 times the streets). The geometry model's 64-wide heads (1.2x its
 /// `lode complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its operating point
-/// on the real frames, its label biases on 200 frames of ten streets no stage trains on.
+/// on the real frames, its label biases and v_th scales on 200 frames of ten streets no stage
+/// trains on.
 /// `lode complete`'s default for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     stages: &[
@@ -175,8 +179,8 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
     // 200 frames of ten new campus streets (a seed no stage uses), every sequence, at the
-    // best completion threshold of the synthetic validation, as the paper's protocol scores
-    // it (no carving).
+    // best completion threshold of these frames with the plain argmax (0.012 for the fourth
+    // stage's model), as the paper's protocol scores them (no carving).
     calibration: Some(Calibration {
         synth: &[
             "--config",

@@ -1,5 +1,5 @@
-//! `lode calibrate`: per-class label biases for extension B's label head, chosen on a
-//! calibration split and written into the checkpoint.
+//! `lode calibrate`: per-class label biases and v_th scales for extension B's label head,
+//! chosen on a calibration split and written into the checkpoint.
 
 use std::path::PathBuf;
 
@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use lode_data::{DatasetIndex, Split};
 use lode_nn::{
-    Checkpoint, collect_label_calibration, format_label_bias, load_model, update_checkpoint_extras,
+    Checkpoint, LabelRule, collect_label_calibration, format_label_bias, load_model, update_checkpoint_extras,
 };
 
 #[derive(Debug, clap::Args)]
@@ -40,10 +40,14 @@ pub struct Args {
     /// The largest bias, in logits, either way.
     #[arg(long, default_value_t = 8.0)]
     max_bias: f32,
+    /// Fit the biases alone: keep every class at v_th (no per-class v_th scales).
+    #[arg(long)]
+    no_scales: bool,
     /// Print the biases and scores, write nothing.
     #[arg(long)]
     dry_run: bool,
-    /// Remove the checkpoint's label biases (back to the reference's plain argmax) and stop.
+    /// Remove the checkpoint's label biases and v_th scales (back to the reference's plain
+    /// argmax at v_th) and stop.
     #[arg(long, conflicts_with = "dry_run")]
     reset: bool,
     #[command(flatten)]
@@ -59,10 +63,14 @@ pub fn run(a: Args) -> Result<()> {
     if a.reset {
         update_checkpoint_extras(
             &a.checkpoint,
-            &[("label_bias", None), ("label_bias_source", None)],
+            &[
+                ("label_bias", None),
+                ("label_scale", None),
+                ("label_bias_source", None),
+            ],
         )?;
         eprintln!(
-            "{}: label biases removed (the reference's argmax)",
+            "{}: label biases and v_th scales removed (the reference's argmax at v_th)",
             a.checkpoint.display()
         );
         return Ok(());
@@ -106,8 +114,9 @@ pub fn run(a: Args) -> Result<()> {
             a.checkpoint.display()
         );
     }
-    let previous = model.label_bias().map(<[f32]>::to_vec);
+    let previous = model.label_bias().is_some() || model.label_scale().is_some();
     model.set_label_bias(None)?;
+    model.set_label_scale(None)?;
     let region = a.region.region();
     crate::prepare_background(&model, &a.checkpoint, 1, region)?;
     let bar = ProgressBar::new(frames.len() as u64).with_style(
@@ -126,10 +135,11 @@ pub fn run(a: Args) -> Result<()> {
         );
     }
     let n = cal.classes();
-    let zero = vec![0f32; n];
-    let bias = cal.fit(a.rounds, a.max_bias);
-    let (before, after) = (cal.miou(&zero), cal.miou(&bias));
-    let (iou0, iou1) = (cal.class_iou(&zero), cal.class_iou(&bias));
+    let zero = LabelRule::plain(n);
+    let rule = cal.fit(a.rounds, a.max_bias, !a.no_scales);
+    let (before, after) = (cal.miou(&zero), cal.miou(&rule));
+    let (iou0, iou1) = (cal.class_iou(&zero), cal.class_iou(&rule));
+    let (comp0, comp1) = (cal.completion_iou(&zero), cal.completion_iou(&rule));
     println!(
         "{} frames of sequences {} of {}, v_th {threshold}{}: {} voxels labelled",
         cal.frames(),
@@ -139,21 +149,27 @@ pub fn run(a: Args) -> Result<()> {
         cal.voxels()
     );
     println!();
-    println!("| class | bias | IoU % argmax | IoU % biased |");
-    println!("|---|---:|---:|---:|");
+    println!("| class | bias | v_th scale | IoU % argmax | IoU % calibrated |");
+    println!("|---|---:|---:|---:|---:|");
     for c in 1..n {
         println!(
-            "| {} | {:+.2} | {:.1} | {:.1} |",
+            "| {} | {:+.2} | {:.3} | {:.1} | {:.1} |",
             map.classes.get(c).map_or("?", String::as_str),
-            bias[c],
+            rule.bias[c],
+            rule.scale[c],
             100.0 * iou0[c],
             100.0 * iou1[c]
         );
     }
     println!(
-        "| **mIoU** | | **{:.2}** | **{:.2}** |",
+        "| **mIoU** | | | **{:.2}** | **{:.2}** |",
         100.0 * before,
         100.0 * after
+    );
+    println!(
+        "| completion IoU | | | {:.2} | {:.2} |",
+        100.0 * comp0,
+        100.0 * comp1
     );
     println!();
     if a.dry_run {
@@ -161,7 +177,8 @@ pub fn run(a: Args) -> Result<()> {
         return Ok(());
     }
     let source = format!(
-        "lode calibrate on {} frames of sequences {} of {}, v_th {threshold}{}: mIoU {:.2} -> {:.2} %",
+        "lode calibrate{} on {} frames of sequences {} of {}, v_th {threshold}{}: mIoU {:.2} -> {:.2} %",
+        if a.no_scales { " --no-scales" } else { "" },
         cal.frames(),
         names.join(", "),
         data.display(),
@@ -172,14 +189,19 @@ pub fn run(a: Args) -> Result<()> {
     update_checkpoint_extras(
         &a.checkpoint,
         &[
-            ("label_bias", Some(format_label_bias(&bias))),
+            ("label_bias", Some(format_label_bias(&rule.bias))),
+            (
+                "label_scale",
+                rule.has_scales().then(|| format_label_bias(&rule.scale)),
+            ),
             ("label_bias_source", Some(source)),
         ],
     )?;
     println!(
-        "{}: label biases written{} (`lode eval`, `lode complete` and `lode demo` apply them; --no-label-bias for the reference's argmax; `lode calibrate --reset` removes them)",
+        "{}: label biases{} written{} (`lode eval`, `lode complete` and `lode demo` apply them; --no-label-bias for the reference's argmax at v_th; `lode calibrate --reset` removes them)",
         a.checkpoint.display(),
-        if previous.is_some() {
+        if rule.has_scales() { " and v_th scales" } else { "" },
+        if previous {
             ", replacing the earlier ones"
         } else {
             ""

@@ -134,10 +134,13 @@ pub fn run(a: Args) -> Result<()> {
     crate::prepare_background(&model, &ckpt, 1, region)?;
     let t = std::time::Instant::now();
     let encoded = model.encode(&input_coords(&frame)?)?;
-    let sdf = completion_field(&model, &encoded, &frame.input, 1, region, carving.as_ref())?;
+    let mut sdf = completion_field(&model, &encoded, &frame.input, 1, region, carving.as_ref())?;
     // A semantic model writes each kept voxel's class (raw ids of the dataset its class count
     // names); a geometry-only one `--occupied-label`.
     let classes = volume_classes(&model, &encoded, &sdf, &[threshold])?;
+    if let Some(c) = &classes {
+        model.apply_label_scale(&mut sdf, c);
+    }
     let map = match &classes {
         None => None,
         Some(_) => {

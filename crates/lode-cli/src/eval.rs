@@ -162,6 +162,7 @@ pub fn run(a: Args) -> Result<()> {
     let carving = a.carve.carving(checkpoint.as_deref())?;
     let mut semantic_model = false;
     let mut label_bias: Option<Vec<f32>> = None;
+    let mut label_scale: Option<Vec<f32>> = None;
     let report = match a.method.baseline() {
         None => {
             let checkpoint = checkpoint.as_ref().expect("a LODE checkpoint");
@@ -169,6 +170,7 @@ pub fn run(a: Args) -> Result<()> {
             let mut model = load_model(checkpoint, &device)?;
             a.label_bias.apply(&mut model, a.json)?;
             label_bias = model.label_bias().map(<[f32]>::to_vec);
+            label_scale = model.label_scale().map(<[f32]>::to_vec);
             semantic_model = model.is_semantic();
             let region = a.region.region();
             crate::prepare_background(&model, checkpoint, 1, region)?;
@@ -268,6 +270,7 @@ pub fn run(a: Args) -> Result<()> {
         v.checkpoint = checkpoint.as_ref().map(|ck| ck.display().to_string());
         if let Some(s) = v.semantic.as_mut() {
             s.label_bias = label_bias;
+            s.label_scale = label_scale;
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());

@@ -131,8 +131,8 @@ impl CarveArgs {
 /// Extension B's label decision (`--no-label-bias`), shared by `complete` and `eval`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LabelBiasArgs {
-    /// Label with the reference's plain argmax, ignoring the per-class label biases the
-    /// checkpoint records (`lode calibrate`).
+    /// Label with the reference's plain argmax at v_th, ignoring the per-class label biases
+    /// and v_th scales the checkpoint records (`lode calibrate`).
     #[arg(long)]
     no_label_bias: bool,
 }
@@ -143,9 +143,15 @@ impl LabelBiasArgs {
     pub fn apply(&self, model: &mut lode_nn::Lode, quiet: bool) -> anyhow::Result<()> {
         if self.no_label_bias {
             model.set_label_bias(None)?;
-        } else if model.label_bias().is_some() && !quiet {
+            model.set_label_scale(None)?;
+        } else if !quiet && (model.label_bias().is_some() || model.label_scale().is_some()) {
             eprintln!(
-                "labels: the checkpoint's per-class label biases (lode calibrate; --no-label-bias for the reference's argmax)"
+                "labels: the checkpoint's per-class label {} (lode calibrate; --no-label-bias for the reference's argmax at v_th)",
+                match (model.label_bias().is_some(), model.label_scale().is_some()) {
+                    (true, true) => "biases and v_th scales",
+                    (true, false) => "biases",
+                    _ => "v_th scales",
+                }
             );
         }
         Ok(())

@@ -65,6 +65,41 @@ pub struct SampleConfig {
     /// Extra label-head points at centres of (known) empty voxels, labelled 0. Default 0.
     #[serde(skip_serializing_if = "is_zero")]
     pub label_off_empty: usize,
+    /// Extra label-head points at centres of (known) empty voxels next to an occupied one (of
+    /// its 26 neighbours), labelled 0: where inference asks the head, at the voxels the SDF
+    /// keeps near a surface, and where a uniform draw over the empty voxels, most of them far
+    /// from any surface, rarely lands. Default 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub label_near_empty: usize,
+}
+
+/// The empty voxels (label 0; valid too with a partial ground truth) among the 26 neighbours
+/// of the `occupied` ones, ascending. `labels` `None`: no ground truth, none.
+fn near_empty(occupied: &[u32], labels: Option<&[u16]>, invalid: &[bool], partial: bool) -> Vec<u32> {
+    let Some(labels) = labels else {
+        return Vec::new();
+    };
+    let grid = VoxelGrid::SEMANTIC_KITTI;
+    let d = grid.dims;
+    let mut near = vec![false; labels.len()];
+    for &k in occupied {
+        let [x, y, z] = grid.unlinear(k as usize);
+        for nx in x.saturating_sub(1)..=(x + 1).min(d[0] - 1) {
+            for ny in y.saturating_sub(1)..=(y + 1).min(d[1] - 1) {
+                for nz in z.saturating_sub(1)..=(z + 1).min(d[2] - 1) {
+                    let n = grid.linear([nx, ny, nz]);
+                    if labels[n] == 0 && !(partial && invalid[n]) {
+                        near[n] = true;
+                    }
+                }
+            }
+        }
+    }
+    near.iter()
+        .enumerate()
+        .filter(|(_, b)| **b)
+        .map(|(k, _)| k as u32)
+        .collect()
 }
 
 fn is_zero(n: &usize) -> bool {
@@ -83,6 +118,7 @@ impl Default for SampleConfig {
             partial_ground_truth: false,
             label_on_surface: 0,
             label_off_empty: 0,
+            label_near_empty: 0,
         }
     }
 }
@@ -331,7 +367,7 @@ pub fn draw_sample(
     }
     // The label head's extra points, drawn after the shared ones (so that a recipe without
     // them draws exactly as before).
-    let n_label = config.label_on_surface + config.label_off_empty;
+    let n_label = config.label_on_surface + config.label_off_empty + config.label_near_empty;
     let mut label_points = Vec::with_capacity(n_label);
     let mut label_point_labels = Vec::with_capacity(n_label);
     let mut label_point_invalid = Vec::with_capacity(n_label);
@@ -349,6 +385,22 @@ pub fn draw_sample(
             label_points.push(norm_centre(voxel(k)));
             label_point_labels.push(0);
             label_point_invalid.push(frame.invalid[k as usize]);
+        }
+    }
+    if config.label_near_empty > 0 {
+        let near = near_empty(
+            &geometry.occupied,
+            frame.labels.as_deref(),
+            &frame.invalid,
+            config.partial_ground_truth,
+        );
+        if !near.is_empty() {
+            for _ in 0..config.label_near_empty {
+                let k = near[rng.random_range(0..near.len())];
+                label_points.push(norm_centre(voxel(k)));
+                label_point_labels.push(0);
+                label_point_invalid.push(frame.invalid[k as usize]);
+            }
         }
     }
     let to_i32 = |v: [usize; 3]| v.map(|i| i as i32);
@@ -482,6 +534,54 @@ mod tests {
             assert_eq!(gt != 0, i < 3_000, "point {i}");
             assert_eq!(inv, r.invalid[k]);
         }
+    }
+
+    /// `label_near_empty` points: centres of empty voxels with an occupied one among their 26
+    /// neighbours (in the rotated frame), labelled 0, drawn after the other label points, and
+    /// every such voxel can be drawn: on the toy plane, the layers just above and below it.
+    #[test]
+    fn near_empty_label_points_lie_next_to_the_surface() {
+        let f = toy_frame();
+        let grid = VoxelGrid::SEMANTIC_KITTI;
+        let base = SampleConfig {
+            max_rotation_deg: 0,
+            label_on_surface: 500,
+            label_off_empty: 500,
+            ..SampleConfig::default()
+        };
+        let near = SampleConfig {
+            label_near_empty: 20_000,
+            ..base.clone()
+        };
+        let g = FrameGeometry::new(f.labels.as_ref().unwrap(), &base);
+        let plain = draw_sample(&f, &g, &base, &mut ChaCha8Rng::seed_from_u64(3));
+        let s = draw_sample(&f, &g, &near, &mut ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(s.label_points[..1_000], plain.label_points[..]);
+        assert_eq!(s.label_points.len(), 21_000);
+        let h = grid.dims[0] as f32 / 2.0;
+        let labels = f.labels.as_ref().unwrap();
+        let mut layers = std::collections::BTreeSet::new();
+        let mut seen = std::collections::HashSet::new();
+        for (p, &l) in s.label_points[1_000..].iter().zip(&s.label_point_labels[1_000..]) {
+            let idx = p.map(|c| ((c + 1.0) * h - 0.5).round() as usize);
+            let k = grid.linear(idx);
+            assert_eq!((l, labels[k]), (0, 0), "{idx:?}");
+            // Next to the plane x 40..120, y 60..200 at z 8: its ring and the layers 7 and 9.
+            assert!(
+                (39..=120).contains(&idx[0]) && (59..=200).contains(&idx[1]),
+                "{idx:?}"
+            );
+            assert!((7..=9).contains(&idx[2]), "{idx:?}");
+            layers.insert(idx[2]);
+            seen.insert(k);
+        }
+        assert_eq!(layers.into_iter().collect::<Vec<_>>(), vec![7, 8, 9]);
+        // 82 x 142 x 2 layers plus the ring of z 8: 23,288 + 444 voxels to draw from.
+        assert_eq!(
+            near_empty(&g.occupied, Some(labels), &f.invalid, false).len(),
+            82 * 142 * 2 + 444
+        );
+        assert!(seen.len() > 10_000, "{}", seen.len());
     }
 
     #[test]

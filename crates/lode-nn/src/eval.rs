@@ -466,8 +466,11 @@ pub fn evaluate_frames(
     for (dir, f) in frames {
         let frame = VoxelFrame::read(dir, *f)?;
         let encoded = model.encode(&input_coords(&frame)?)?;
-        let sdf = completion_field(model, &encoded, &frame.input, 1, region, carving)?;
+        let mut sdf = completion_field(model, &encoded, &frame.input, 1, region, carving)?;
         let classes = volume_classes(model, &encoded, &sdf, thresholds)?;
+        if let Some(c) = &classes {
+            model.apply_label_scale(&mut sdf, c);
+        }
         ev.add_with_classes(&sdf, classes.as_deref(), &frame)?;
         on_frame(dir, *f, &frame, &sdf, classes.as_deref())?;
     }

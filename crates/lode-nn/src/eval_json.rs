@@ -123,6 +123,10 @@ pub struct SemanticJson {
     /// the reference's plain argmax).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label_bias: Option<Vec<f32>>,
+    /// The per-class v_th scales of extension B's labels (`lode calibrate`; absent: every
+    /// class kept at v_th).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_scale: Option<Vec<f32>>,
     /// mIoU at the best threshold.
     pub miou: f64,
     /// mIoU at every threshold.
@@ -211,6 +215,7 @@ impl EvalReport {
                     })
                     .collect(),
                 label_bias: None,
+                label_scale: None,
                 miou: best.scores.miou,
                 miou_per_threshold: self
                     .thresholds

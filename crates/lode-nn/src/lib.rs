@@ -40,7 +40,8 @@ pub use baselines::{
     fit_gradients, fit_scan, grid_box, predict_grid, sensor_position,
 };
 pub use calibrate::{
-    LabelCalibration, biased_argmax, collect_label_calibration, format_label_bias, parse_label_bias,
+    LabelCalibration, LabelRule, biased_argmax, calibrated_class, collect_label_calibration,
+    format_label_bias, kept_at_scale, parse_label_bias, parse_label_scale,
 };
 pub use checkpoint::{CHECKPOINT_FORMAT, Checkpoint, save_checkpoint, update_checkpoint_extras};
 pub use error::{CheckpointError, NnError, NnResult};

@@ -515,6 +515,8 @@ pub struct Lode {
     /// Extension B's per-class label biases, added to the label head's logits before the
     /// argmax ([`crate::calibrate`]); `None`: the reference's plain argmax.
     label_bias: Option<Vec<f32>>,
+    /// Extension B's per-class v_th scales in (0, 1] ([`crate::LabelRule`]); `None`: v_th alone.
+    label_scale: Option<Vec<f32>>,
     params: Params,
     device: Device,
     /// [`Lode::background_field`] per resolution.
@@ -646,6 +648,7 @@ impl Lode {
             ext_a,
             class_weights: Mutex::new(class_weights),
             label_bias: None,
+            label_scale: None,
             params,
             device: device.clone(),
             background: Mutex::new(HashMap::new()),
@@ -712,6 +715,53 @@ impl Lode {
         }
         self.label_bias = bias;
         Ok(())
+    }
+
+    /// Extension B's per-class v_th scales (`None`: every class kept at v_th).
+    pub fn label_scale(&self) -> Option<&[f32]> {
+        self.label_scale.as_deref()
+    }
+
+    /// Sets extension B's per-class v_th scales, one per class, each in (0, 1], class 0's 1
+    /// (`None`: v_th alone). An error for a model without a label head, or a wrong count.
+    pub fn set_label_scale(&mut self, scale: Option<Vec<f32>>) -> Result<()> {
+        if let Some(s) = &scale {
+            if self.label_head.is_none() {
+                candle_core::bail!("label scales apply to extension B's label head; the model has none");
+            }
+            if s.len() != self.config.semantic.classes {
+                candle_core::bail!(
+                    "{} label scales for {} classes",
+                    s.len(),
+                    self.config.semantic.classes
+                );
+            }
+            if s.iter().any(|&x| !(x > 0.0 && x <= 1.0)) || s[0] != 1.0 {
+                candle_core::bail!("label scales must lie in (0, 1], class 0's at 1");
+            }
+        }
+        self.label_scale = scale;
+        Ok(())
+    }
+
+    /// Applies the per-class v_th scales to a field whose voxels carry `classes` (z fastest,
+    /// as [`crate::volume_classes`] gives them): each voxel of class `c` gets `f / s_c`, so
+    /// that `abs(f / s_c) < v_th`, the test every threshold sweep, prediction volume and mesh
+    /// makes, keeps it exactly where `abs(f) < s_c v_th`. Nothing without scales.
+    ///
+    /// # Panics
+    /// If `classes` is not as long as `sdf`, or holds a class the model lacks.
+    pub fn apply_label_scale(&self, sdf: &mut [f32], classes: &[u8]) {
+        let Some(scale) = &self.label_scale else {
+            return;
+        };
+        assert_eq!(sdf.len(), classes.len(), "one class per SDF value");
+        for (f, &c) in sdf.iter_mut().zip(classes) {
+            let s = scale[c as usize];
+            if s < 1.0 {
+                *f /= s;
+            }
+        }
     }
 
     /// Extension A's first-stage length (`a.pretrain_steps`; 0 for other models).

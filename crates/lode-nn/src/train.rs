@@ -206,12 +206,14 @@ impl TrainConfig {
                 "select_by = \"miou\" needs a semantic model ([model.semantic] mode = \"a\" or \"b\")",
             ));
         }
-        let extra = config.samples.label_on_surface + config.samples.label_off_empty;
+        let extra = config.samples.label_on_surface
+            + config.samples.label_off_empty
+            + config.samples.label_near_empty;
         if extra > 0 && config.model.semantic.mode != SemanticMode::B {
             return Err(NnError::config(
                 path,
-                "[samples] label_on_surface and label_off_empty are points of extension B's label \
-                 head: they need [model.semantic] mode = \"b\"",
+                "[samples] label_on_surface, label_off_empty and label_near_empty are points of \
+                 extension B's label head: they need [model.semantic] mode = \"b\"",
             ));
         }
         // The step schedule sets the learning rate of every epoch; Adam's own `lr` is only its
@@ -850,6 +852,13 @@ pub fn load_model(path: impl AsRef<Path>, device: &Device) -> NnResult<Lode> {
         model
             .set_label_bias(Some(bias))
             .map_err(|e| NnError::Checkpoint(ck.metadata_error(format!("label_bias: {e}"))))?;
+    }
+    if let Some(s) = ck.extra("label_scale") {
+        let scale =
+            crate::calibrate::parse_label_scale(s).map_err(|e| NnError::Checkpoint(ck.metadata_error(e)))?;
+        model
+            .set_label_scale(Some(scale))
+            .map_err(|e| NnError::Checkpoint(ck.metadata_error(format!("label_scale: {e}"))))?;
     }
     Ok(model)
 }

@@ -440,3 +440,57 @@ fn label_biases_load_from_the_checkpoint_and_move_the_argmax() {
     let e = g.set_label_bias(Some(vec![0.0; 3])).unwrap_err().to_string();
     assert!(e.contains("label head"), "{e}");
 }
+
+/// Per-class v_th scales (`lode calibrate`): loaded from the checkpoint's metadata, and a
+/// voxel of class `c` is kept exactly where `abs(f) < s_c v_th`, at every threshold of an
+/// evaluation's sweep; scales out of (0, 1] are errors naming the file.
+#[test]
+fn label_scales_load_from_the_checkpoint_and_tighten_v_th_per_class() {
+    let d = tempfile::tempdir().unwrap();
+    let m = Lode::new(config(true), &Device::Cpu).unwrap();
+    let save = |name: &str, scale: &str| {
+        let p = d.path().join(name);
+        lode_nn::save_checkpoint(&p, m.params(), &m.config_json(), &[("label_scale", scale.into())]).unwrap();
+        p
+    };
+    let loaded = lode_nn::load_model(save("scaled.safetensors", "1,0.5,0.25"), &Device::Cpu).unwrap();
+    let scale = [1.0f32, 0.5, 0.25];
+    assert_eq!(loaded.label_scale(), Some(&scale[..]));
+    assert_eq!(loaded.label_bias(), None);
+    // Fields of both signs, every class, against the rule by hand.
+    let sdf: Vec<f32> = (0..600).map(|k| (k as f32 - 300.0) * 1e-4).collect();
+    let classes: Vec<u8> = (0..600).map(|k| (k % 3) as u8).collect();
+    let mut scaled = sdf.clone();
+    loaded.apply_label_scale(&mut scaled, &classes);
+    for th in [0.004f32, 0.01, 0.015, 0.03] {
+        for k in 0..600 {
+            let by_hand = sdf[k].abs() < scale[classes[k] as usize] * th;
+            assert_eq!(
+                scaled[k].abs() < th,
+                by_hand,
+                "v_th {th}, f {}, class {}",
+                sdf[k],
+                classes[k]
+            );
+            assert_eq!(scaled[k].signum(), sdf[k].signum());
+        }
+    }
+    // Without scales: the field as it was.
+    let mut same = sdf.clone();
+    m.apply_label_scale(&mut same, &classes);
+    assert_eq!(same, sdf);
+    for (name, scale, what) in [
+        ("zero.safetensors", "1,0,1", "not in (0, 1]"),
+        ("large.safetensors", "1,2,1", "not in (0, 1]"),
+        ("empty-class.safetensors", "0.5,1,1", "class 0"),
+        ("short.safetensors", "1,1", "2 label scales for 3 classes"),
+    ] {
+        let e = lode_nn::load_model(save(name, scale), &Device::Cpu)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(name) && e.contains(what), "{e}");
+    }
+    let mut g = Lode::new(config(false), &Device::Cpu).unwrap();
+    let e = g.set_label_scale(Some(vec![1.0; 3])).unwrap_err().to_string();
+    assert!(e.contains("label head"), "{e}");
+}
