@@ -379,14 +379,19 @@ pub fn draw_sample(
             label_point_invalid.push(frame.invalid[k as usize]);
         }
     }
-    if !known_empty.is_empty() {
-        for _ in 0..config.label_off_empty {
-            let k = known_empty[rng.random_range(0..known_empty.len())];
+    // `n` empty label points drawn from `pool` (none from an empty pool).
+    let mut draw_empty = |pool: &[u32], n: usize, rng: &mut ChaCha8Rng| {
+        if pool.is_empty() {
+            return;
+        }
+        for _ in 0..n {
+            let k = pool[rng.random_range(0..pool.len())];
             label_points.push(norm_centre(voxel(k)));
             label_point_labels.push(0);
             label_point_invalid.push(frame.invalid[k as usize]);
         }
-    }
+    };
+    draw_empty(&known_empty, config.label_off_empty, rng);
     if config.label_near_empty > 0 {
         let near = near_empty(
             &geometry.occupied,
@@ -394,14 +399,7 @@ pub fn draw_sample(
             &frame.invalid,
             config.partial_ground_truth,
         );
-        if !near.is_empty() {
-            for _ in 0..config.label_near_empty {
-                let k = near[rng.random_range(0..near.len())];
-                label_points.push(norm_centre(voxel(k)));
-                label_point_labels.push(0);
-                label_point_invalid.push(frame.invalid[k as usize]);
-            }
-        }
+        draw_empty(&near, config.label_near_empty, rng);
     }
     let to_i32 = |v: [usize; 3]| v.map(|i| i as i32);
     let (volume_labels, volume_invalid) = match &frame.labels {

@@ -517,7 +517,7 @@ pub fn format_label_bias(bias: &[f32]) -> String {
 /// Parses a checkpoint's `label_scale` entry: one v_th scale per class, each in (0, 1], the
 /// first (class 0, empty) 1.
 pub fn parse_label_scale(s: &str) -> Result<Vec<f32>, String> {
-    let v = parse_label_bias(s).map_err(|e| e.replace("label_bias", "label_scale"))?;
+    let v = parse_per_class("label_scale", s)?;
     if let Some(x) = v.iter().find(|&&x| !(x > 0.0 && x <= 1.0)) {
         return Err(format!("label_scale: {x} is not in (0, 1]"));
     }
@@ -529,16 +529,21 @@ pub fn parse_label_scale(s: &str) -> Result<Vec<f32>, String> {
 
 /// Parses a checkpoint's `label_bias` entry ([`format_label_bias`]).
 pub fn parse_label_bias(s: &str) -> Result<Vec<f32>, String> {
+    parse_per_class("label_bias", s)
+}
+
+/// Comma-separated finite numbers, one per class, of the checkpoint entry `key`.
+fn parse_per_class(key: &str, s: &str) -> Result<Vec<f32>, String> {
     s.split(',')
         .map(|x| {
             let v: f32 = x
                 .trim()
                 .parse()
-                .map_err(|_| format!("label_bias: {x:?} is not a number"))?;
+                .map_err(|_| format!("{key}: {x:?} is not a number"))?;
             if v.is_finite() {
                 Ok(v)
             } else {
-                Err(format!("label_bias: {x:?} is not finite"))
+                Err(format!("{key}: {x:?} is not finite"))
             }
         })
         .collect()
