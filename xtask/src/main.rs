@@ -83,6 +83,19 @@ struct Calibration {
     args: &'static [&'static str],
 }
 
+impl Calibration {
+    /// The sequences its `--sequences` argument names (none without one).
+    fn sequences(&self) -> impl Iterator<Item = &'static str> {
+        let list = self
+            .args
+            .iter()
+            .position(|a| *a == "--sequences")
+            .and_then(|i| self.args.get(i + 1).copied())
+            .unwrap_or("");
+        list.split(',').filter(|s| !s.is_empty())
+    }
+}
+
 const PROXY: &str = "../shared/data/semantickitti-proxy";
 
 const CAMPUS: &[&str] = &[
@@ -126,8 +139,8 @@ const CAMPUS_400: &[&str] = &[
 /// of the label head's own, then 4,900 of those on 980 new frames (25 times the streets) and
 /// 3,900 on 780 more (45 times the streets). The geometry model's 64-wide heads (1.2x its
 /// `lode complete` time; 128-wide heads: 1.70x for +0.5 points of mIoU), its operating point
-/// on the real frames, its label biases and v_th scales on 200 frames of ten streets no stage
-/// trains on.
+/// on the real frames, its label biases and v_th scales on 400 frames of twenty streets no
+/// stage trains on.
 /// `lode complete`'s default for SemanticKITTI.
 const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     stages: &[
@@ -178,7 +191,7 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
     ],
     shipped: SHIPPED_SEMANTIC,
     operating_point: &["--data", PROXY],
-    // 200 frames of ten new campus streets (a seed no stage uses), every sequence, at the
+    // 400 frames of twenty new campus streets (a seed no stage uses), every sequence, at the
     // best completion threshold of these frames with the plain argmax (0.012 for the fourth
     // stage's model), as the paper's protocol scores them (no carving).
     calibration: Some(Calibration {
@@ -186,7 +199,7 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
             "--config",
             "configs/synth-kitti-campus.toml",
             "--sequences",
-            "10",
+            "20",
             "--seed",
             "13",
             "--voxels-only",
@@ -196,7 +209,7 @@ const KITTI_SEMANTIC: ShippedRecipe = ShippedRecipe {
         data: "data/campus-cal",
         args: &[
             "--sequences",
-            "00,01,02,03,04,05,06,07,08,09",
+            "00,01,02,03,04,05,06,07,08,09,10,11,12,13,14,15,16,17,18,19",
             "--threshold",
             "0.012",
             "--no-carve",
@@ -305,7 +318,12 @@ fn train_and_ship(r: &ShippedRecipe, name: &str, rest: &[&str]) -> Result<()> {
         );
     }
     if let Some(c) = &r.calibration {
-        if !root().join(c.data).join("lode-dataset.toml").is_file() {
+        // Made afresh when missing or when it lacks a sequence the calibration reads (data
+        // from an older recipe with fewer streets): the same seed makes the same streets.
+        let dir = root().join(c.data);
+        let complete = dir.join("lode-dataset.toml").is_file()
+            && c.sequences().all(|s| dir.join("sequences").join(s).is_dir());
+        if !complete {
             run(&mut lode(&[["synth"].as_slice(), c.synth].concat()))?;
         }
         let calibrate = ["calibrate", "--checkpoint", r.shipped, "--data", c.data];
@@ -453,9 +471,9 @@ mod tests {
                         .map(|i| args[i + 1].to_string())
                 };
                 let made: usize = arg(c.synth, "--sequences").expect("--sequences").parse().unwrap();
-                let used = arg(c.args, "--sequences").expect("--sequences");
+                let used: Vec<&str> = c.sequences().collect();
                 let expected: Vec<String> = (0..made).map(|k| format!("{k:02}")).collect();
-                assert_eq!(used, expected.join(","));
+                assert_eq!(used, expected);
             }
         }
     }

@@ -17,8 +17,8 @@ pub struct Args {
     checkpoint: PathBuf,
     /// Dataset root of the calibration frames: frames the model did not train on and the
     /// evaluation does not score, from many streets (one street's class mix does not carry
-    /// over; the shipped semantic model's: the 200 frames of data/campus-cal, ten streets of
-    /// a seed no stage uses, `cargo xtask train-semantic`).
+    /// over; the shipped semantic model's: the 400 frames of data/campus-cal, twenty streets
+    /// of a seed no stage uses, `cargo xtask train-semantic`).
     #[arg(long, required_unless_present = "reset")]
     data: Option<PathBuf>,
     /// Split to calibrate on.
