@@ -5,6 +5,29 @@ use std::path::PathBuf;
 
 use lode_nn::{Lode, TrainConfig};
 
+/// Every training configuration in configs/ (the others are `lode synth`'s, `lode
+/// voxelize`'s and the baselines').
+const TRAINING_CONFIGS: &[&str] = &[
+    "semantickitti.toml",
+    "semanticposs.toml",
+    "cpu-small.toml",
+    "cpu-small-400.toml",
+    "cpu-small-realsel.toml",
+    "finetune-partial.toml",
+    "cpu-small-b.toml",
+    "cpu-small-b-400.toml",
+    "cpu-small-b-400-wide.toml",
+    "cpu-small-b-400-e32.toml",
+    "cpu-small-b-400-e32-labels.toml",
+    "cpu-small-b-1000-labels.toml",
+    "cpu-small-b-800-labels.toml",
+    "cpu-small-b-near.toml",
+    "cpu-small-a.toml",
+    "cpu-small-a-400-e32.toml",
+    "semantickitti-a.toml",
+    "semantickitti-b.toml",
+];
+
 fn configs() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs")
 }
@@ -17,24 +40,7 @@ fn semantickitti_config_is_the_reference() {
 
 #[test]
 fn every_config_parses_and_builds_a_model() {
-    for name in [
-        "semantickitti.toml",
-        "semanticposs.toml",
-        "cpu-small.toml",
-        "cpu-small-400.toml",
-        "cpu-small-realsel.toml",
-        "finetune-partial.toml",
-        "cpu-small-b.toml",
-        "cpu-small-b-400.toml",
-        "cpu-small-b-400-wide.toml",
-        "cpu-small-b-400-e32.toml",
-        "cpu-small-b-400-e32-labels.toml",
-        "cpu-small-b-1000-labels.toml",
-        "cpu-small-a.toml",
-        "cpu-small-a-400-e32.toml",
-        "semantickitti-a.toml",
-        "semantickitti-b.toml",
-    ] {
+    for &name in TRAINING_CONFIGS {
         let c = TrainConfig::load(configs().join(name)).unwrap_or_else(|e| panic!("{e}"));
         if name == "cpu-small-400.toml" {
             // The study recipe: the shipped architecture, judged on the real-frame proxy.
@@ -140,6 +146,44 @@ fn every_config_parses_and_builds_a_model() {
             same.epochs = second.epochs;
             assert_eq!(same, second);
         }
+        if name == "cpu-small-b-800-labels.toml" {
+            // The fourth stage (the shipped semantic model's): the third stage's recipe from its
+            // model (init), on the 780 frames of data/campus-800.
+            let third = TrainConfig::load(configs().join("cpu-small-b-1000-labels.toml")).unwrap();
+            assert_eq!(
+                c.init.as_deref(),
+                Some(std::path::Path::new(
+                    "runs/cpu-small-b-1000-labels/model.safetensors"
+                ))
+            );
+            let mut same = c.clone();
+            same.init = third.init.clone();
+            assert_eq!(same, third);
+        }
+        if name == "cpu-small-b-near.toml" {
+            // The fifth-stage experiment: the fourth stage's recipe from its model, 2 epochs at
+            // a lower learning rate, half of the label head's empty points next to a surface.
+            let fourth = TrainConfig::load(configs().join("cpu-small-b-800-labels.toml")).unwrap();
+            assert_eq!(
+                c.init.as_deref(),
+                Some(std::path::Path::new(
+                    "runs/cpu-small-b-800-labels/model.safetensors"
+                ))
+            );
+            assert_eq!(
+                (c.epochs, c.samples.label_off_empty, c.samples.label_near_empty),
+                (2, 8_000, 8_000)
+            );
+            assert_eq!(c.optim.adam.lr, 1.3e-4);
+            assert_eq!(c.optim.schedule.base_lr, c.optim.adam.lr);
+            let mut same = c.clone();
+            same.init = fourth.init.clone();
+            same.epochs = fourth.epochs;
+            same.samples.label_off_empty = fourth.samples.label_off_empty;
+            same.samples.label_near_empty = fourth.samples.label_near_empty;
+            same.optim = fourth.optim.clone();
+            assert_eq!(same, fourth);
+        }
         if name == "cpu-small-a-400-e32.toml" {
             // Extension A with extension B's shipped embeddings and schedule.
             let a = TrainConfig::load(configs().join("cpu-small-a.toml")).unwrap();
@@ -192,6 +236,8 @@ fn every_config_parses_and_builds_a_model() {
                 "cpu-small-b-400-e32.toml",
                 "cpu-small-b-400-e32-labels.toml",
                 "cpu-small-b-1000-labels.toml",
+                "cpu-small-b-800-labels.toml",
+                "cpu-small-b-near.toml",
                 "cpu-small-a-400-e32.toml",
             ]
             .contains(&name)
@@ -213,6 +259,20 @@ fn every_config_parses_and_builds_a_model() {
             assert!(n * 4 < 20_000_000, "{n} parameters");
         }
     }
+}
+
+/// No training configuration in configs/ escapes `every_config_parses_and_builds_a_model`.
+#[test]
+fn every_training_config_is_checked() {
+    let mut missing = Vec::new();
+    for entry in std::fs::read_dir(configs()).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        let other = name.starts_with("synth") || name.starts_with("voxelize-");
+        if name.ends_with(".toml") && !other && !TRAINING_CONFIGS.contains(&name.as_str()) {
+            missing.push(name);
+        }
+    }
+    assert!(missing.is_empty(), "add to TRAINING_CONFIGS: {missing:?}");
 }
 
 #[test]
