@@ -22,6 +22,10 @@ const TRAINING_CONFIGS: &[&str] = &[
     "cpu-small-b-1000-labels.toml",
     "cpu-small-b-800-labels.toml",
     "cpu-small-b-near.toml",
+    "cpu-small-g-400-e32.toml",
+    "cpu-small-g-400-e32-more.toml",
+    "cpu-small-g-1000.toml",
+    "cpu-small-g-800.toml",
     "cpu-small-a.toml",
     "cpu-small-a-400-e32.toml",
     "semantickitti-a.toml",
@@ -184,6 +188,37 @@ fn every_config_parses_and_builds_a_model() {
             same.optim = fourth.optim.clone();
             assert_eq!(same, fourth);
         }
+        if let Some((semantic, init)) = match name {
+            "cpu-small-g-400-e32.toml" => Some(("cpu-small-b-400-e32.toml", None)),
+            "cpu-small-g-400-e32-more.toml" => {
+                Some(("cpu-small-b-400-e32-labels.toml", Some("cpu-small-g-400-e32")))
+            }
+            "cpu-small-g-1000.toml" => {
+                Some(("cpu-small-b-1000-labels.toml", Some("cpu-small-g-400-e32-more")))
+            }
+            "cpu-small-g-800.toml" => Some(("cpu-small-b-800-labels.toml", Some("cpu-small-g-1000"))),
+            _ => None,
+        } {
+            // The equal-budget control: the semantic stage without the label head (its
+            // networks, data, steps and learning rates), from the control's stage before,
+            // selected by the completion IoU.
+            let b = TrainConfig::load(configs().join(semantic)).unwrap();
+            let m = Lode::new(c.model.clone(), &candle_core::Device::Cpu).unwrap();
+            assert!(!m.is_semantic(), "{name}");
+            assert_eq!(c.select_by, lode_nn::Selection::Iou, "{name}");
+            assert_eq!(
+                c.init,
+                init.map(|r| PathBuf::from(format!("runs/{r}/model.safetensors"))),
+                "{name}"
+            );
+            let mut same = c.clone();
+            same.model.semantic = b.model.semantic.clone();
+            same.samples.label_on_surface = b.samples.label_on_surface;
+            same.samples.label_off_empty = b.samples.label_off_empty;
+            same.select_by = b.select_by;
+            same.init = b.init.clone();
+            assert_eq!(same, b, "{name}");
+        }
         if name == "cpu-small-a-400-e32.toml" {
             // Extension A with extension B's shipped embeddings and schedule.
             let a = TrainConfig::load(configs().join("cpu-small-a.toml")).unwrap();
@@ -238,6 +273,10 @@ fn every_config_parses_and_builds_a_model() {
                 "cpu-small-b-1000-labels.toml",
                 "cpu-small-b-800-labels.toml",
                 "cpu-small-b-near.toml",
+                "cpu-small-g-400-e32.toml",
+                "cpu-small-g-400-e32-more.toml",
+                "cpu-small-g-1000.toml",
+                "cpu-small-g-800.toml",
                 "cpu-small-a-400-e32.toml",
             ]
             .contains(&name)
