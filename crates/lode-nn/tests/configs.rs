@@ -263,24 +263,7 @@ fn every_config_parses_and_builds_a_model() {
             geometry.model.unet.in_channels = 1;
             assert_eq!(geometry, TrainConfig::default(), "{name}");
         }
-        if name.starts_with("cpu-small-")
-            && ![
-                "cpu-small-400.toml",
-                "cpu-small-realsel.toml",
-                "cpu-small-b-400-wide.toml",
-                "cpu-small-b-400-e32.toml",
-                "cpu-small-b-400-e32-labels.toml",
-                "cpu-small-b-1000-labels.toml",
-                "cpu-small-b-800-labels.toml",
-                "cpu-small-b-near.toml",
-                "cpu-small-g-400-e32.toml",
-                "cpu-small-g-400-e32-more.toml",
-                "cpu-small-g-1000.toml",
-                "cpu-small-g-800.toml",
-                "cpu-small-a-400-e32.toml",
-            ]
-            .contains(&name)
-        {
+        if ["cpu-small-a.toml", "cpu-small-b.toml", "cpu-small-b-400.toml"].contains(&name) {
             // Extension A and B at CPU size: the shipped geometry recipe plus the extension.
             let shipped = TrainConfig::load(configs().join("cpu-small.toml")).unwrap();
             let mut geometry = c.model.clone();
