@@ -199,3 +199,129 @@ fn score_crafted_predictions() {
     ]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("sequences/07"));
 }
+
+/// `lode score --baseline`: the paired bootstrap of two prediction roots of a crafted
+/// three-frame dataset. Each one's estimate is what `lode score` alone gives, the difference
+/// is theirs, and every interval lies within what pooling three of the frames can give.
+#[test]
+fn score_compares_two_predictions_by_a_paired_bootstrap() {
+    let d = tempfile::tempdir().unwrap();
+    let data = d.path().join("data");
+    DatasetConfig {
+        kind: DatasetKind::SemanticKitti,
+        splits: Splits {
+            train: vec!["00".into()],
+            valid: vec!["01".into()],
+            test: vec![],
+        },
+    }
+    .write(&data)
+    .unwrap();
+    // Frame f: 20 road voxels (raw 40) and 4 sidewalk (raw 48). A finds 18 - f of the road,
+    // B 14 + f; both find the sidewalk (B calls it road) and add 3 wrong voxels. A is ahead on
+    // frames 0 and 1, B on frame 3, and they tie on frame 2.
+    let seq = data.join("sequences/01/voxels");
+    let (pa, pb) = (d.path().join("a"), d.path().join("b"));
+    for f in 0..4usize {
+        let mut gt = vec![0u16; VOLUME_VOXELS];
+        gt[..20].fill(40);
+        gt[100..104].fill(48);
+        write_voxel_labels(seq.join(format!("{f:06}.label")), &gt).unwrap();
+        write_voxel_bits(seq.join(format!("{f:06}.invalid")), &vec![false; VOLUME_VOXELS]).unwrap();
+        for (root, found, sidewalk) in [(&pa, 18 - f, 48), (&pb, 14 + f, 40)] {
+            let mut p = vec![0u16; VOLUME_VOXELS];
+            p[..found].fill(40);
+            p[100..104].fill(sidewalk);
+            p[1000..1003].fill(40);
+            let dir = root.join("sequences/01/predictions");
+            write_voxel_labels(dir.join(format!("{f:06}.label")), &p).unwrap();
+        }
+    }
+    let score = |root: &std::path::Path| -> Value {
+        serde_json::from_str(&lode_ok(&[
+            "score",
+            "--data",
+            data.to_str().unwrap(),
+            "--predictions",
+            root.to_str().unwrap(),
+            "--json",
+        ]))
+        .unwrap()
+    };
+    let (sa, sb) = (score(&pa), score(&pb));
+    let args = [
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pa.to_str().unwrap(),
+        "--baseline",
+        pb.to_str().unwrap(),
+        "--resamples",
+        "3000",
+        "--seed",
+        "5",
+        "--json",
+    ];
+    let v: Value = serde_json::from_str(&lode_ok(&args)).unwrap();
+    assert_eq!(v["frames"], 4);
+    assert_eq!(v["resamples"], 3000);
+    let f = |v: &Value| v.as_f64().unwrap();
+    // A: TP 82 of 96, FP 12: IoU 82 / 108. B: TP 78, IoU 78 / 108 (each frame's: 27 voxels).
+    for (key, s) in [("a", &sa), ("b", &sb)] {
+        assert!(
+            (f(&v["iou"][key]["estimate"]) - f(&s["iou"])).abs() < 1e-12,
+            "{key}"
+        );
+        assert!(
+            (f(&v["miou"][key]["estimate"]) - f(&s["miou"])).abs() < 1e-12,
+            "{key}"
+        );
+    }
+    assert!((f(&v["iou"]["a"]["estimate"]) - 82.0 / 108.0).abs() < 1e-12);
+    assert!((f(&v["iou"]["diff"]["estimate"]) - 4.0 / 108.0).abs() < 1e-12);
+    assert!(
+        f(&v["miou"]["diff"]["lo"]) > 0.0,
+        "B never gets the sidewalk right"
+    );
+    // Pooling four draws of the frames: A's IoU lies between its worst frame's 19/27 and its
+    // best's 22/27, the difference between frame 3's -2/27 and frame 0's 4/27.
+    let (lo, hi) = (f(&v["iou"]["a"]["lo"]), f(&v["iou"]["a"]["hi"]));
+    assert!(lo < 82.0 / 108.0 && 82.0 / 108.0 < hi, "{lo} {hi}");
+    assert!((19.0 / 27.0 - 1e-12..=22.0 / 27.0 + 1e-12).contains(&lo));
+    assert!((19.0 / 27.0 - 1e-12..=22.0 / 27.0 + 1e-12).contains(&hi));
+    let (lo, hi) = (f(&v["iou"]["diff"]["lo"]), f(&v["iou"]["diff"]["hi"]));
+    assert!(lo < 4.0 / 108.0 && 4.0 / 108.0 < hi, "{lo} {hi}");
+    assert!((-2.0 / 27.0 - 1e-12..=4.0 / 27.0 + 1e-12).contains(&lo));
+    assert!((-2.0 / 27.0 - 1e-12..=4.0 / 27.0 + 1e-12).contains(&hi));
+    // A is ahead when the four drawn frames' differences (4, 2, 0, -2 voxels) sum above 0:
+    // 190 of the 256 equally likely draws. 3,000 resamples land within 0.03 of it.
+    let ahead = f(&v["iou"]["a_ahead"]);
+    assert!((ahead - 190.0 / 256.0).abs() < 0.03, "{ahead}");
+    // The same seed, the same numbers.
+    assert_eq!(v, serde_json::from_str::<Value>(&lode_ok(&args)).unwrap());
+
+    let text = lode_ok(&args[..args.len() - 1]);
+    assert!(
+        text.contains("Paired bootstrap over 4 frames") && text.contains("A ahead"),
+        "{text}"
+    );
+
+    // A baseline that lacks a frame is an error naming the file.
+    std::fs::remove_file(pb.join("sequences/01/predictions/000002.label")).unwrap();
+    let out = lode(&args);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("000002.label"));
+    // Bootstrap options without a baseline are refused.
+    let out = lode(&[
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pa.to_str().unwrap(),
+        "--resamples",
+        "10",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--baseline"));
+}

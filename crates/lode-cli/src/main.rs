@@ -33,7 +33,8 @@ struct Cli {
 enum Command {
     /// Show what a scan, label file, voxel file, sequence or dataset directory holds.
     Inspect(inspect::Args),
-    /// Score prediction files with the official SemanticKITTI completion metric.
+    /// Score prediction files with the official SemanticKITTI completion metric; with
+    /// `--baseline`, compare two sets of predictions by a paired bootstrap over frames.
     Score(score::Args),
     /// Write a synthetic SemanticKITTI dataset: procedural streets, a simulated HDL-64E,
     /// completion ground truth made like SemanticKITTI's.

@@ -20,6 +20,7 @@
 //! # }
 //! ```
 
+mod bootstrap;
 mod error;
 mod fsutil;
 mod index;
@@ -36,6 +37,9 @@ pub mod synth;
 pub mod voxelize;
 mod voxels;
 
+pub use bootstrap::{
+    Interval, PairedBootstrap, PairedScore, ground_truth_classes, paired_bootstrap, quantile,
+};
 pub use error::{DataError, Result};
 pub use fsutil::{f32_le_bytes, f32s_from_le_bytes, write_atomic};
 pub use index::{
@@ -61,7 +65,7 @@ pub use scan::{
     PointLabels, SCAN_POINT_BYTES, Scan, read_labelled_scan, read_point_labels, read_scan, read_scan_xyz,
     write_point_labels, write_scan,
 };
-pub use score::score_predictions;
+pub use score::{FrameEvaluation, score_frames, score_predictions};
 pub use synth::{SequenceSim, SynthConfig, SynthSummary};
 pub use voxels::{
     BITS_BYTES, LABEL_BYTES, VOLUME_VOXELS, VoxelFrame, pack_bits, prediction_path, read_voxel_bits,

@@ -21,6 +21,34 @@ pub fn score_predictions(
     sequences: &[&SequenceInfo],
     on_frame: impl Fn() + Sync,
 ) -> Result<CompletionScores> {
+    let frames = score_frames(index, pred_root, sequences, on_frame)?;
+    let mut total = CompletionEvaluator::new(index.config.kind.label_map().num_classes());
+    for f in &frames {
+        total.merge(&f.evaluator);
+    }
+    Ok(total.scores())
+}
+
+/// One scored frame of [`score_frames`].
+#[derive(Debug, Clone)]
+pub struct FrameEvaluation {
+    /// Sequence name, e.g. `08`.
+    pub sequence: String,
+    /// Frame number.
+    pub frame: u32,
+    /// This frame's confusion matrix alone.
+    pub evaluator: CompletionEvaluator,
+}
+
+/// As [`score_predictions`], but one evaluator per frame, in the order of `sequences` and of
+/// their frames (the same order for any two prediction roots of the same frames: a paired
+/// bootstrap pairs them by position).
+pub fn score_frames(
+    index: &DatasetIndex,
+    pred_root: impl AsRef<Path>,
+    sequences: &[&SequenceInfo],
+    on_frame: impl Fn() + Sync,
+) -> Result<Vec<FrameEvaluation>> {
     let pred_root = pred_root.as_ref();
     let map = index.config.kind.label_map();
     let lut = map.completion_lut();
@@ -63,8 +91,7 @@ pub fn score_predictions(
         }
     }
     let n = map.num_classes();
-    let evaluators = jobs
-        .par_iter()
+    jobs.par_iter()
         .map(|(s, f)| {
             let gt_path = voxel_path(&s.dir, *f, "label");
             let gt = read_voxel_labels(&gt_path)?;
@@ -75,12 +102,11 @@ pub fn score_predictions(
             e.add_raw(&pred, &gt, &invalid, &lut)
                 .map_err(|err| DataError::invalid(&pp, err.to_string()))?;
             on_frame();
-            Ok(e)
+            Ok(FrameEvaluation {
+                sequence: s.name.clone(),
+                frame: *f,
+                evaluator: e,
+            })
         })
-        .collect::<Result<Vec<_>>>()?;
-    let mut total = CompletionEvaluator::new(n);
-    for e in &evaluators {
-        total.merge(e);
-    }
-    Ok(total.scores())
+        .collect()
 }
