@@ -699,21 +699,28 @@ impl Lode {
     /// plain argmax). An error for a model without a label head, or a wrong count.
     pub fn set_label_bias(&mut self, bias: Option<Vec<f32>>) -> Result<()> {
         if let Some(b) = &bias {
-            if self.label_head.is_none() {
-                candle_core::bail!("label biases apply to extension B's label head; the model has none");
-            }
-            if b.len() != self.config.semantic.classes {
-                candle_core::bail!(
-                    "{} label biases for {} classes",
-                    b.len(),
-                    self.config.semantic.classes
-                );
-            }
+            self.check_per_class("label biases", b)?;
             if b.iter().any(|x| !x.is_finite()) {
                 candle_core::bail!("label biases must be finite");
             }
         }
         self.label_bias = bias;
+        Ok(())
+    }
+
+    /// What [`Self::set_label_bias`] and [`Self::set_label_scale`] both ask of their
+    /// per-class numbers (`what`, e.g. "label biases"): a label head, and one per class.
+    fn check_per_class(&self, what: &str, values: &[f32]) -> Result<()> {
+        if self.label_head.is_none() {
+            candle_core::bail!("{what} apply to extension B's label head; the model has none");
+        }
+        if values.len() != self.config.semantic.classes {
+            candle_core::bail!(
+                "{} {what} for {} classes",
+                values.len(),
+                self.config.semantic.classes
+            );
+        }
         Ok(())
     }
 
@@ -726,16 +733,7 @@ impl Lode {
     /// (`None`: v_th alone). An error for a model without a label head, or a wrong count.
     pub fn set_label_scale(&mut self, scale: Option<Vec<f32>>) -> Result<()> {
         if let Some(s) = &scale {
-            if self.label_head.is_none() {
-                candle_core::bail!("label scales apply to extension B's label head; the model has none");
-            }
-            if s.len() != self.config.semantic.classes {
-                candle_core::bail!(
-                    "{} label scales for {} classes",
-                    s.len(),
-                    self.config.semantic.classes
-                );
-            }
+            self.check_per_class("label scales", s)?;
             if s.iter().any(|&x| !(x > 0.0 && x <= 1.0)) || s[0] != 1.0 {
                 candle_core::bail!("label scales must lie in (0, 1], class 0's at 1");
             }
