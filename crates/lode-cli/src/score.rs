@@ -1,6 +1,6 @@
 //! `lode score`: the official completion metric over prediction files.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use lode_data::{
@@ -53,83 +53,7 @@ pub fn run(a: Args) -> Result<()> {
     let index = DatasetIndex::open_with(&a.data, config)?;
     let seqs = index.sequences_or_split(a.sequences.as_deref(), a.split)?;
     if let Some(baseline) = &a.baseline {
-        if a.resamples == 0 {
-            bail!("--resamples must be at least 1");
-        }
-        if !(a.confidence > 0.0 && a.confidence < 1.0) {
-            bail!("--confidence {} is not in (0, 1)", a.confidence);
-        }
-        let fa = score_frames(&index, &a.predictions, &seqs, || {})?;
-        let fb = score_frames(&index, baseline, &seqs, || {})?;
-        let ea: Vec<_> = fa.into_iter().map(|f| f.evaluator).collect();
-        let eb: Vec<_> = fb.into_iter().map(|f| f.evaluator).collect();
-        let r = paired_bootstrap(&ea, &eb, a.resamples, a.seed, a.confidence);
-        let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
-        if a.json {
-            let mut v = serde_json::to_value(&r)?;
-            v["sequences"] = serde_json::json!(names);
-            v["predictions"] = serde_json::json!(a.predictions);
-            v["baseline"] = serde_json::json!(baseline);
-            println!("{}", serde_json::to_string_pretty(&v)?);
-            return Ok(());
-        }
-        println!(
-            "Paired bootstrap over {} frames of sequences {}: {} resamples (seed {}), {} % percentile intervals",
-            r.frames,
-            names.join(", "),
-            r.resamples,
-            r.seed,
-            100.0 * r.confidence
-        );
-        println!("  A = {}", a.predictions.display());
-        println!("  B = {} (--baseline)", baseline.display());
-        println!();
-        println!(
-            "  {:<16} {:>24} {:>24} {:>28} {:>9}",
-            "score %", "A [interval]", "B [interval]", "A - B [interval]", "A ahead"
-        );
-        let row = |name: &str, p: &PairedScore| {
-            let iv = |i: &lode_data::Interval, sign: bool| {
-                if sign {
-                    format!(
-                        "{:+.2} [{:+.2}, {:+.2}]",
-                        100.0 * i.estimate,
-                        100.0 * i.lo,
-                        100.0 * i.hi
-                    )
-                } else {
-                    format!(
-                        "{:.2} [{:.2}, {:.2}]",
-                        100.0 * i.estimate,
-                        100.0 * i.lo,
-                        100.0 * i.hi
-                    )
-                }
-            };
-            println!(
-                "  {:<16} {:>24} {:>24} {:>28} {:>8.1}%",
-                name,
-                iv(&p.a, false),
-                iv(&p.b, false),
-                iv(&p.diff, true),
-                100.0 * p.a_ahead
-            );
-        };
-        row("Completion IoU", &r.iou);
-        row("Precision", &r.precision);
-        row("Recall", &r.recall);
-        match &r.miou {
-            Some(m) => row("mIoU (SSC)", m),
-            None => {
-                println!("  mIoU: not compared, the ground truth holds one class at most (geometry only)")
-            }
-        }
-        println!();
-        println!(
-            "A ahead: the share of resamples in which A scores more than B. The frames are resampled, not the voxels: \
-             the intervals say how much the scores depend on which frames were drawn."
-        );
-        return Ok(());
+        return compare(&a, &index, &seqs, baseline);
     }
     let s = score_predictions(&index, &a.predictions, &seqs, || {})?;
     let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
@@ -160,5 +84,87 @@ pub fn run(a: Args) -> Result<()> {
     println!("  mIoU (SSC)       {:6.2} %", 100.0 * s.miou);
     println!();
     crate::output::print_class_rows(&s, map);
+    Ok(())
+}
+
+/// `--baseline`: the paired bootstrap of `a.predictions` against `baseline` over the frames
+/// of `seqs`, as a table or JSON.
+fn compare(a: &Args, index: &DatasetIndex, seqs: &[&lode_data::SequenceInfo], baseline: &Path) -> Result<()> {
+    if a.resamples == 0 {
+        bail!("--resamples must be at least 1");
+    }
+    if !(a.confidence > 0.0 && a.confidence < 1.0) {
+        bail!("--confidence {} is not in (0, 1)", a.confidence);
+    }
+    let fa = score_frames(index, &a.predictions, seqs, || {})?;
+    let fb = score_frames(index, baseline, seqs, || {})?;
+    let ea: Vec<_> = fa.into_iter().map(|f| f.evaluator).collect();
+    let eb: Vec<_> = fb.into_iter().map(|f| f.evaluator).collect();
+    let r = paired_bootstrap(&ea, &eb, a.resamples, a.seed, a.confidence);
+    let names: Vec<&str> = seqs.iter().map(|s| s.name.as_str()).collect();
+    if a.json {
+        let mut v = serde_json::to_value(&r)?;
+        v["sequences"] = serde_json::json!(names);
+        v["predictions"] = serde_json::json!(a.predictions);
+        v["baseline"] = serde_json::json!(baseline);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "Paired bootstrap over {} frames of sequences {}: {} resamples (seed {}), {} % percentile intervals",
+        r.frames,
+        names.join(", "),
+        r.resamples,
+        r.seed,
+        100.0 * r.confidence
+    );
+    println!("  A = {}", a.predictions.display());
+    println!("  B = {} (--baseline)", baseline.display());
+    println!();
+    println!(
+        "  {:<16} {:>24} {:>24} {:>28} {:>9}",
+        "score %", "A [interval]", "B [interval]", "A - B [interval]", "A ahead"
+    );
+    let row = |name: &str, p: &PairedScore| {
+        let iv = |i: &lode_data::Interval, sign: bool| {
+            if sign {
+                format!(
+                    "{:+.2} [{:+.2}, {:+.2}]",
+                    100.0 * i.estimate,
+                    100.0 * i.lo,
+                    100.0 * i.hi
+                )
+            } else {
+                format!(
+                    "{:.2} [{:.2}, {:.2}]",
+                    100.0 * i.estimate,
+                    100.0 * i.lo,
+                    100.0 * i.hi
+                )
+            }
+        };
+        println!(
+            "  {:<16} {:>24} {:>24} {:>28} {:>8.1}%",
+            name,
+            iv(&p.a, false),
+            iv(&p.b, false),
+            iv(&p.diff, true),
+            100.0 * p.a_ahead
+        );
+    };
+    row("Completion IoU", &r.iou);
+    row("Precision", &r.precision);
+    row("Recall", &r.recall);
+    match &r.miou {
+        Some(m) => row("mIoU (SSC)", m),
+        None => {
+            println!("  mIoU: not compared, the ground truth holds one class at most (geometry only)")
+        }
+    }
+    println!();
+    println!(
+        "A ahead: the share of resamples in which A scores more than B. The frames are resampled, not the voxels: \
+         the intervals say how much the scores depend on which frames were drawn."
+    );
     Ok(())
 }
