@@ -146,6 +146,10 @@ fn score_crafted_predictions() {
     // Occupied in both: 8 road + 2 valid cars + 4 vegetation = 14.
     // Predicted occupied on empty: 5 building + 1 vegetation = 6. Missed: 2 road.
     assert_eq!(v["frames"], 2);
+    assert_eq!(
+        v["semantic"], true,
+        "road, car and vegetation in the ground truth"
+    );
     assert_eq!(v["true_positive"], 14);
     assert_eq!(v["false_positive"], 6);
     assert_eq!(v["false_negative"], 2);
@@ -306,6 +310,42 @@ fn score_compares_two_predictions_by_a_paired_bootstrap() {
         text.contains("Paired bootstrap over 4 frames") && text.contains("A ahead"),
         "{text}"
     );
+
+    // Geometry-only ground truth (one class, as the real proxy's): no mIoU is compared or
+    // scored, rather than a number that only counts the one class.
+    for f in 0..4usize {
+        let mut gt = vec![0u16; VOLUME_VOXELS];
+        gt[..20].fill(40);
+        gt[100..104].fill(40);
+        write_voxel_labels(seq.join(format!("{f:06}.label")), &gt).unwrap();
+    }
+    let v: Value = serde_json::from_str(&lode_ok(&args)).unwrap();
+    assert!(
+        v["miou"].is_null() && v["iou"]["diff"]["estimate"].is_f64(),
+        "{v}"
+    );
+    assert!(lode_ok(&args[..args.len() - 1]).contains("mIoU: not compared"));
+    let plain = lode_ok(&[
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pa.to_str().unwrap(),
+    ]);
+    assert!(
+        plain.contains("mIoU: not scored") && !plain.contains("mIoU (SSC)"),
+        "{plain}"
+    );
+    let plain: Value = serde_json::from_str(&lode_ok(&[
+        "score",
+        "--data",
+        data.to_str().unwrap(),
+        "--predictions",
+        pa.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(plain["semantic"], false);
 
     // A baseline that lacks a frame is an error naming the file.
     std::fs::remove_file(pb.join("sequences/01/predictions/000002.label")).unwrap();
