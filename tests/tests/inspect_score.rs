@@ -1,7 +1,7 @@
 //! `lode inspect` on the real files, and `lode score` on crafted predictions.
 
-use lode_data::{DatasetConfig, DatasetKind, Splits, VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
-use lode_e2e::{kitti_mini, lode, lode_ok};
+use lode_data::{VOLUME_VOXELS, write_voxel_bits, write_voxel_labels};
+use lode_e2e::{kitti_mini, lode, lode_ok, write_two_split_dataset};
 use serde_json::Value;
 
 #[test]
@@ -78,16 +78,7 @@ fn score_crafted_predictions() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
     let pred = d.path().join("pred");
-    DatasetConfig {
-        kind: DatasetKind::SemanticKitti,
-        splits: Splits {
-            train: vec!["00".into()],
-            valid: vec!["01".into()],
-            test: vec![],
-        },
-    }
-    .write(&data)
-    .unwrap();
+    write_two_split_dataset(&data);
     // Frame 0: 10 road voxels (raw 40), 4 other-structure (raw 52, ignored), 3 cars (raw 10)
     //   of which 1 invalid. Prediction: 8 of the road as road, 2 road as empty, all 3 cars as
     //   road (class wrong, occupied right), 5 empty voxels predicted building (raw 50).
@@ -205,22 +196,13 @@ fn score_crafted_predictions() {
 }
 
 /// `lode score --baseline`: the paired bootstrap of two prediction roots of a crafted
-/// three-frame dataset. Each one's estimate is what `lode score` alone gives, the difference
-/// is theirs, and every interval lies within what pooling three of the frames can give.
+/// four-frame dataset. Each one's estimate is what `lode score` alone gives, the difference
+/// is theirs, and every interval lies within what pooling four of the frames can give.
 #[test]
 fn score_compares_two_predictions_by_a_paired_bootstrap() {
     let d = tempfile::tempdir().unwrap();
     let data = d.path().join("data");
-    DatasetConfig {
-        kind: DatasetKind::SemanticKitti,
-        splits: Splits {
-            train: vec!["00".into()],
-            valid: vec!["01".into()],
-            test: vec![],
-        },
-    }
-    .write(&data)
-    .unwrap();
+    write_two_split_dataset(&data);
     // Frame f: 20 road voxels (raw 40) and 4 sidewalk (raw 48). A finds 18 - f of the road,
     // B 14 + f; both find the sidewalk (B calls it road) and add 3 wrong voxels. A is ahead on
     // frames 0 and 1, B on frame 3, and they tie on frame 2.

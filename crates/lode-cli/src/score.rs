@@ -127,21 +127,14 @@ fn compare(a: &Args, index: &DatasetIndex, seqs: &[&lode_data::SequenceInfo], ba
     );
     let row = |name: &str, p: &PairedScore| {
         let iv = |i: &lode_data::Interval, sign: bool| {
-            if sign {
-                format!(
-                    "{:+.2} [{:+.2}, {:+.2}]",
-                    100.0 * i.estimate,
-                    100.0 * i.lo,
-                    100.0 * i.hi
-                )
-            } else {
-                format!(
-                    "{:.2} [{:.2}, {:.2}]",
-                    100.0 * i.estimate,
-                    100.0 * i.lo,
-                    100.0 * i.hi
-                )
-            }
+            let pc = |x: f64| {
+                if sign {
+                    format!("{:+.2}", 100.0 * x)
+                } else {
+                    format!("{:.2}", 100.0 * x)
+                }
+            };
+            format!("{} [{}, {}]", pc(i.estimate), pc(i.lo), pc(i.hi))
         };
         println!(
             "  {:<16} {:>24} {:>24} {:>28} {:>8.1}%",

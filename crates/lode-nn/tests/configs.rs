@@ -36,6 +36,18 @@ fn configs() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs")
 }
 
+/// The configuration `before` of the stage that `c` continues, checked to be where `c`
+/// starts: `init` is `before`'s run's model, `runs/<before's stem>/model.safetensors`.
+fn stage_after(c: &TrainConfig, before: &str) -> TrainConfig {
+    let stem = before.strip_suffix(".toml").expect("a .toml name");
+    assert_eq!(
+        c.init,
+        Some(PathBuf::from(format!("runs/{stem}/model.safetensors"))),
+        "the stage after {before}"
+    );
+    TrainConfig::load(configs().join(before)).unwrap()
+}
+
 #[test]
 fn semantickitti_config_is_the_reference() {
     let c = TrainConfig::load(configs().join("semantickitti.toml")).unwrap();
@@ -114,12 +126,8 @@ fn every_config_parses_and_builds_a_model() {
         if name == "cpu-small-b-400-e32-labels.toml" {
             // The second stage: the first stage's model (init), extra label-head points, a
             // lower learning rate, no validation (the last step).
-            let first = TrainConfig::load(configs().join("cpu-small-b-400-e32.toml")).unwrap();
+            let first = stage_after(&c, "cpu-small-b-400-e32.toml");
             assert_eq!(c.model, first.model);
-            assert_eq!(
-                c.init.as_deref(),
-                Some(std::path::Path::new("runs/cpu-small-b-400-e32/model.safetensors"))
-            );
             assert_eq!(
                 (c.samples.label_on_surface, c.samples.label_off_empty),
                 (16_000, 16_000)
@@ -137,13 +145,7 @@ fn every_config_parses_and_builds_a_model() {
         if name == "cpu-small-b-1000-labels.toml" {
             // The third stage: the second stage's recipe from its model (init), 5 epochs of
             // the 980 frames of data/campus-1000.
-            let second = TrainConfig::load(configs().join("cpu-small-b-400-e32-labels.toml")).unwrap();
-            assert_eq!(
-                c.init.as_deref(),
-                Some(std::path::Path::new(
-                    "runs/cpu-small-b-400-e32-labels/model.safetensors"
-                ))
-            );
+            let second = stage_after(&c, "cpu-small-b-400-e32-labels.toml");
             assert_eq!(c.epochs, 5);
             let mut same = c.clone();
             same.init = second.init.clone();
@@ -153,13 +155,7 @@ fn every_config_parses_and_builds_a_model() {
         if name == "cpu-small-b-800-labels.toml" {
             // The fourth stage (the shipped semantic model's): the third stage's recipe from its
             // model (init), on the 780 frames of data/campus-800.
-            let third = TrainConfig::load(configs().join("cpu-small-b-1000-labels.toml")).unwrap();
-            assert_eq!(
-                c.init.as_deref(),
-                Some(std::path::Path::new(
-                    "runs/cpu-small-b-1000-labels/model.safetensors"
-                ))
-            );
+            let third = stage_after(&c, "cpu-small-b-1000-labels.toml");
             let mut same = c.clone();
             same.init = third.init.clone();
             assert_eq!(same, third);
@@ -167,13 +163,7 @@ fn every_config_parses_and_builds_a_model() {
         if name == "cpu-small-b-near.toml" {
             // The fifth-stage experiment: the fourth stage's recipe from its model, 2 epochs at
             // a lower learning rate, half of the label head's empty points next to a surface.
-            let fourth = TrainConfig::load(configs().join("cpu-small-b-800-labels.toml")).unwrap();
-            assert_eq!(
-                c.init.as_deref(),
-                Some(std::path::Path::new(
-                    "runs/cpu-small-b-800-labels/model.safetensors"
-                ))
-            );
+            let fourth = stage_after(&c, "cpu-small-b-800-labels.toml");
             assert_eq!(
                 (c.epochs, c.samples.label_off_empty, c.samples.label_near_empty),
                 (2, 8_000, 8_000)
