@@ -347,3 +347,33 @@ fn score_compares_two_predictions_by_a_paired_bootstrap() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--baseline"));
 }
+
+/// A reader that goes away early (`lode inspect --json FILE | head -c 0`) ends `lode` by SIGPIPE,
+/// as it ends Unix tools, with nothing on stderr: no panic and backtrace from `println!`.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+#[test]
+fn a_closed_stdout_ends_lode_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::{Command, Stdio};
+
+    let d = tempfile::tempdir().unwrap();
+    let file = d.path().join("000000.bin");
+    write_voxel_bits(&file, &vec![false; VOLUME_VOXELS]).unwrap();
+    // The read end is closed before `lode` starts, so its first write meets no reader.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(lode_e2e::lode_bin())
+        .args(["inspect", "--json", file.to_str().unwrap()])
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        out.status.signal(),
+        Some(13),
+        "not ended by SIGPIPE: {:?}\n{stderr}",
+        out.status
+    );
+    assert!(stderr.is_empty(), "{stderr}");
+}

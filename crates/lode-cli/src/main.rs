@@ -196,6 +196,17 @@ fn tune_allocator() {
     }
 }
 
+/// Die quietly of SIGPIPE when the reader of stdout goes away (`lode score --json | head`), as
+/// Unix tools do. Rust ignores SIGPIPE, so `println!` to a closed pipe panics instead: a
+/// backtrace for a user who only wanted the first lines.
+fn restore_sigpipe() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: resets one signal's disposition to the default; called before any other thread.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
     // candle's CPU thread pool spins 25,000 times before parking an idle worker; next to
     // rayon's pool (the sparse kernels) on a 2-core machine the spinning steals the cores
@@ -206,6 +217,7 @@ fn main() -> ExitCode {
         unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "0") };
     }
     tune_allocator();
+    restore_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Inspect(a) => inspect::run(a),
